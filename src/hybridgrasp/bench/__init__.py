@@ -1,0 +1,1 @@
+"""Benchmarks: `hybridgrasp bench sim|...`; performance targets are checked here, never in tests."""

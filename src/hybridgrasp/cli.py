@@ -1,0 +1,95 @@
+"""The ``hybridgrasp`` console script: one subcommand per stage, each generated from its stage's config.
+
+Every command is ``(words..., config dataclass, runner)``: tyro builds the options (with each field's
+docstring as help) from the dataclass; the runner is imported only when the command runs, so heavy
+stages (torch, rerun) cost nothing to the others.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from dataclasses import dataclass
+
+import tyro
+
+from hybridgrasp import __version__
+from hybridgrasp.config import deferred_validation, validate_tree
+from hybridgrasp.errors import UserError
+
+
+@dataclass(frozen=True)
+class Command:
+    words: tuple[str, ...]
+    config: str
+    """module:Class of the frozen config dataclass."""
+    runner: str
+    """module:function taking the config and returning (result dict, human-readable text)."""
+    summary: str
+
+
+COMMANDS: tuple[Command, ...] = (
+    Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",
+            "complete grasp trials per second and success rate"),
+)
+
+
+def _load(ref: str):
+    module, name = ref.split(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _usage(prefix: tuple[str, ...]) -> str:
+    rows = [c for c in COMMANDS if c.words[: len(prefix)] == prefix]
+    width = max(len(" ".join(c.words)) for c in rows)
+    lines = [f"usage: hybridgrasp {' '.join(prefix) + ' ' if prefix else ''}COMMAND [OPTIONS]   "
+             f"(hybridgrasp {__version__})", "", "commands:"]
+    lines += [f"  {' '.join(c.words):<{width}}  {c.summary}" for c in rows]
+    lines += ["", "Run 'hybridgrasp COMMAND --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def _match(argv: list[str]) -> Command | None:
+    for command in sorted(COMMANDS, key=lambda c: -len(c.words)):
+        if tuple(argv[: len(command.words)]) == command.words:
+            return command
+    return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _match(argv)
+    if command is None:
+        prefix = tuple(w for w in argv if not w.startswith("-"))[:1]
+        known = any(c.words[:1] == prefix for c in COMMANDS)
+        if argv and argv[0] in ("-h", "--help") or not argv or known and len(argv) == 1:
+            print(_usage(prefix if known else ()))
+            return 0 if argv else 2
+        if argv and argv[0] == "--version":
+            print(__version__)
+            return 0
+        print(f"hybridgrasp: error: unknown command {' '.join(argv[:2])!r}\n\n{_usage(())}", file=sys.stderr)
+        return 2
+    rest = argv[len(command.words):]
+    try:
+        with deferred_validation():
+            config = tyro.cli(_load(command.config), args=rest, prog="hybridgrasp " + " ".join(command.words))
+        validate_tree(config)
+        result, text = _load(command.runner)(config)
+    except (UserError, ValueError, OSError) as exc:
+        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        print(f"hybridgrasp: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("hybridgrasp: interrupted", file=sys.stderr)
+        return 130
+    if getattr(config, "json", False):
+        print(json.dumps(result))
+    elif text:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Rollouts of any planner in worker processes, recorded to MCAP."""

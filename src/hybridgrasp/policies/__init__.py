@@ -1,0 +1,1 @@
+"""Grasp planners behind one protocol: random, oracle, heuristic (and learned ones)."""

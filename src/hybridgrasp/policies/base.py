@@ -1,0 +1,91 @@
+"""One planner protocol for every method, and the registry that maps names to planners."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from hybridgrasp.errors import UserError
+from hybridgrasp.sim.camera import Camera
+from hybridgrasp.sim.config import GripperConfig
+from hybridgrasp.sim.grasp import Grasp
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """A planned grasp and, where the method has them, the H x W maps that explain it."""
+
+    grasp: Grasp
+    position_probability: np.ndarray | None = None
+    """Probability (or normalised score) of each pixel being chosen; sums to 1 where present."""
+    angle: np.ndarray | None = None
+    """The jaw angle the planner would use at each pixel, in radians."""
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """``plan(depth, rng) -> GraspPlan``; privileged planners also read the segmentation mask."""
+
+    name: str
+
+    def plan(self, depth: np.ndarray, rng: np.random.Generator, *,
+             segmentation: np.ndarray | None = None) -> GraspPlan: ...
+
+
+@dataclass(frozen=True)
+class PlannerContext:
+    """What a planner factory may use: the camera, the gripper, and an optional checkpoint."""
+
+    camera: Camera
+    gripper: GripperConfig
+    checkpoint: Path | None = None
+
+
+PlannerFactory = Callable[[PlannerContext], Planner]
+_REGISTRY: dict[str, PlannerFactory] = {}
+
+
+def register(name: str) -> Callable[[PlannerFactory], PlannerFactory]:
+    """Decorator: make a planner factory available under ``name``."""
+    def wrap(factory: PlannerFactory) -> PlannerFactory:
+        _REGISTRY[name] = factory
+        return factory
+    return wrap
+
+
+def planner_names() -> tuple[str, ...]:
+    _load_builtin()
+    return tuple(sorted(_REGISTRY))
+
+
+def make_planner(name: str, context: PlannerContext) -> Planner:
+    """The planner registered as ``name``."""
+    _load_builtin()
+    if name not in _REGISTRY:
+        raise UserError(f"unknown policy {name!r} (known: {', '.join(sorted(_REGISTRY))})")
+    return _REGISTRY[name](context)
+
+
+def check_depth(depth: np.ndarray, camera: Camera) -> None:
+    """Raise ValueError unless ``depth`` is a finite float32 image of the camera's shape."""
+    if not isinstance(depth, np.ndarray) or depth.dtype != np.float32:
+        raise ValueError(f"depth must be a float32 numpy array, got {getattr(depth, 'dtype', type(depth))}")
+    if depth.shape != camera.shape:
+        raise ValueError(f"depth must have shape {camera.shape}, got {depth.shape}")
+    if not np.isfinite(depth).all():
+        raise ValueError("depth must be finite (it holds NaN or inf)")
+
+
+def normalise(score: np.ndarray) -> np.ndarray:
+    """A non-negative score map scaled to sum to one (uniform where it is all zero)."""
+    score = np.clip(score.astype(np.float64), 0.0, None)
+    total = score.sum()
+    return (score / total if total > 0 else np.full(score.shape, 1.0 / score.size)).astype(np.float32)
+
+
+def _load_builtin() -> None:
+    from hybridgrasp.policies import heuristic, reference  # noqa: F401  (registers them)

@@ -1,0 +1,73 @@
+"""Two planners that validate the simulator, not the paper's baselines: ``random`` and ``oracle``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, normalise, register
+from hybridgrasp.sim.grasp import ANGLE_HIGH, ANGLE_LOW, Grasp, wrap_angle
+
+
+class RandomPlanner:
+    """A uniform pixel over the whole image and a uniform angle."""
+
+    name = "random"
+
+    def __init__(self, context: PlannerContext) -> None:
+        self.camera = context.camera
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        check_depth(depth, self.camera)
+        h, w = depth.shape
+        index = int(rng.integers(h * w))
+        grasp = Grasp.from_index(index, float(rng.uniform(ANGLE_LOW, ANGLE_HIGH)), w)
+        return GraspPlan(grasp, np.full((h, w), 1.0 / (h * w), dtype=np.float32))
+
+
+def principal_angle(us: np.ndarray, vs: np.ndarray) -> float:
+    """Image angle of the major principal axis of a pixel set."""
+    pts = np.stack([us, vs], axis=1).astype(np.float64)
+    pts -= pts.mean(axis=0)
+    _, vecs = np.linalg.eigh(pts.T @ pts / max(len(pts), 1))
+    major = vecs[:, 1]
+    return math.atan2(major[1], major[0])
+
+
+class OraclePlanner:
+    """Privileged: reads the segmentation mask, grasps the mask pixel nearest the centroid of the largest
+    visible object, with the jaws closing across its principal axis."""
+
+    name = "oracle"
+
+    def __init__(self, context: PlannerContext) -> None:
+        self.camera = context.camera
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        check_depth(depth, self.camera)
+        if segmentation is None or segmentation.shape != depth.shape:
+            raise ValueError("the oracle planner needs the segmentation mask of the depth image")
+        ids, counts = np.unique(segmentation[segmentation >= 0], return_counts=True)
+        if len(ids) == 0:
+            h, w = depth.shape
+            return GraspPlan(Grasp(w // 2, h // 2, 0.0))
+        mask = segmentation == ids[np.argmax(counts)]
+        vs, us = np.nonzero(mask)
+        cu, cv = us.mean(), vs.mean()
+        k = int(np.argmin((us - cu) ** 2 + (vs - cv) ** 2))
+        angle = float(wrap_angle(principal_angle(us, vs) + math.pi / 2))
+        score = np.zeros(depth.shape, dtype=np.float32)
+        score[vs[k], us[k]] = 1.0
+        return GraspPlan(Grasp(int(us[k]), int(vs[k]), angle), normalise(score),
+                         np.where(mask, angle, 0.0).astype(np.float32))
+
+
+@register("random")
+def _random(context: PlannerContext) -> RandomPlanner:
+    return RandomPlanner(context)
+
+
+@register("oracle")
+def _oracle(context: PlannerContext) -> OraclePlanner:
+    return OraclePlanner(context)

@@ -1,0 +1,178 @@
+"""Physical and scene parameters of the simulated bin, each default saying where it comes from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from hybridgrasp.config import Validated, require_int
+from hybridgrasp.config import require_positive as _positive
+
+
+@dataclass(frozen=True)
+class GripperConfig(Validated):
+    """A parallel-jaw gripper modelled on the Robotiq 2F-85 datasheet (stroke, force, speed, pads)."""
+
+    max_opening: float = 0.085
+    """Stroke in metres: the 2F-85 opens to 85 mm (datasheet), wide enough for the tennis ball and pear."""
+    grip_force: float = 60.0
+    """Closing force per finger in newtons; the 2F-85 grips with 20-235 N (datasheet), we use a low setting."""
+    closing_speed: float = 0.150
+    """Jaw closing speed in m/s (both jaws together); the 2F-85 closes at 20-150 mm/s (datasheet)."""
+    finger_friction: float = 1.0
+    """Lateral friction of the finger pads (silicone-like pads; not on the datasheet, a common rubber value)."""
+    finger_spinning_friction: float = 0.002
+    """Torsional friction of the pad contacts, so a pinched object does not spin freely about the jaw axis."""
+    finger_length: float = 0.047
+    """Pad-to-palm finger length in metres (2F-85 drawing: about 47 mm of finger below the palm)."""
+    finger_width: float = 0.022
+    """Pad width across the jaw line in metres (2F-85 pads are 22 mm wide)."""
+    finger_thickness: float = 0.010
+    """Pad thickness along the closing direction in metres."""
+    palm_height: float = 0.06
+    """Height of the gripper body above the fingers in metres."""
+    mass: float = 0.925
+    """Gripper mass in kg (2F-85 datasheet: 925 g), split between palm and fingers."""
+
+    def validate(self) -> None:
+        for name in ("max_opening", "grip_force", "closing_speed", "finger_friction", "finger_length",
+                     "finger_width", "finger_thickness", "palm_height", "mass"):
+            _positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class MotionConfig(Validated):
+    """How a planar grasp is executed: approach, guarded descent, close, lift, hold."""
+
+    approach_clearance: float = 0.05
+    """Metres above the highest surface under the jaws where the descent starts."""
+    grasp_depth: float = 0.03
+    """How far below the grasped surface (from depth) the fingertips aim, in metres."""
+    floor_clearance: float = 0.004
+    """Fingertips never go closer than this to the bin floor, in metres."""
+    descend_speed: float = 0.3
+    """Guarded-descent speed in m/s."""
+    lift_height: float = 0.20
+    """Lift distance in metres (the issue asks at least 15 cm)."""
+    lift_speed: float = 0.3
+    """Lift speed in m/s."""
+    hold_time: float = 0.5
+    """Seconds the lifted object must stay up to count as a success (paper: 'for a period of time')."""
+    success_height: float = 0.06
+    """The object's lowest point must stay this far above the bin floor through the hold, in metres."""
+    close_timeout: float = 0.8
+    """Longest time the jaws may take to close, in seconds."""
+
+    def validate(self) -> None:
+        for name in ("approach_clearance", "grasp_depth", "floor_clearance", "descend_speed", "lift_height",
+                     "lift_speed", "hold_time", "success_height", "close_timeout"):
+            _positive(name, getattr(self, name))
+        if self.lift_height < 0.15:
+            raise ValueError(f"lift_height must be at least 0.15 m, got {self.lift_height}")
+        if self.success_height >= self.lift_height:
+            raise ValueError("success_height must be below lift_height")
+
+
+@dataclass(frozen=True)
+class PhysicsConfig(Validated):
+    """Solver settings; PyBullet's defaults unless noted."""
+
+    time_step: float = 1.0 / 240.0
+    """Simulation step in seconds (PyBullet's default 240 Hz)."""
+    solver_iterations: int = 50
+    """Constraint-solver iterations per step (PyBullet's default)."""
+    solver_residual: float = 1e-7
+    """The solver stops iterating once its residual is below this (PyBullet's default 1e-7)."""
+    settle_max_time: float = 2.0
+    """Longest time dropped objects are simulated while waiting for them to come to rest, in seconds."""
+    rest_speed: float = 0.01
+    """Objects count as at rest once every linear speed is below this (m/s) and spin below 10x this (rad/s)."""
+    floor_friction: float = 0.5
+    """Lateral friction of the bin floor and walls (PyBullet's default material)."""
+    floor_rolling_friction: float = 0.01
+    """Rolling resistance of the bin floor (c_rr of about 0.01, a rubber or felt ball on a hard surface); with
+    PyBullet's default of 0 a dropped ball rolls for seconds, which a real bin does not see."""
+
+    def validate(self) -> None:
+        for name in ("time_step", "solver_iterations", "solver_residual", "settle_max_time", "rest_speed",
+                     "floor_friction"):
+            _positive(name, getattr(self, name))
+        if self.floor_rolling_friction < 0:
+            raise ValueError(f"floor_rolling_friction must be non-negative, got {self.floor_rolling_friction}")
+
+
+@dataclass(frozen=True)
+class DepthNoise(Validated):
+    """Optional camera imperfection: Gaussian noise growing with depth, plus dropped pixels (off by default)."""
+
+    sigma_base: float = 0.0
+    """Noise standard deviation at zero range, in metres."""
+    sigma_per_m2: float = 0.0
+    """Extra standard deviation per squared metre of range (structured-light sensors grow as z^2)."""
+    dropout: float = 0.0
+    """Fraction of pixels that read the far plane, as missing returns do."""
+
+    def validate(self) -> None:
+        if self.sigma_base < 0 or self.sigma_per_m2 < 0:
+            raise ValueError("depth noise sigmas must be non-negative")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
+
+
+@dataclass(frozen=True)
+class SceneConfig(Validated):
+    """The bin, the camera and what is dropped into it (paper section 5.1)."""
+
+    image_size: int = 128
+    """Depth image height and width in pixels (the paper's 128 x 128)."""
+    camera_height: float = 0.625
+    """Camera height above the table in metres (paper: 625 mm), looking straight down."""
+    fov_deg: float = 45.0
+    """Camera field of view in degrees; 45 degrees shows the whole 0.5 m bin interior from 0.625 m."""
+    near: float = 0.1
+    """Near clipping plane in metres."""
+    far: float = 1.0
+    """Far clipping plane in metres."""
+    bin_size: float = 0.50
+    """Inside width of the square bin in metres."""
+    bin_wall_height: float = 0.10
+    """Height of the bin walls in metres."""
+    grasp_margin: float = 0.10
+    """The grasp area is the bin interior less this on each side (paper: 100 mm)."""
+    num_objects: int = 1
+    """Objects dropped per episode (paper: N_obj = 1)."""
+    max_steps: int = 10
+    """Grasp attempts per multi-object episode (T)."""
+    drop_height: float = 0.15
+    """Height above the floor from which objects are dropped, in metres."""
+    depth_noise: DepthNoise = field(default_factory=DepthNoise)
+    """Optional depth-noise model (off by default)."""
+
+    def validate(self) -> None:
+        require_int("image_size", self.image_size, 16, 1024)
+        for name in ("camera_height", "fov_deg", "near", "far", "bin_size", "bin_wall_height", "drop_height"):
+            _positive(name, getattr(self, name))
+        if not self.near < self.camera_height < self.far:
+            raise ValueError("camera_height must lie between near and far")
+        if not 0 <= self.grasp_margin < self.bin_size / 2:
+            raise ValueError(f"grasp_margin must be in [0, bin_size/2), got {self.grasp_margin}")
+        require_int("num_objects", self.num_objects, 1, 20)
+        require_int("max_steps", self.max_steps, 1)
+
+    @property
+    def grasp_half_extent(self) -> float:
+        """Half the side of the square grasp area, centred on the bin, in metres."""
+        return self.bin_size / 2 - self.grasp_margin
+
+
+@dataclass(frozen=True)
+class SimConfig(Validated):
+    """Everything that defines one simulated grasp trial."""
+
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)

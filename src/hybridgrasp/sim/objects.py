@@ -1,0 +1,85 @@
+"""Object sets: the built-in one shipped inside pybullet's data, or a directory of ``<name>/model.urdf``."""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+from hybridgrasp.errors import UserError
+from hybridgrasp.sim._bullet import pybullet_data_path
+
+LAYOUT = "<dir>/<name>/model.urdf"
+
+# Graspable objects that ship inside the pybullet package (pybullet_data), each small enough for 85 mm jaws.
+BUILTIN_OBJECTS: dict[str, str] = {
+    "duck": "duck_vhacd.urdf",
+    "teddy": "teddy_vhacd.urdf",
+    "mug": "objects/mug.urdf",
+    "jenga": "jenga/jenga.urdf",
+    "cube": "cube_small.urdf",
+    "sphere": "sphere_small.urdf",
+    "lego": "lego/lego.urdf",
+    "block": "block.urdf",
+}
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """One graspable object: a name and the URDF that describes it."""
+
+    name: str
+    urdf: Path
+
+
+@dataclass(frozen=True)
+class ObjectSet:
+    """A named, ordered collection of objects; ``source`` is ``builtin`` or the directory it came from."""
+
+    source: str
+    objects: tuple[ObjectSpec, ...]
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.objects)
+
+    def by_name(self, name: str) -> ObjectSpec:
+        for spec in self.objects:
+            if spec.name == name:
+                return spec
+        raise UserError(f"object {name!r} is not in the object set {self.source} (it holds {', '.join(self.names)})")
+
+    def subset(self, names: tuple[str, ...]) -> ObjectSet:
+        return ObjectSet(self.source, tuple(self.by_name(n) for n in names))
+
+
+def builtin_objects() -> ObjectSet:
+    root = Path(pybullet_data_path())
+    return ObjectSet("builtin", tuple(ObjectSpec(n, root / rel) for n, rel in BUILTIN_OBJECTS.items()))
+
+
+def _check_urdf(path: Path) -> None:
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, OSError) as exc:
+        raise UserError(f"malformed object file {path}: {exc}") from None
+    if root.tag != "robot" or root.find("link") is None:
+        raise UserError(f"malformed object file {path}: expected a URDF <robot> with a <link>")
+
+
+def load_object_set(objects: str | Path) -> ObjectSet:
+    """The object set named ``builtin`` or found in a directory laid out as ``<name>/model.urdf``."""
+    if str(objects) == "builtin":
+        return builtin_objects()
+    root = Path(objects).expanduser()
+    if not root.is_dir():
+        raise UserError(f"object directory {root} does not exist (expected builtin or a folder laid out as {LAYOUT})")
+    specs = []
+    for sub in sorted(p for p in root.iterdir() if p.is_dir()):
+        urdf = sub / "model.urdf"
+        if urdf.is_file():
+            _check_urdf(urdf)
+            specs.append(ObjectSpec(sub.name, urdf.resolve()))
+    if not specs:
+        raise UserError(f"object directory {root} holds no objects (expected the layout {LAYOUT})")
+    return ObjectSet(str(root.resolve()), tuple(specs))
