@@ -30,6 +30,10 @@ class Command:
 
 
 COMMANDS: tuple[Command, ...] = (
+    Command(("collect",), "hybridgrasp.collect.stage:CollectConfig", "hybridgrasp.collect.stage:run",
+            "roll out a planner and record every grasp to MCAP"),
+    Command(("logs", "info"), "hybridgrasp.datasets.info:LogsInfoConfig", "hybridgrasp.datasets.info:run",
+            "episodes, planners, success per object, size and clean finish of MCAP logs"),
     Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",
             "complete grasp trials per second and success rate"),
 )

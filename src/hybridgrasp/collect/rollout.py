@@ -45,6 +45,8 @@ class StepRecord:
     success: bool
     failure: str | None
     object_name: str | None
+    objects: tuple[str, ...]
+    """Objects in the bin when the grasp was planned."""
     grasp_world: dict[str, float]
     sim_time: float
     depth: np.ndarray | None
@@ -91,11 +93,11 @@ class Roller:
             action = {"position": plan.grasp.index(depth.shape[1]),
                       "angle": np.array([plan.grasp.angle], dtype=np.float32)}
             keep = spec.keep_images
-            seen = depth
+            seen, in_bin = depth, info["objects"]
             depth, reward, terminated, truncated, info = env.step(action)
             steps.append(StepRecord(
                 step=t, grasp=plan.grasp, source=getattr(self.planner, "last_source", "policy"), reward=reward,
-                success=info["success"], failure=info["failure"], object_name=info["object"],
+                success=info["success"], failure=info["failure"], object_name=info["object"], objects=in_bin,
                 grasp_world=info["grasp_world"], sim_time=env.world.sim_time,
                 depth=seen if keep else None, position_probability=plan.position_probability if keep else None,
                 angle_map=plan.angle if keep else None))

@@ -39,8 +39,9 @@ class Grasp:
                 raise ValueError(f"grasp {name} must be an integer pixel coordinate, got {value!r}")
         if not isinstance(self.angle, (int, float, np.floating)) or not math.isfinite(self.angle):
             raise ValueError(f"grasp angle must be a finite number in [-pi/2, pi/2], got {self.angle!r}")
-        if not ANGLE_LOW - 1e-9 <= self.angle <= ANGLE_HIGH + 1e-9:
+        if not ANGLE_LOW - 1e-6 <= self.angle <= ANGLE_HIGH + 1e-6:  # float32 rounding of +-pi/2 is allowed
             raise ValueError(f"grasp angle must be in [-pi/2, pi/2], got {self.angle}")
+        object.__setattr__(self, "angle", float(min(max(self.angle, ANGLE_LOW), ANGLE_HIGH)))
 
     def check_inside(self, shape: tuple[int, int]) -> None:
         """Raise ValueError unless the pixel lies inside an image of ``shape`` (H, W)."""

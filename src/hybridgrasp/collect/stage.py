@@ -1,0 +1,157 @@
+"""``hybridgrasp collect``: roll out a planner in K worker processes and record every step to MCAP."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
+from hybridgrasp.errors import UserError
+from hybridgrasp.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class CollectConfig(Validated):
+    """Roll out a planner in the simulated bin and record every grasp to an MCAP log."""
+
+    out: Path = Path("runs/collect.mcap")
+    """Output MCAP file; the resolved config is written beside it as <out>.config.json."""
+    policy: str = "heuristic"
+    """Planner name (random, oracle, heuristic, ggcnn, hpg, vpg)."""
+    checkpoint: Path | None = None
+    """Run directory of a learned planner."""
+    episodes: int = 100
+    """Episodes to record."""
+    objects: str = "builtin"
+    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    seed: int = 0
+    """Base seed; episode i is seeded from (seed, i) alone."""
+    workers: int = 1
+    """Worker processes."""
+    resume: bool = False
+    """Continue an interrupted run into the same file: finished episodes are kept, the rest are collected."""
+    flush_seconds: float = 1.0
+    """Longest time finished episodes wait in memory before their chunk is written: what a kill can lose."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the summary as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters."""
+
+    def validate(self) -> None:
+        require_int("episodes", self.episodes, 1)
+        require_int("workers", self.workers, 1, 64)
+        require_int("seed", self.seed, 0)
+        if not self.flush_seconds >= 0:
+            raise ValueError(f"flush_seconds must be non-negative, got {self.flush_seconds}")
+        if self.out.suffix != ".mcap":
+            raise ValueError(f"out must be a .mcap file, got {self.out}")
+
+
+def summarize(outcomes: list[tuple[str, bool]]) -> dict:
+    """Success rate overall and per object from (object, success) pairs."""
+    per: dict[str, list[bool]] = defaultdict(list)
+    for name, ok in outcomes:
+        per[name].append(ok)
+    return {
+        "trials": len(outcomes),
+        "success_rate": sum(ok for _, ok in outcomes) / len(outcomes) if outcomes else float("nan"),
+        "per_object": {n: {"trials": len(v), "success_rate": sum(v) / len(v)} for n, v in sorted(per.items())},
+    }
+
+
+def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
+    """Copy the complete episodes of an interrupted log into ``writer``; their indices."""
+    from hybridgrasp.datasets.logs import LogScan, TruncatedLogWarning, scan_log
+
+    raw: list = []
+    scan = LogScan(path)
+    done = set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TruncatedLogWarning)
+        for episode in scan_log(path, images=False, scan=scan, raw=raw):
+            done.add(episode.episode)
+    previous = json.loads(scan.metadata.get("config", "{}"))
+    for key in ("policy", "objects", "seed"):
+        if previous.get(key) != to_jsonable(getattr(cfg, key)):
+            raise UserError(f"cannot resume {path}: it was collected with {key}={previous.get(key)!r}, "
+                            f"not {getattr(cfg, key)!r}")
+    for topic, log_time, data in raw:
+        writer.add_raw(topic, log_time, data)
+    return done
+
+
+def collect(cfg: CollectConfig) -> dict:
+    """Run the collection; returns the summary (per object, overall, speed, recording cost)."""
+    from tqdm import tqdm
+
+    from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec
+    from hybridgrasp.collect.writer import LogWriter, RunInfo
+    from hybridgrasp.sim.objects import load_object_set
+    from hybridgrasp.sim.world import make_camera
+
+    object_set = load_object_set(cfg.objects)
+    if cfg.checkpoint is not None and not cfg.checkpoint.exists():
+        raise UserError(f"checkpoint {cfg.checkpoint} does not exist")
+    if cfg.out.exists() and not cfg.resume:
+        raise UserError(f"{cfg.out} exists: pass --resume to continue it, or choose another --out")
+    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    camera = make_camera(cfg.sim)
+    mpp = camera.metres_per_pixel(camera.position[2])
+    run = RunInfo(object_set.source, cfg.policy, str(cfg.checkpoint) if cfg.checkpoint else None,
+                  to_jsonable(cfg.sim))
+    metadata = {"config": json.dumps(to_jsonable(cfg), sort_keys=True), "command": "collect"}
+    tmp = cfg.out.with_suffix(".mcap.resume") if cfg.resume and cfg.out.exists() else cfg.out
+    writer = LogWriter(tmp, camera, cfg.sim.gripper.max_opening / 2 / mpp, cfg.sim.gripper.finger_width / 2 / mpp,
+                       metadata, flush_seconds=cfg.flush_seconds)
+    done = _resume_from(cfg.out, writer, cfg) if tmp != cfg.out else set()
+    if tmp != cfg.out:
+        os.replace(tmp, cfg.out)  # the copy now holds every finished episode; keep writing into it
+    write_config(cfg, cfg.out.with_suffix(".config.json"))
+    todo = [i for i in range(cfg.episodes) if i not in done]
+    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint)
+    outcomes: list[tuple[str, bool]] = []
+    start = time.perf_counter()
+    bar = tqdm(total=len(todo), unit="ep", disable=not cfg.progress, dynamic_ncols=True, desc="collect",
+               mininterval=0.5)
+    try:
+        with EpisodeRunner(spec, cfg.workers) as runner:
+            for record in runner.run(todo):
+                writer.write(record, run)
+                outcomes += [(s.object_name or record.objects[0], s.success) for s in record.steps]
+                elapsed = time.perf_counter() - start
+                bar.set_postfix(trials_s=f"{len(outcomes) / elapsed:.1f}",
+                                success=f"{sum(o for _, o in outcomes) / len(outcomes):.1%}")
+                bar.update(1)
+    finally:
+        bar.close()
+        writer.close()
+    elapsed = time.perf_counter() - start
+    summary = summarize([(s, ok) for s, ok in outcomes])
+    size = cfg.out.stat().st_size
+    return {**summary, "out": str(cfg.out), "policy": cfg.policy, "objects": object_set.source,
+            "episodes": cfg.episodes, "resumed_episodes": len(done), "workers": cfg.workers,
+            "seconds": elapsed, "trials_per_second": len(outcomes) / elapsed if elapsed else float("nan"),
+            "recording_seconds": writer.seconds, "recording_fraction": writer.seconds / elapsed if elapsed else 0.0,
+            "bytes": size, "bytes_per_episode": size / cfg.episodes}
+
+
+def format_summary(result: dict) -> str:
+    lines = [f"collect: {result['trials']} trials of {result['policy']} on {result['objects']} -> {result['out']}",
+             f"  success {result['success_rate']:.1%} overall; {result['trials_per_second']:.2f} trials/s with "
+             f"{result['workers']} worker(s); recording {result['recording_fraction']:.1%} of the time; "
+             f"{result['bytes_per_episode'] / 1000:.1f} kB/episode"]
+    for name, row in result["per_object"].items():
+        lines.append(f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)")
+    return "\n".join(lines)
+
+
+def run(cfg: CollectConfig) -> tuple[dict, str]:
+    result = collect(cfg)
+    return result, format_summary(result)

@@ -1,0 +1,75 @@
+"""``hybridgrasp logs info``: what a set of logs holds, and whether each file was finished cleanly."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+from tyro.conf import Positional
+
+from hybridgrasp.collect.stage import summarize
+from hybridgrasp.config import Validated
+
+
+@dataclass(frozen=True)
+class LogsInfoConfig(Validated):
+    """Summarise MCAP logs: episodes, planners, success overall and per object, size, clean finish."""
+
+    paths: Positional[tuple[Path, ...]]
+    """Log files to summarise."""
+    json: bool = False
+    """Print the figures as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        if not self.paths:
+            raise ValueError("paths must name at least one log file")
+
+
+def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
+    """One file's figures, and its (object, success) outcomes."""
+    from hybridgrasp.datasets.logs import LogScan, TruncatedLogWarning, scan_log
+
+    scan = LogScan(path)
+    outcomes, planners, episodes = [], set(), 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TruncatedLogWarning)
+        for episode in scan_log(path, images=False, scan=scan):
+            episodes += 1
+            planners.add(episode.planner)
+            outcomes += [(s.object_name or episode.objects[0], s.success) for s in episode.steps]
+    size = path.stat().st_size
+    return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),
+            "bytes": size, "bytes_per_episode": size / episodes if episodes else None,
+            "lost_messages": scan.lost_messages, "version": scan.metadata.get("version"),
+            **summarize(outcomes)}, outcomes
+
+
+def logs_info(cfg: LogsInfoConfig) -> dict:
+    files, outcomes = [], []
+    for path in cfg.paths:
+        info, pairs = file_info(Path(path))
+        files.append(info)
+        outcomes += pairs
+    return {"files": files, "episodes": sum(f["episodes"] for f in files), **summarize(outcomes)}
+
+
+def format_info(result: dict) -> str:
+    lines = []
+    for f in result["files"]:
+        state = "finished cleanly" if f["finished"] else f"NOT finished (lost {f['lost_messages']} messages)"
+        per_ep = f"{f['bytes_per_episode'] / 1000:.1f} kB/episode" if f["bytes_per_episode"] else "-"
+        rate = f"{f['success_rate']:.1%}" if f["trials"] else "-"
+        lines.append(f"{f['path']}: {f['episodes']} episodes, planner(s) {', '.join(f['planners']) or '-'}, "
+                     f"success {rate}, {f['bytes'] / 1e6:.2f} MB ({per_ep}), {state}")
+    if result["trials"]:
+        lines.append(f"overall: {result['episodes']} episodes, {result['trials']} trials, "
+                     f"success {result['success_rate']:.1%}")
+        for name, row in result["per_object"].items():
+            lines.append(f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)")
+    return "\n".join(lines)
+
+
+def run(cfg: LogsInfoConfig) -> tuple[dict, str]:
+    result = logs_info(cfg)
+    return result, format_info(result)

@@ -1,0 +1,187 @@
+"""Reads hybridgrasp MCAP logs back into typed episodes, tolerating files whose writer was killed."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from hybridgrasp.collect import logformat as lf
+from hybridgrasp.errors import UserError
+from hybridgrasp.sim.grasp import Grasp
+
+MAGIC = b"\x89MCAP0\r\n"
+IMAGE_TOPICS = (lf.DEPTH, lf.POSITION_PROBABILITY, lf.ANGLE)
+
+
+class TruncatedLogWarning(UserWarning):
+    """A log ended mid-record (its writer was killed): the complete episodes were still read."""
+
+
+@dataclass(frozen=True)
+class LoggedStep:
+    """One grasp step as logged: what the planner saw and chose, and what happened."""
+
+    episode: int
+    step: int
+    grasp: Grasp
+    source: str
+    reward: float
+    success: bool
+    failure: str | None
+    object_name: str | None
+    objects: tuple[str, ...]
+    world: tuple[float, float, float, float]
+    """Tool centre point x, y, z and yaw in the world frame."""
+    sim_time: float
+    log_time: int
+    depth: np.ndarray | None
+    position_probability: np.ndarray | None
+    angle: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class LoggedEpisode:
+    """A complete episode read from a log."""
+
+    episode: int
+    seed: int
+    object_set: str
+    objects: tuple[str, ...]
+    planner: str
+    checkpoint: str | None
+    iteration: int | None
+    env: dict
+    steps: tuple[LoggedStep, ...]
+    path: Path
+
+    @property
+    def successes(self) -> int:
+        return sum(s.success for s in self.steps)
+
+
+@dataclass
+class LogScan:
+    """What reading one file found, besides its episodes."""
+
+    path: Path
+    metadata: dict[str, str] = field(default_factory=dict)
+    finished: bool = False
+    """The file ends with an MCAP footer: its writer closed it cleanly."""
+    episodes: int = 0
+    lost_messages: int = 0
+    error: str | None = None
+
+
+def _decode_image(data: bytes) -> np.ndarray:
+    msg = RawImage.FromString(data)
+    if msg.encoding != "32FC1":
+        raise UserError(f"unexpected image encoding {msg.encoding!r} (expected 32FC1)")
+    return np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width).astype(np.float32)
+
+
+def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: bool) -> LoggedStep:
+    def image(topic: str) -> np.ndarray | None:
+        return _decode_image(images[topic]) if decode and topic in images else None
+
+    return LoggedStep(
+        episode=payload["episode"], step=payload["step"], grasp=Grasp(payload["u"], payload["v"], payload["angle"]),
+        source=payload["source"], reward=float(payload["reward"]), success=bool(payload["success"]),
+        failure=payload.get("failure"), object_name=payload.get("object"), objects=tuple(payload.get("objects", ())),
+        world=tuple(float(payload.get(k, float("nan"))) for k in ("x", "y", "z", "yaw")),
+        sim_time=float(payload.get("sim_time", 0.0)), log_time=log_time,
+        depth=image(lf.DEPTH), position_probability=image(lf.POSITION_PROBABILITY), angle=image(lf.ANGLE))
+
+
+def _check_magic(path: Path) -> None:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(MAGIC))
+    except FileNotFoundError:
+        raise UserError(f"log file {path} does not exist") from None
+    except IsADirectoryError:
+        raise UserError(f"log file {path} is a directory, not an MCAP file") from None
+    if head != MAGIC:
+        raise UserError(f"{path} is not an MCAP file (bad magic bytes)")
+
+
+def scan_log(path: Path, images: bool = True, scan: LogScan | None = None,
+             raw: list | None = None) -> Iterator[LoggedEpisode]:
+    """Episodes of one log file, in file order; ``scan`` collects what else was found.
+
+    ``raw``, when given, receives ``(topic, log_time, data)`` of every message of each complete episode.
+    """
+    path = Path(path)
+    _check_magic(path)
+    scan = scan if scan is not None else LogScan(path)
+    topics: dict[int, str] = {}
+    schemas: dict[int, str] = {}
+    pending: dict[int, dict[str, bytes]] = {}
+    steps: list[LoggedStep] = []
+    held: list[tuple[str, int, bytes]] = []
+    saw_grasp_channel = False
+    with open(path, "rb") as f:
+        records = iter(StreamReader(f, record_size_limit=1 << 30).records)
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # truncated or corrupt tail: keep what was complete
+                scan.error = f"{type(exc).__name__}: {exc}"
+                break
+            if isinstance(record, Schema):
+                schemas[record.id] = record.name
+            elif isinstance(record, Channel):
+                topics[record.id] = record.topic
+                if record.topic == lf.GRASP and schemas.get(record.schema_id) == lf.GRASP_SCHEMA["title"]:
+                    saw_grasp_channel = True
+            elif isinstance(record, Metadata) and record.name == lf.METADATA_NAME:
+                scan.metadata = dict(record.metadata)
+            elif isinstance(record, Footer):
+                scan.finished = True
+            elif isinstance(record, Message):
+                topic = topics.get(record.channel_id)
+                if raw is not None:
+                    held.append((topic, record.log_time, record.data))
+                if topic in IMAGE_TOPICS or topic == lf.ANNOTATION:
+                    pending.setdefault(record.log_time, {})[topic] = record.data
+                elif topic == lf.GRASP:
+                    images_at = pending.pop(record.log_time, {})
+                    steps.append(_step(json.loads(record.data), record.log_time, images_at, images))
+                elif topic == lf.EPISODE:
+                    meta = json.loads(record.data)
+                    episode_steps = tuple(s for s in steps if s.episode == meta["episode"])
+                    steps = [s for s in steps if s.episode != meta["episode"]]
+                    pending.clear()
+                    scan.episodes += 1
+                    if raw is not None:
+                        raw.extend(held)
+                        held = []
+                    yield LoggedEpisode(
+                        episode=meta["episode"], seed=meta["seed"], object_set=meta["object_set"],
+                        objects=tuple(meta["objects"]), planner=meta["planner"], checkpoint=meta.get("checkpoint"),
+                        iteration=meta.get("iteration"), env=meta.get("env", {}), steps=episode_steps, path=path)
+    if not saw_grasp_channel and (scan.finished or topics):
+        raise UserError(f"{path} is an MCAP file but not a hybridgrasp log (no {lf.GRASP} channel with schema "
+                        f"{lf.GRASP_SCHEMA['title']})")
+    scan.lost_messages = len(held) if raw is not None else sum(len(v) for v in pending.values()) + len(steps)
+    if not scan.finished:
+        warnings.warn(f"{path} was not finished cleanly ({scan.error or 'no footer'}): read {scan.episodes} "
+                      f"complete episodes, dropped {scan.lost_messages} messages of an unfinished one",
+                      TruncatedLogWarning, stacklevel=2)
+
+
+def read_episodes(paths: Path | str | Iterable[Path | str], images: bool = True) -> Iterator[LoggedEpisode]:
+    """Every complete episode of the given log files, file by file; a truncated file warns how much was lost."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    for path in paths:
+        yield from scan_log(Path(path), images=images)

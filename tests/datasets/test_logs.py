@@ -1,0 +1,104 @@
+"""The log reader: typed episodes back, truncated files, foreign files, and a tool we did not write."""
+
+import shutil
+import subprocess
+import warnings
+
+import numpy as np
+import pytest
+from mcap.writer import Writer
+
+from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+from hybridgrasp.collect.writer import LogWriter, RunInfo
+from hybridgrasp.datasets.logs import TruncatedLogWarning, read_episodes
+from hybridgrasp.errors import UserError
+from hybridgrasp.sim import SceneConfig, SimConfig
+from hybridgrasp.sim.world import make_camera
+
+SMALL = SimConfig(scene=SceneConfig(image_size=48))
+
+
+@pytest.fixture(scope="module")
+def chunked_log(tmp_path_factory):
+    """A heuristic log with one chunk per episode, and the file size once each episode was on disk."""
+    path = tmp_path_factory.mktemp("logs") / "h.mcap"
+    spec = RolloutSpec("heuristic", "builtin", SMALL, seed=9)
+    records = list(run_episodes(spec, list(range(8))))
+    ends = []
+    writer = LogWriter(path, make_camera(SMALL), 10.0, 2.0, {"config": "{}"}, flush_seconds=0.0)
+    for record in records:
+        writer.write(record, RunInfo("builtin", "heuristic", None, {}))
+        ends.append(writer._file.tell())
+    writer.close()
+    return path, records, ends
+
+
+def test_read_back_matches_what_was_recorded(chunked_log):
+    path, records, _ = chunked_log
+    episodes = list(read_episodes(path))
+    assert len(episodes) == len(records)
+    for logged, record in zip(episodes, records, strict=True):
+        assert logged.seed == record.seed and logged.objects == record.objects
+        for a, b in zip(logged.steps, record.steps, strict=True):
+            assert a.grasp == b.grasp and a.success == b.success and a.failure == b.failure
+            assert np.array_equal(a.depth, b.depth)
+            assert np.array_equal(a.position_probability, b.position_probability)
+            assert np.array_equal(a.angle, b.angle_map)
+
+
+def test_truncated_at_random_offsets_reads_every_episode_completed_before(chunked_log, tmp_path):
+    path, _, ends = chunked_log
+    data = path.read_bytes()
+    rng = np.random.default_rng(0)
+    offsets = sorted(set(rng.integers(8, ends[-1], size=24).tolist()) | {ends[2], ends[2] - 1})
+    assert len(offsets) >= 20
+    for offset in offsets:
+        cut = tmp_path / "cut.mcap"
+        cut.write_bytes(data[:offset])
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            got = [e.episode for e in read_episodes(cut)]
+        # Every episode on disk in full by ``offset`` comes back; one whose chunk was cut short cannot.
+        on_disk = sum(end <= offset for end in ends)
+        started = sum(start < offset for start in [0, *ends[:-1]])
+        assert got == list(range(len(got))), f"offset {offset}"
+        assert on_disk <= len(got) <= started, f"offset {offset}"
+        assert any(issubclass(w.category, TruncatedLogWarning) for w in caught)
+
+
+def test_not_an_mcap_file_is_one_line_error(tmp_path):
+    bad = tmp_path / "x.mcap"
+    bad.write_text("hello")
+    with pytest.raises(UserError, match="not an MCAP file"):
+        list(read_episodes(bad))
+    with pytest.raises(UserError, match="does not exist"):
+        list(read_episodes(tmp_path / "missing.mcap"))
+
+
+def test_mcap_without_our_schemas_is_one_line_error(tmp_path):
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("Foo", "jsonschema", b"{}")
+        channel = w.register_channel("/foo", "json", schema)
+        w.add_message(channel, log_time=0, data=b"{}", publish_time=0)
+        w.finish()
+    with pytest.raises(UserError, match="not a hybridgrasp log"):
+        list(read_episodes(other))
+
+
+@pytest.mark.skipif(shutil.which("rerun") is None, reason="the rerun CLI ships with rerun-sdk (test extra)")
+def test_rerun_imports_our_log_and_shows_depth_as_an_image(chunked_log, tmp_path):
+    from rerun.chunk import RrdReader
+
+    path, records, _ = chunked_log
+    rrd = tmp_path / "h.rrd"
+    subprocess.run(["rerun", "mcap", "convert", str(path), "-o", str(rrd)], check=True, capture_output=True,
+                   timeout=120)
+    images = 0
+    for chunk in RrdReader(rrd).stream():
+        batch = chunk.to_record_batch()
+        if chunk.entity_path == "/camera/depth" and "Image:buffer" in batch.schema.names:
+            images += sum(v is not None for v in batch.column("Image:buffer").to_pylist())
+    assert images == sum(len(r.steps) for r in records)

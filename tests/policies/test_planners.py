@@ -1,0 +1,88 @@
+"""Contract tests over every registered planner, and the reference planners' success on a CI-sized sample."""
+
+import math
+
+import numpy as np
+import pytest
+
+from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.base import GraspPlan, PlannerContext, make_planner, planner_names
+from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
+
+
+@pytest.fixture(scope="module")
+def scene():
+    env = GraspEnv("builtin", SimConfig(scene=SceneConfig(image_size=64)))
+    depth, info = env.reset(seed=4)
+    yield env, depth, info
+    env.close()
+
+
+@pytest.mark.parametrize("name", planner_names())
+def test_every_planner_returns_a_valid_plan(scene, name):
+    env, depth, info = scene
+    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper))
+    plan = planner.plan(depth, np.random.default_rng(0), segmentation=info["segmentation"])
+    assert isinstance(plan, GraspPlan)
+    plan.grasp.check_inside(depth.shape)
+    assert -math.pi / 2 <= plan.grasp.angle <= math.pi / 2
+    if plan.position_probability is not None:
+        assert plan.position_probability.shape == depth.shape
+        assert plan.position_probability.sum() == pytest.approx(1.0, abs=1e-4)
+        assert (plan.position_probability >= 0).all()
+    if plan.angle is not None:
+        assert plan.angle.shape == depth.shape
+
+
+@pytest.mark.parametrize("name", planner_names())
+def test_every_planner_rejects_bad_depth(scene, name):
+    env, depth, info = scene
+    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper))
+    rng = np.random.default_rng(0)
+    bad = depth.copy()
+    bad[3, 3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        planner.plan(bad, rng, segmentation=info["segmentation"])
+    with pytest.raises(ValueError, match="shape"):
+        planner.plan(depth[:10], rng, segmentation=info["segmentation"])
+    with pytest.raises(ValueError, match="float32"):
+        planner.plan(depth.astype(np.float64), rng, segmentation=info["segmentation"])
+
+
+@pytest.mark.parametrize("name", planner_names())
+def test_every_planner_is_deterministic_given_its_rng(scene, name):
+    env, depth, info = scene
+    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper))
+    a = planner.plan(depth, np.random.default_rng(7), segmentation=info["segmentation"])
+    b = planner.plan(depth, np.random.default_rng(7), segmentation=info["segmentation"])
+    assert a.grasp == b.grasp
+
+
+def test_unknown_planner_is_a_user_error(scene):
+    env, _, _ = scene
+    with pytest.raises(UserError, match="unknown policy"):
+        make_planner("telepathy", PlannerContext(env.camera, env.config.gripper))
+
+
+def test_oracle_needs_the_segmentation(scene):
+    env, depth, _ = scene
+    oracle = make_planner("oracle", PlannerContext(env.camera, env.config.gripper))
+    with pytest.raises(ValueError, match="segmentation"):
+        oracle.plan(depth, np.random.default_rng(0))
+
+
+def success_rate(policy: str, objects: str, episodes: int) -> float:
+    spec = RolloutSpec(policy, objects, SimConfig(), seed=123, keep_images=False)
+    records = list(run_episodes(spec, list(range(episodes))))
+    return sum(r.successes for r in records) / episodes
+
+
+def test_oracle_grasps_most_objects(objects):
+    # The full bar (>= 85 % over >= 200 trials) is checked by `hybridgrasp bench sim --policy oracle`;
+    # 40 trials at a true rate of 0.85 fall below 0.7 with probability under 1 %.
+    assert success_rate("oracle", objects, 40) >= 0.7
+
+
+def test_random_rarely_succeeds(objects):
+    assert success_rate("random", objects, 40) <= 0.15

@@ -1,0 +1,51 @@
+"""The console script: commands, --json output, and user errors as one line with exit status 2."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from hybridgrasp.cli import COMMANDS, main
+
+
+def test_bench_sim_json_reports_rates_for_each_worker_count(capsys):
+    assert main(["bench", "sim", "--policy", "random", "--episodes", "4", "--repeats", "1", "--workers", "1", "2",
+                 "--sim.scene.image-size", "48", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert set(result["trials_per_second"]) == {"1", "2"}
+    assert all(v > 0 for v in result["trials_per_second"].values())
+    assert result["speedup"]["1"] == 1.0 and 0.0 <= result["success_rate"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["bench", "sim", "--objects", "/no/such/dir", "--episodes", "1"], "/no/such/dir"),
+        (["bench", "sim", "--episodes", "0"], "episodes"),
+        (["bench", "sim", "--sim.gripper.grip-force", "-3"], "grip_force"),
+        (["bench", "sim", "--policy", "psychic", "--episodes", "1"], "unknown policy"),
+        (["logs", "info", "pyproject.toml"], "not an MCAP file"),
+        (["logs", "info", "missing.mcap"], "does not exist"),
+        (["frobnicate"], "unknown command"),
+    ],
+)
+def test_user_errors_are_one_line_with_status_2(argv, message, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "Traceback" not in err
+    assert len(err.splitlines()) == 1 or argv == ["frobnicate"]
+
+
+def test_help_lists_every_command(capsys):
+    assert main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(" ".join(c.words) in out for c in COMMANDS)
+
+
+def test_console_script_json_stdout_is_clean():
+    proc = subprocess.run([sys.executable, "-m", "hybridgrasp.cli", "bench", "sim", "--episodes", "1", "--repeats",
+                           "1", "--workers", "1", "--sim.scene.image-size", "32", "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["benchmark"] == "sim"
