@@ -17,6 +17,8 @@ X, Y, Z, YAW, LEFT, RIGHT = range(6)
 PARK_HEIGHT = 1.2  # above the camera, hence never in its image
 GANTRY_FORCE = 400.0
 GANTRY_SPEED = 1.0
+STALL_TRAVEL = 2.5e-4  # jaws count as stopped once they move less than this in 50 ms
+REACHED = 2e-3
 
 
 @dataclass(frozen=True)
@@ -130,15 +132,15 @@ class FloatingGripper:
         return DescentResult(self.height(), None)
 
     def close(self) -> None:
-        """Close the jaws with the configured force until they stop moving."""
+        """Close the jaws with the configured force until they stop moving (or fully close)."""
         self._command_fingers(0.0, speed=self.cfg.closing_speed / 2, force=self.cfg.grip_force)
-        min_steps = int(0.1 / self.dt)
-        for i in range(int(self.motion.close_timeout / self.dt)):
+        window = max(1, int(0.05 / self.dt))
+        history = [self.half_gap()]
+        for _ in range(int(self.motion.close_timeout / self.dt)):
             self.step()
-            if i >= min_steps and i % 4 == 0:
-                speeds = [abs(self.p.getJointState(self.body, j)[1]) for j in (LEFT, RIGHT)]
-                if max(speeds) < 1e-3:
-                    break
+            history.append(self.half_gap())
+            if len(history) > window and abs(history[-1 - window] - history[-1]) < STALL_TRAVEL:
+                break
 
     def lift(self, x: float, y: float, yaw: float) -> None:
         """Raise the jaws by the configured lift height at the configured speed."""
@@ -147,5 +149,5 @@ class FloatingGripper:
         self._command_gantry(x, y, target, yaw, z_speed=m.lift_speed)
         for _ in range(int(math.ceil(m.lift_height / m.lift_speed / self.dt)) + 30):
             self.step()
-            if abs(self.height() - target) < 1e-3:
+            if abs(self.height() - target) < REACHED:
                 break
