@@ -73,11 +73,14 @@ def test_box_at_known_position_shows_at_predicted_pixel_and_depth(size, centre, 
         # The top face is the set of pixels at the top's depth; its centre projects to the predicted pixel.
         vs, us = np.nonzero((frame.segmentation == 0) & (np.abs(frame.depth - depth) < 1e-3))
         assert len(us) > 10
-        # Pixels whose centre lies on the face are exactly those seen at the face's depth.
+        # Pixels whose centre lies on the face are exactly those seen at the face's depth (up to the
+        # rasteriser's rounding of centres within 0.05 px of an edge); a half-pixel shift would fail this.
         k = world.camera.intrinsics
         side = k.fx * 2 * half / depth
-        assert (us.min(), us.max()) == (math.ceil(u - side / 2), math.floor(u + side / 2))
-        assert (vs.min(), vs.max()) == (math.ceil(v - side / 2), math.floor(v + side / 2))
+        for seen, centre_px in ((us, u), (vs, v)):
+            lo, hi = centre_px - side / 2, centre_px + side / 2
+            assert math.ceil(lo - 0.05) <= seen.min() <= math.ceil(lo + 0.05)
+            assert math.floor(hi - 0.05) <= seen.max() <= math.floor(hi + 0.05)
         assert abs(us.mean() - u) < 0.5 and abs(vs.mean() - v) < 0.5
         assert frame.depth[round(float(v)), round(float(u))] == pytest.approx(depth, abs=1e-3)
         assert frame.depth.dtype == np.float32

@@ -41,7 +41,15 @@ def test_guarded_descent_stops_at_contact(world):
     world.gripper.teleport(0, 0, 0.15, 0.0, 0.0425)
     result = world.gripper.descend(0, 0, 0.0, 0.01)
     assert result.contact_body == world.bodies[0]
-    assert result.height == pytest.approx(0.06, abs=0.004)
+    assert result.height == pytest.approx(0.06, abs=0.002)
+
+
+def test_descent_between_the_jaws_is_not_stopped_by_a_near_miss(world):
+    add_box(world, (0.0395, 0.02, 0.02))  # 79 mm wide: 3 mm clear of each open jaw, below the palm
+    world.gripper.teleport(0, 0, 0.15, 0.0, 0.0425)
+    result = world.gripper.descend(0, 0, 0.0, 0.01)
+    assert result.contact_body is None
+    assert result.height == pytest.approx(0.01, abs=0.001)
 
 
 def test_grasp_never_aims_into_the_floor(world):

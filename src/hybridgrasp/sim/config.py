@@ -130,8 +130,9 @@ class SceneConfig(Validated):
     """Depth image height and width in pixels (the paper's 128 x 128)."""
     camera_height: float = 0.625
     """Camera height above the table in metres (paper: 625 mm), looking straight down."""
-    fov_deg: float = 45.0
-    """Camera field of view in degrees; 45 degrees shows the whole 0.5 m bin interior from 0.625 m."""
+    fov_deg: float = 43.0
+    """Camera field of view in degrees; 43 degrees shows the bin floor to within 4 mm of the walls from 0.625 m,
+    so the walls never appear in the image (a wall edge would look like a graspable ridge)."""
     near: float = 0.1
     """Near clipping plane in metres."""
     far: float = 1.0

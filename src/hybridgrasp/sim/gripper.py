@@ -19,6 +19,7 @@ GANTRY_FORCE = 400.0
 GANTRY_SPEED = 1.0
 STALL_TRAVEL = 2.5e-4  # jaws count as stopped once they move less than this in 50 ms
 REACHED = 2e-3
+CONTACT_DISTANCE = 1e-4
 
 
 @dataclass(frozen=True)
@@ -112,7 +113,8 @@ class FloatingGripper:
         found = set()
         for link in links:
             for contact in self.p.getContactPoints(bodyA=self.body, linkIndexA=link):
-                found.add(contact[2])
+                if contact[8] <= CONTACT_DISTANCE:  # Bullet also reports points still a few mm apart
+                    found.add(contact[2])
         return found
 
     def descend(self, x: float, y: float, yaw: float, target_z: float) -> DescentResult:
