@@ -32,6 +32,12 @@ class Command:
 COMMANDS: tuple[Command, ...] = (
     Command(("collect",), "hybridgrasp.collect.stage:CollectConfig", "hybridgrasp.collect.stage:run",
             "roll out a planner and record every grasp to MCAP"),
+    Command(("dataset", "ggcnn"), "hybridgrasp.datasets.ggcnn:GGCNNDatasetConfig", "hybridgrasp.datasets.ggcnn:run",
+            "a GGCNN training set (Parquet) from the successful grasps in MCAP logs"),
+    Command(("dataset", "pg"), "hybridgrasp.datasets.pg:PGDatasetConfig", "hybridgrasp.datasets.pg:run",
+            "H-PG batches (Parquet) from MCAP logs, for offline policy-gradient training"),
+    Command(("train", "ggcnn"), "hybridgrasp.train.ggcnn:TrainGGCNNConfig", "hybridgrasp.train.ggcnn:run",
+            "train GGCNN on a GGCNN dataset (model.safetensors + config.json)"),
     Command(("logs", "info"), "hybridgrasp.datasets.info:LogsInfoConfig", "hybridgrasp.datasets.info:run",
             "episodes, planners, success per object, size and clean finish of MCAP logs"),
     Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",

@@ -19,10 +19,26 @@ def scene():
     env.close()
 
 
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    """An untrained checkpoint for each learned planner (the contract does not depend on training)."""
+    from hybridgrasp.policies.checkpoint import save_weights
+    from hybridgrasp.policies.ggcnn import ARCHITECTURE, GGCNN
+
+    root = tmp_path_factory.mktemp("ckpt")
+    save_weights(root / "ggcnn", GGCNN(4).state_dict(), {"architecture": ARCHITECTURE, "channels": 4})
+    return {"ggcnn": root / "ggcnn"}
+
+
+def make(name, scene, checkpoints):
+    env = scene[0]
+    return make_planner(name, PlannerContext(env.camera, env.config.gripper, checkpoints.get(name)))
+
+
 @pytest.mark.parametrize("name", planner_names())
-def test_every_planner_returns_a_valid_plan(scene, name):
+def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
     env, depth, info = scene
-    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper))
+    planner = make(name, scene, checkpoints)
     plan = planner.plan(depth, np.random.default_rng(0), segmentation=info["segmentation"])
     assert isinstance(plan, GraspPlan)
     plan.grasp.check_inside(depth.shape)
@@ -36,9 +52,9 @@ def test_every_planner_returns_a_valid_plan(scene, name):
 
 
 @pytest.mark.parametrize("name", planner_names())
-def test_every_planner_rejects_bad_depth(scene, name):
+def test_every_planner_rejects_bad_depth(scene, checkpoints, name):
     env, depth, info = scene
-    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper))
+    planner = make(name, scene, checkpoints)
     rng = np.random.default_rng(0)
     bad = depth.copy()
     bad[3, 3] = np.nan
@@ -51,9 +67,9 @@ def test_every_planner_rejects_bad_depth(scene, name):
 
 
 @pytest.mark.parametrize("name", planner_names())
-def test_every_planner_is_deterministic_given_its_rng(scene, name):
+def test_every_planner_is_deterministic_given_its_rng(scene, checkpoints, name):
     env, depth, info = scene
-    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper))
+    planner = make(name, scene, checkpoints)
     a = planner.plan(depth, np.random.default_rng(7), segmentation=info["segmentation"])
     b = planner.plan(depth, np.random.default_rng(7), segmentation=info["segmentation"])
     assert a.grasp == b.grasp

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,10 +44,19 @@ class PlannerContext:
     camera: Camera
     gripper: GripperConfig
     checkpoint: Path | None = None
+    sample: bool = False
+    """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
 
 
 PlannerFactory = Callable[[PlannerContext], Planner]
 _REGISTRY: dict[str, PlannerFactory] = {}
+# Built-in planners, imported only when asked for (the learned ones pull in torch).
+_BUILTIN: dict[str, str] = {
+    "random": "hybridgrasp.policies.reference",
+    "oracle": "hybridgrasp.policies.reference",
+    "heuristic": "hybridgrasp.policies.heuristic",
+    "ggcnn": "hybridgrasp.policies.ggcnn",
+}
 
 
 def register(name: str) -> Callable[[PlannerFactory], PlannerFactory]:
@@ -58,15 +68,15 @@ def register(name: str) -> Callable[[PlannerFactory], PlannerFactory]:
 
 
 def planner_names() -> tuple[str, ...]:
-    _load_builtin()
-    return tuple(sorted(_REGISTRY))
+    return tuple(sorted(set(_REGISTRY) | set(_BUILTIN)))
 
 
 def make_planner(name: str, context: PlannerContext) -> Planner:
     """The planner registered as ``name``."""
-    _load_builtin()
+    if name not in _REGISTRY and name in _BUILTIN:
+        importlib.import_module(_BUILTIN[name])
     if name not in _REGISTRY:
-        raise UserError(f"unknown policy {name!r} (known: {', '.join(sorted(_REGISTRY))})")
+        raise UserError(f"unknown policy {name!r} (known: {', '.join(planner_names())})")
     return _REGISTRY[name](context)
 
 
@@ -85,7 +95,3 @@ def normalise(score: np.ndarray) -> np.ndarray:
     score = np.clip(score.astype(np.float64), 0.0, None)
     total = score.sum()
     return (score / total if total > 0 else np.full(score.shape, 1.0 / score.size)).astype(np.float32)
-
-
-def _load_builtin() -> None:
-    from hybridgrasp.policies import heuristic, reference  # noqa: F401  (registers them)

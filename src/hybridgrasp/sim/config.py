@@ -177,3 +177,16 @@ class SimConfig(Validated):
     gripper: GripperConfig = field(default_factory=GripperConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+
+
+def sim_config_from_dict(data: dict) -> SimConfig:
+    """Rebuild a SimConfig from its JSON form (as logged in /episode and written beside every output)."""
+    try:
+        scene = dict(data.get("scene", {}))
+        noise = DepthNoise(**scene.pop("depth_noise", {}))
+        return SimConfig(scene=SceneConfig(**scene, depth_noise=noise),
+                         gripper=GripperConfig(**data.get("gripper", {})),
+                         motion=MotionConfig(**data.get("motion", {})),
+                         physics=PhysicsConfig(**data.get("physics", {})))
+    except TypeError as exc:
+        raise ValueError(f"simulator config has an unknown field: {exc}") from None

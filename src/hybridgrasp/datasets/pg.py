@@ -1,0 +1,80 @@
+"""``hybridgrasp dataset pg``: H-PG batches (Parquet) from MCAP logs, for offline policy-gradient training."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from tyro.conf import Positional
+
+from hybridgrasp.config import Validated, require_int, to_jsonable
+from hybridgrasp.datasets.ggcnn import file_sha256
+from hybridgrasp.datasets.parquet import ShardWriter
+from hybridgrasp.errors import UserError
+
+SCHEMA_VERSION = 1
+COLUMNS = ["source", "episode", "step", "iteration", "object", "image_height", "image_width", "depth", "pixel", "angle",
+           "reward", "reward_to_go", "exploration"]
+
+
+@dataclass(frozen=True)
+class PGDatasetConfig(Validated):
+    """Build H-PG batches from MCAP logs: depth, action (pixel, angle), reward, reward-to-go, exploration flag."""
+
+    logs: Positional[tuple[Path, ...]]
+    """MCAP logs (collect runs, or the rollouts a `train hpg` run recorded)."""
+    out: Path = Path("runs/pg-data")
+    """Output directory: batch-*.parquet and dataset.json."""
+    rows_per_file: int = 512
+    """Rows per Parquet file; each file is written and closed on its own."""
+    json: bool = False
+    """Print the figures as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        if not self.logs:
+            raise ValueError("logs must name at least one MCAP file")
+        require_int("rows_per_file", self.rows_per_file, 1)
+
+
+def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
+    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.policies.returns import reward_to_go
+
+    start = time.perf_counter()
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    sources = [{"path": str(p), "sha256": file_sha256(Path(p)), "bytes": Path(p).stat().st_size} for p in cfg.logs]
+    shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
+    for source in sources:
+        for episode in read_episodes(Path(source["path"])):
+            episodes += 1
+            togo = reward_to_go([s.reward for s in episode.steps])
+            for step, ret in zip(episode.steps, togo, strict=True):
+                if step.depth is None:
+                    raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
+                shape = shape or step.depth.shape
+                if step.depth.shape != shape:
+                    raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
+                                    f"but earlier ones are {shape}; build one dataset per image size")
+                shard.append({"source": Path(source["path"]).name, "episode": episode.episode, "step": step.step,
+                                "iteration": -1 if episode.iteration is None else episode.iteration,
+                                "object": step.object_name or "", "image_height": shape[0], "image_width": shape[1],
+                                "depth": step.depth.reshape(-1), "pixel": step.grasp.index(shape[1]),
+                                "angle": step.grasp.angle, "reward": step.reward, "reward_to_go": float(ret),
+                                "exploration": step.source == "exploration"})
+    if shard.rows == 0:
+        raise UserError(f"the logs hold no grasp steps ({episodes} episodes read)")
+    shard.flush()
+    card = {"kind": "pg", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
+            "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
+            "config": to_jsonable(cfg)}
+    (cfg.out / "dataset.json").write_text(json.dumps(card, indent=2) + "\n")
+    elapsed = time.perf_counter() - start
+    return {**card, "seconds": elapsed, "episodes_per_second": episodes / elapsed if elapsed else float("nan")}
+
+
+def run(cfg: PGDatasetConfig) -> tuple[dict, str]:
+    card = build_pg_dataset(cfg)
+    return card, (f"dataset pg: {card['rows']} steps from {card['episodes_read']} episodes -> {cfg.out}; "
+                  f"{card['episodes_per_second']:.0f} episodes/s")

@@ -1,0 +1,1 @@
+"""Training: GGCNN (supervised), H-PG and Vanilla-PG (online policy gradient)."""

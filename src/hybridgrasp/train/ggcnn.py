@@ -1,0 +1,203 @@
+"""``hybridgrasp train ggcnn``: supervised GGCNN training on a `dataset ggcnn` set (paper section 5.2)."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hybridgrasp.config import Validated, require_int, require_positive, to_jsonable, write_config
+from hybridgrasp.errors import UserError
+
+HEADS = ("quality", "cos2", "sin2", "gripper_width")
+
+
+@dataclass(frozen=True)
+class TrainGGCNNConfig(Validated):
+    """Train GGCNN on heuristic successes; saves model.safetensors + config.json every epoch."""
+
+    data: Path
+    """A `hybridgrasp dataset ggcnn` directory."""
+    out: Path = Path("runs/ggcnn")
+    """Run directory: weights, metrics.jsonl, losses.png."""
+    epochs: int = 20
+    """Epochs (the paper sees the loss settle after 10-15)."""
+    batch: int = 32
+    """Images per optimisation step."""
+    lr: float = 1e-3
+    """Adam learning rate."""
+    channels: int = 16
+    """Feature channels of the network (GG-CNN2 uses 16)."""
+    augment: bool = True
+    """Random flips and 90-degree turns of each batch (the grasp angle turned with it)."""
+    seed: int = 0
+    """Seed of initialisation and shuffling."""
+    resume: bool = False
+    """Continue from the last finished epoch of --out."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the final figures as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        require_int("epochs", self.epochs, 1)
+        require_int("batch", self.batch, 1)
+        require_int("channels", self.channels, 1, 256)
+        require_positive("lr", self.lr)
+
+
+def load_split(data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
+    """Depth (N, H, W) and targets (N, 4, H, W) of one split, from every ``<split>-*.parquet`` file."""
+    import pyarrow.parquet as pq
+
+    files = sorted(data.glob(f"{split}-*.parquet"))
+    if not files:
+        return np.zeros((0, 1, 1), np.float32), np.zeros((0, 4, 1, 1), np.float32)
+    depth, targets = [], []
+    for f in files:
+        table = pq.read_table(f)
+        h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
+
+        def column(name: str, table=table, h=h, w=w) -> np.ndarray:
+            return table.column(name).combine_chunks().flatten().to_numpy().reshape(-1, h, w)
+
+        depth.append(column("depth"))
+        targets.append(np.stack([column(k) for k in HEADS], axis=1))
+    return np.concatenate(depth).astype(np.float32), np.concatenate(targets).astype(np.float32)
+
+
+def augment(depth, targets, rng: np.random.Generator):
+    """Flip and turn a batch by quarter turns; a flip negates sin 2phi, a quarter turn negates cos and sin."""
+    import torch
+
+    k = int(rng.integers(4))
+    if k:
+        depth, targets = torch.rot90(depth, k, (-2, -1)), torch.rot90(targets, k, (-2, -1))
+        if k % 2:
+            targets = torch.cat([targets[:, :1], -targets[:, 1:3], targets[:, 3:]], dim=1)
+    if rng.random() < 0.5:
+        depth, targets = torch.flip(depth, (-1,)), torch.flip(targets, (-1,))
+        targets = torch.cat([targets[:, :2], -targets[:, 2:3], targets[:, 3:]], dim=1)
+    return depth, targets
+
+
+def losses(model, depth, targets) -> dict:
+    """Mean squared error of each head (GGCNN's loss); the quality and angle (cos + sin) losses reported."""
+    import torch.nn.functional as F
+
+    out = model(depth)
+    per = {k: F.mse_loss(out[:, i], targets[:, i]) for i, k in enumerate(HEADS)}
+    return {"total": sum(per.values()), "quality": per["quality"], "angle": per["cos2"] + per["sin2"],
+            "width": per["gripper_width"]}
+
+
+def _epoch(model, optimizer, depth, targets, cfg: TrainGGCNNConfig, epoch: int, train: bool) -> dict:
+    import torch
+
+    from hybridgrasp.policies.ggcnn import preprocess
+
+    rng = np.random.default_rng([cfg.seed, epoch, 0 if train else 1])
+    order = rng.permutation(len(depth)) if train else np.arange(len(depth))
+    sums, count = {"quality": 0.0, "angle": 0.0, "width": 0.0, "total": 0.0}, 0
+    model.train(train)
+    for start in range(0, len(order), cfg.batch):
+        idx = order[start: start + cfg.batch]
+        x, y = preprocess(depth[idx]), torch.from_numpy(targets[idx])
+        if train and cfg.augment:
+            x, y = augment(x, y, rng)
+        with torch.set_grad_enabled(train):
+            loss = losses(model, x, y)
+        if train:
+            optimizer.zero_grad(set_to_none=True)
+            loss["total"].backward()
+            optimizer.step()
+        for k in sums:
+            sums[k] += float(loss[k]) * len(idx)
+        count += len(idx)
+    return {k: v / max(count, 1) for k, v in sums.items()}
+
+
+def plot_losses(rows: list[dict], path: Path, title: str = "GGCNN") -> None:
+    """The paper's Figure 4: angle and quality losses per epoch, train and validation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [r["epoch"] + 1 for r in rows]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for ax, head in zip(axes, ("angle", "quality"), strict=True):
+        ax.plot(epochs, [r[f"train_{head}"] for r in rows], label="train")
+        if rows and rows[0].get(f"val_{head}") is not None:
+            ax.plot(epochs, [r[f"val_{head}"] for r in rows], label="validation")
+        ax.set(xlabel="epoch", ylabel="MSE", title=f"{title}: {head} loss")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
+    import torch
+    from tqdm import tqdm
+
+    from hybridgrasp.policies.checkpoint import load_weights, save_weights
+    from hybridgrasp.policies.ggcnn import ARCHITECTURE, GGCNN
+    from hybridgrasp.train.common import (
+        append_metrics,
+        load_training_state,
+        read_metrics,
+        rewrite_metrics,
+        save_training_state,
+    )
+
+    if not (cfg.data / "dataset.json").is_file():
+        raise UserError(f"{cfg.data} is not a GGCNN dataset (no dataset.json; build one with `dataset ggcnn`)")
+    card = json.loads((cfg.data / "dataset.json").read_text())
+    if card.get("kind") != "ggcnn":
+        raise UserError(f"{cfg.data} is a {card.get('kind')!r} dataset, not a GGCNN one")
+    train_x, train_y = load_split(cfg.data, "train")
+    val_x, val_y = load_split(cfg.data, "val")
+    if not len(train_x):
+        raise UserError(f"{cfg.data} has no training rows")
+    torch.manual_seed(cfg.seed)
+    model = GGCNN(cfg.channels)
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    start = 0
+    if cfg.resume and (cfg.out / "state.json").is_file():
+        load_weights(cfg.out, model)
+        start = load_training_state(cfg.out, optimizer)["epoch"]
+        rewrite_metrics(cfg.out, read_metrics(cfg.out, upto=start))
+    elif cfg.out.exists() and any(cfg.out.iterdir()) and not cfg.resume:
+        raise UserError(f"{cfg.out} is not empty: pass --resume to continue it, or choose another --out")
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    write_config(cfg, cfg.out / "train_config.json")
+    meta = {"architecture": ARCHITECTURE, "channels": cfg.channels, "image_size": card["image_size"],
+            "dataset": str(cfg.data), "successes": card["successes"]}
+    t0 = time.perf_counter()
+    for epoch in tqdm(range(start, cfg.epochs), desc="train ggcnn", unit="epoch", disable=not cfg.progress,
+                      initial=start, total=cfg.epochs):
+        tr = _epoch(model, optimizer, train_x, train_y, cfg, epoch, train=True)
+        va = _epoch(model, optimizer, val_x, val_y, cfg, epoch, train=False) if len(val_x) else {}
+        row = {"epoch": epoch, **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
+        save_weights(cfg.out, model.state_dict(), {**meta, "epoch": epoch + 1})
+        save_training_state(cfg.out, optimizer, {"epoch": epoch + 1, "config": to_jsonable(cfg)})
+        append_metrics(cfg.out, row)
+    rows = read_metrics(cfg.out)
+    plot_losses(rows, cfg.out / "losses.png")
+    last = rows[-1] if rows else {}
+    return {"out": str(cfg.out), "epochs": cfg.epochs, "train_rows": len(train_x), "val_rows": len(val_x),
+            "seconds": time.perf_counter() - t0, **{k: v for k, v in last.items() if k != "epoch"}}
+
+
+def run(cfg: TrainGGCNNConfig) -> tuple[dict, str]:
+    result = train_ggcnn(cfg)
+    text = (f"train ggcnn: {result['epochs']} epochs on {result['train_rows']} rows ({result['val_rows']} val) "
+            f"-> {result['out']}; last train quality/angle loss {result.get('train_quality', float('nan')):.4f}/"
+            f"{result.get('train_angle', float('nan')):.4f}, val {result.get('val_quality', float('nan')):.4f}/"
+            f"{result.get('val_angle', float('nan')):.4f}")
+    return result, text

@@ -1,0 +1,88 @@
+"""GGCNN sets and H-PG batches from logs: targets, split, readers we did not write, errors."""
+
+import json
+import math
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from hybridgrasp.collect.stage import CollectConfig, collect
+from hybridgrasp.datasets.ggcnn import Footprint, GGCNNDatasetConfig, build_ggcnn_dataset, footprint_maps, in_validation
+from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.returns import centred, reward_to_go
+from hybridgrasp.sim import SceneConfig, SimConfig
+
+SMALL = SimConfig(scene=SceneConfig(image_size=48))
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    collect(CollectConfig(out=root / "h.mcap", policy="oracle", episodes=12, seed=1, progress=False, sim=SMALL))
+    collect(CollectConfig(out=root / "r.mcap", policy="random", episodes=3, seed=1, progress=False, sim=SMALL))
+    return root
+
+
+def test_footprint_is_an_oriented_rectangle_with_the_angle_encoded():
+    maps = footprint_maps((64, 64), 30, 20, math.pi / 2, Footprint(length=11, width=3))
+    vs, us = np.nonzero(maps["quality"])
+    assert (vs.max() - vs.min() + 1, us.max() - us.min() + 1) in {(11, 3), (12, 3), (11, 4), (12, 4)}
+    assert np.allclose(maps["cos2"][maps["quality"] > 0], -1.0) and np.allclose(maps["sin2"], 0.0, atol=1e-6)
+    assert maps["quality"][20, 30] == 1.0 and maps["quality"][0, 0] == 0.0
+
+
+def test_split_is_fixed_and_near_the_fraction():
+    picks = [in_validation("abc", e, 0.2) for e in range(2000)]
+    assert picks == [in_validation("abc", e, 0.2) for e in range(2000)]
+    assert 0.17 < np.mean(picks) < 0.23
+
+
+def test_ggcnn_dataset_from_logs(logs, tmp_path):
+    card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap", logs / "r.mcap"), out=tmp_path / "d",
+                                                  rows_per_file=4))
+    assert card["successes"] == card["split"]["train"] + card["split"]["val"] > 0
+    files = sorted((tmp_path / "d").glob("*.parquet"))
+    assert len(files) == card["files"]["train"] + card["files"]["val"] and len(files) >= 2
+    table = pq.read_table(files[0]).to_pandas()  # pandas reads the files as they are
+    row = table.iloc[0]
+    assert len(row["depth"]) == 48 * 48 and len(row["quality"]) == 48 * 48
+    q = np.asarray(row["quality"]).reshape(48, 48)
+    assert q[row["v"], row["u"]] == 1.0
+    assert json.loads((tmp_path / "d" / "dataset.json").read_text())["sources"][0]["sha256"]
+    import duckdb
+    import polars as pl
+
+    assert pl.read_parquet(files[0]).height == len(table)
+    count = duckdb.sql(f"select count(*) from read_parquet('{tmp_path / 'd'}/*.parquet')").fetchall()[0][0]
+    assert count == card["successes"]
+    again = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap", logs / "r.mcap"), out=tmp_path / "e",
+                                                   rows_per_file=4))
+    assert again["split"] == card["split"]
+
+
+def test_logs_without_successes_are_an_error(logs, tmp_path):
+    with pytest.raises(UserError, match="no successful grasps"):
+        build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "r.mcap",), out=tmp_path / "d"))
+
+
+def test_mismatched_image_sizes_are_an_error(logs, tmp_path):
+    other = tmp_path / "o.mcap"
+    collect(CollectConfig(out=other, policy="oracle", episodes=2, seed=1, progress=False,
+                          sim=SimConfig(scene=SceneConfig(image_size=32))))
+    with pytest.raises(UserError, match="depth image is"):
+        build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap", other), out=tmp_path / "d"))
+
+
+def test_pg_batches_carry_reward_to_go(logs, tmp_path):
+    card = build_pg_dataset(PGDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "pg"))
+    table = pq.read_table(sorted((tmp_path / "pg").glob("batch-*.parquet"))[0]).to_pandas()
+    assert card["rows"] == 12 and list(table["reward_to_go"]) == list(table["reward"])  # one step an episode
+    assert set(table.columns) >= {"depth", "pixel", "angle", "reward", "reward_to_go", "exploration", "iteration"}
+
+
+def test_reward_to_go_and_centred_advantage_by_hand():
+    assert reward_to_go([1, 0, 1, 1]).tolist() == [3, 2, 2, 1]
+    assert reward_to_go([0, 0]).tolist() == [0, 0]
+    assert centred([1, 0, 0, 1, 1]).tolist() == pytest.approx([0.4, -0.6, -0.6, 0.4, 0.4])
