@@ -38,10 +38,18 @@ COMMANDS: tuple[Command, ...] = (
             "H-PG batches (Parquet) from MCAP logs, for offline policy-gradient training"),
     Command(("train", "ggcnn"), "hybridgrasp.train.ggcnn:TrainGGCNNConfig", "hybridgrasp.train.ggcnn:run",
             "train GGCNN on a GGCNN dataset (model.safetensors + config.json)"),
+    Command(("train", "hpg"), "hybridgrasp.train.pg:TrainPGConfig", "hybridgrasp.train.pg_run:run_hpg",
+            "train the hybrid policy with H-PG (Eq. 6, then frozen encoder and Eq. 7)"),
+    Command(("train", "vpg"), "hybridgrasp.train.pg:TrainPGConfig", "hybridgrasp.train.pg_run:run_vpg",
+            "train the hybrid policy with Vanilla-PG (Eq. 6 throughout)"),
+    Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
+            "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("logs", "info"), "hybridgrasp.datasets.info:LogsInfoConfig", "hybridgrasp.datasets.info:run",
             "episodes, planners, success per object, size and clean finish of MCAP logs"),
     Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",
             "complete grasp trials per second and success rate"),
+    Command(("bench", "model"), "hybridgrasp.bench.model:BenchModelConfig", "hybridgrasp.bench.model:run",
+            "images per second of the H-PG network, inference and training"),
 )
 
 

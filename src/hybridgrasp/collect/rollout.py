@@ -70,7 +70,7 @@ class EpisodeRecord:
 
 def episode_seed(seed: int, episode: int) -> int:
     """The environment seed of episode ``episode`` in a run seeded ``seed``."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint64)[0])
 
 
 class Roller:
@@ -82,11 +82,15 @@ class Roller:
         context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint)
         self.planner: Planner = make_planner(spec.policy, context)
 
-    def run(self, episode: int) -> EpisodeRecord:
+    def run(self, episode: int, settings: dict | None = None) -> EpisodeRecord:
+        """One episode; ``settings`` (epsilon, weights version, ...) go to planners that take them."""
+        if settings is not None and hasattr(self.planner, "configure"):
+            self.planner.configure(settings)
         spec, env = self.spec, self.env
-        seed = episode_seed(spec.seed, episode)
+        base = spec.seed if settings is None else int(settings.get("seed", spec.seed))
+        seed = episode_seed(base, episode)
         depth, info = env.reset(seed=seed)
-        rng = np.random.default_rng([spec.seed, episode, 1])
+        rng = np.random.default_rng([base, episode, 1])
         steps, done, t = [], False, 0
         while not done:
             plan = self.planner.plan(depth, rng, segmentation=info["segmentation"])
@@ -96,7 +100,7 @@ class Roller:
             seen, in_bin = depth, info["objects"]
             depth, reward, terminated, truncated, info = env.step(action)
             steps.append(StepRecord(
-                step=t, grasp=plan.grasp, source=getattr(self.planner, "last_source", "policy"), reward=reward,
+                step=t, grasp=plan.grasp, source=plan.source, reward=reward,
                 success=info["success"], failure=info["failure"], object_name=info["object"], objects=in_bin,
                 grasp_world=info["grasp_world"], sim_time=env.world.sim_time,
                 depth=seen if keep else None, position_probability=plan.position_probability if keep else None,
@@ -122,9 +126,9 @@ def _ready(_: int) -> bool:
     return _ROLLER is not None
 
 
-def _run_one(episode: int) -> EpisodeRecord:
+def _run_one(task: tuple[int, dict | None]) -> EpisodeRecord:
     assert _ROLLER is not None
-    return _ROLLER.run(episode)
+    return _ROLLER.run(*task)
 
 
 class EpisodeRunner:
@@ -140,13 +144,13 @@ class EpisodeRunner:
             self._pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(spec,))
             self._pool.map(_ready, range(workers), chunksize=1)
 
-    def run(self, episodes: list[int]) -> Iterator[EpisodeRecord]:
+    def run(self, episodes: list[int], settings: dict | None = None) -> Iterator[EpisodeRecord]:
         """Records of the given episode indices, in index order."""
         if self._roller is not None:
             for episode in episodes:
-                yield self._roller.run(episode)
+                yield self._roller.run(episode, settings)
         else:
-            yield from self._pool.imap(_run_one, episodes, chunksize=1)
+            yield from self._pool.imap(_run_one, [(e, settings) for e in episodes], chunksize=1)
 
     def close(self) -> None:
         if self._roller is not None:

@@ -25,6 +25,8 @@ class GraspPlan:
     """Probability (or normalised score) of each pixel being chosen; sums to 1 where present."""
     angle: np.ndarray | None = None
     """The jaw angle the planner would use at each pixel, in radians."""
+    source: str = "policy"
+    """Who chose the grasp: the policy, or the exploration planner during epsilon-greedy training."""
 
 
 @runtime_checkable
@@ -56,6 +58,9 @@ _BUILTIN: dict[str, str] = {
     "oracle": "hybridgrasp.policies.reference",
     "heuristic": "hybridgrasp.policies.heuristic",
     "ggcnn": "hybridgrasp.policies.ggcnn",
+    "hpg": "hybridgrasp.policies.hpg",
+    "vpg": "hybridgrasp.policies.hpg",
+    "hpg-explore": "hybridgrasp.policies.hpg",
 }
 
 

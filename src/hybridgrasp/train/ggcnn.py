@@ -115,7 +115,7 @@ def _epoch(model, optimizer, depth, targets, cfg: TrainGGCNNConfig, epoch: int, 
             loss["total"].backward()
             optimizer.step()
         for k in sums:
-            sums[k] += float(loss[k]) * len(idx)
+            sums[k] += loss[k].item() * len(idx)
         count += len(idx)
     return {k: v / max(count, 1) for k, v in sums.items()}
 

@@ -1,0 +1,99 @@
+"""``hybridgrasp bench model``: images per second of the hybrid actor at 128 x 128, inference and training."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from dataclasses import dataclass
+
+from hybridgrasp.config import Validated, require_int
+
+
+@dataclass(frozen=True)
+class BenchModelConfig(Validated):
+    """Time the H-PG network: inference (greedy planning) and a REINFORCE training step, median of runs."""
+
+    image_size: int = 128
+    """Square input size (the paper's 128)."""
+    batch: int = 16
+    """Images per call (the training batch of `train hpg`)."""
+    repeats: int = 5
+    """Timed runs per setting; the median is reported."""
+    threads: int = 0
+    """torch intra-op threads (0: torch's default, one per core)."""
+    variants: tuple[str, ...] = ("baseline", "channels_last", "compile")
+    """Settings to measure: baseline (eager, contiguous), channels_last, compile (torch.compile)."""
+    json: bool = False
+    """Print the figures as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        require_int("image_size", self.image_size, 16, 1024)
+        require_int("batch", self.batch, 1)
+        require_int("repeats", self.repeats, 1)
+        require_int("threads", self.threads, 0, 256)
+        unknown = set(self.variants) - {"baseline", "channels_last", "compile"}
+        if unknown:
+            raise ValueError(f"variants must be among baseline, channels_last, compile; got {sorted(unknown)}")
+
+
+def _time(fn, repeats: int) -> list[float]:
+    fn()  # warm-up (and compilation)
+    out = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - start)
+    return out
+
+
+def bench_model(cfg: BenchModelConfig) -> dict:
+    import torch
+
+    from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob
+
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    torch.manual_seed(0)
+    results = {}
+    for variant in cfg.variants:
+        model = HybridActor()
+        x = torch.randn(cfg.batch, 1, cfg.image_size, cfg.image_size)
+        if variant == "channels_last":
+            model = model.to(memory_format=torch.channels_last)
+            x = x.contiguous(memory_format=torch.channels_last)
+        net = torch.compile(model) if variant == "compile" else model
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+        pixel = torch.randint(cfg.image_size ** 2, (cfg.batch,))
+        angle = torch.zeros(cfg.batch)
+
+        def infer(net=net, x=x):
+            with torch.inference_mode():
+                net.eval()
+                net(x)
+
+        def train(net=net, x=x, optimizer=optimizer, pixel=pixel, angle=angle):
+            net.train()
+            logits, mean = net(x)
+            log_p, log_phi = hybrid_log_prob(logits, mean, pixel, angle, 0.1)
+            loss = -(log_p + log_phi).mean()
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+
+        inf, tr = _time(infer, cfg.repeats), _time(train, cfg.repeats)
+        results[variant] = {"inference_images_per_second": cfg.batch / statistics.median(inf),
+                            "train_images_per_second": cfg.batch / statistics.median(tr),
+                            "inference_runs_s": inf, "train_runs_s": tr}
+    return {"benchmark": "model", "image_size": cfg.image_size, "batch": cfg.batch, "repeats": cfg.repeats,
+            "threads": torch.get_num_threads(), "parameters": sum(p.numel() for p in HybridActor().parameters()),
+            "variants": results}
+
+
+def run(cfg: BenchModelConfig) -> tuple[dict, str]:
+    r = bench_model(cfg)
+    lines = [f"bench model: hybrid actor, {r['parameters'] / 1e6:.2f} M parameters, {r['image_size']}^2 input, "
+             f"batch {r['batch']}, {r['threads']} threads, median of {r['repeats']}"]
+    for name, v in r["variants"].items():
+        lines.append(f"  {name:<14} inference {v['inference_images_per_second']:6.1f} img/s   "
+                     f"training {v['train_images_per_second']:6.1f} img/s")
+    return r, "\n".join(lines)

@@ -1,0 +1,198 @@
+"""The paper's hybrid policy (sections 4.1 and 4.3): a fully convolutional actor over (pixel, angle).
+
+p ~ Categorical(softmax(M_p)) over all H*W pixels; phi ~ Normal(M_phi[p], sigma), wrapped into
+[-pi/2, pi/2) (jaws are symmetric, so phi and phi + pi are the same grasp);
+log pi(a|s) = log pi(p|s) + log pi(phi|s, p) (Eq. 1). The network (``HybridActor``) is separate from the
+planner that samples from it. See docs/hpg.md for the choices the paper leaves open.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, register
+from hybridgrasp.policies.checkpoint import load_weights, read_config
+from hybridgrasp.sim.grasp import Grasp
+
+ARCHITECTURE = "hybrid-actor"
+LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+
+
+def _down(cin: int, cout: int, k: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, padding=k // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2))
+
+
+def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 5, padding=2 * d, dilation=d), nn.ReLU(inplace=True))
+
+
+def _up(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1), nn.ReLU(inplace=True))
+
+
+def _head(cin: int, hidden: int) -> nn.Sequential:
+    """Three per-pixel fully connected layers (1x1 convolutions), ReLU between, one output channel."""
+    return nn.Sequential(nn.Conv2d(cin, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, hidden, 1),
+                         nn.ReLU(inplace=True), nn.Conv2d(hidden, 1, 1))
+
+
+class Encoder(nn.Module):
+    """Four downsampling layers (kernels 11, 5, 5, 5; inputs 1, 64, 64, 128; ReLU + 2x2 max-pool), two dilated
+    5x5 layers (dilation 2, 4; 128 -> 128 -> 256) and two stride-2 3x3 transposed convolutions (256 -> 128 -> 128)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.down = nn.Sequential(_down(1, 64, 11), _down(64, 64, 5), _down(64, 128, 5), _down(128, 128, 5))
+        self.dilated = nn.Sequential(_dilated(128, 128, 2), _dilated(128, 256, 4))
+        self.up = nn.Sequential(_up(256, 128), _up(128, 128))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.up(self.dilated(self.down(x)))
+
+
+class HybridActor(nn.Module):
+    """Encoder plus the two actor heads: position logits M_p and angle mean M_phi, both H x W."""
+
+    def __init__(self, hidden: int = 64) -> None:
+        super().__init__()
+        self.encoder = Encoder()
+        self.position_head = _head(128, hidden)
+        self.angle_head = _head(128, hidden)
+
+    def heads(self) -> list[nn.Module]:
+        return [self.position_head, self.angle_head]
+
+    def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in (-pi/2, pi/2), (N, H*W)."""
+        n, _, h, w = depth.shape
+        features = self.encoder(depth)
+        both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
+        both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
+        logits = both[:, 0].reshape(n, h * w)
+        mean = (math.pi / 2) * torch.tanh(both[:, 1]).reshape(n, h * w)
+        return logits, mean
+
+
+def wrap(angle: torch.Tensor) -> torch.Tensor:
+    """The same jaw line with its angle in [-pi/2, pi/2)."""
+    return torch.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
+
+
+def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tensor, angle: torch.Tensor,
+                    sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """log pi(p|s) and log pi(phi|s, p) (Eq. 1b) of actions (pixel, angle); the angle term uses the Normal
+    density of the wrapped difference phi - M_phi[p], exact up to the (negligible for sigma <= 0.5) mass of
+    the other windings."""
+    log_p = torch.log_softmax(logits, dim=-1).gather(1, pixel[:, None])[:, 0]
+    mu = mean.gather(1, pixel[:, None])[:, 0]
+    d = wrap(angle - mu)
+    log_phi = -0.5 * (d / sigma) ** 2 - math.log(sigma) - LOG_SQRT_2PI
+    return log_p, log_phi
+
+
+def preprocess(depth: np.ndarray | torch.Tensor) -> torch.Tensor:
+    """Depth (..., H, W) metres -> zero-mean input (N, 1, H, W)."""
+    x = torch.as_tensor(np.asarray(depth, dtype=np.float32))
+    if x.dim() == 2:
+        x = x[None]
+    x = x[:, None]
+    return x - x.mean(dim=(-1, -2), keepdim=True)
+
+
+def load_actor(run: Path) -> tuple[HybridActor, dict]:
+    config = read_config(run)
+    if config.get("architecture") != ARCHITECTURE:
+        raise UserError(f"checkpoint {run} holds a {config.get('architecture')!r} model, not {ARCHITECTURE!r}")
+    model = HybridActor(hidden=int(config.get("hidden", 64)))
+    load_weights(run, model)
+    return model.eval(), config
+
+
+class HybridPlanner:
+    """Samples (p, phi) from the hybrid policy, or takes the argmax pixel and mean angle (greedy)."""
+
+    def __init__(self, context: PlannerContext, name: str, model: HybridActor | None = None,
+                 sigma: float | None = None) -> None:
+        self.name = name
+        self.camera = context.camera
+        if model is None:
+            if context.checkpoint is None:
+                raise UserError(f"the {name} policy needs a checkpoint (a `hybridgrasp train {name}` run directory)")
+            model, config = load_actor(context.checkpoint)
+            sigma = float(config.get("sigma", 0.1))
+        self.model = model
+        self.sigma = 0.1 if sigma is None else sigma
+        self.greedy = not context.sample
+
+    @torch.inference_mode()
+    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        logits, mean = self.model(preprocess(depth))
+        probability = torch.softmax(logits[0], dim=-1).reshape(depth.shape)
+        return probability.numpy().astype(np.float32), mean[0].reshape(depth.shape).numpy().astype(np.float32)
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        check_depth(depth, self.camera)
+        probability, angles = self.maps(depth)
+        flat = probability.reshape(-1).astype(np.float64)
+        if self.greedy:
+            index, angle = int(flat.argmax()), float(angles.reshape(-1)[int(flat.argmax())])
+        else:
+            index = int(rng.choice(flat.size, p=flat / flat.sum()))
+            angle = float(wrap(torch.tensor(angles.reshape(-1)[index] + self.sigma * rng.standard_normal())))
+        return GraspPlan(Grasp.from_index(index, angle, depth.shape[1]), probability, angles)
+
+
+@register("hpg")
+def _hpg(context: PlannerContext) -> HybridPlanner:
+    return HybridPlanner(context, "hpg")
+
+
+@register("vpg")
+def _vpg(context: PlannerContext) -> HybridPlanner:
+    return HybridPlanner(context, "vpg")
+
+
+class EpsilonGreedyPlanner:
+    """Training-time behaviour (section 3): with probability epsilon the heuristic plans the grasp
+    (source "exploration"), otherwise the hybrid policy samples it. Reloads its weights when told."""
+
+    name = "hpg-explore"
+
+    def __init__(self, context: PlannerContext) -> None:
+        from hybridgrasp.policies.heuristic import HeuristicPlanner
+
+        if context.checkpoint is None:
+            raise UserError("the hpg-explore policy needs a checkpoint (the run directory being trained)")
+        self.run = Path(context.checkpoint)
+        self.policy = HybridPlanner(PlannerContext(context.camera, context.gripper, self.run, sample=True), "hpg")
+        self.explorer = HeuristicPlanner(context)
+        self.epsilon = 1.0
+        self.version = None
+
+    def configure(self, settings: dict) -> None:
+        """Per-iteration settings: epsilon, sigma, greedy, and the weights version to load."""
+        self.epsilon = float(settings.get("epsilon", self.epsilon))
+        self.policy.sigma = float(settings.get("sigma", self.policy.sigma))
+        self.policy.greedy = bool(settings.get("greedy", False))
+        version = settings.get("version")
+        if version is not None and version != self.version:
+            load_weights(self.run, self.policy.model)
+            self.version = version
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        if not self.policy.greedy and rng.random() < self.epsilon:
+            plan = self.explorer.plan(depth, rng)
+            probability, angles = self.policy.maps(depth)
+            return GraspPlan(plan.grasp, probability, angles, source="exploration")
+        return self.policy.plan(depth, rng)
+
+
+@register("hpg-explore")
+def _explore(context: PlannerContext) -> EpsilonGreedyPlanner:
+    return EpsilonGreedyPlanner(context)

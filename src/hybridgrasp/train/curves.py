@@ -1,0 +1,74 @@
+"""Learning curves like the paper's Figure 3: average evaluation reward per iteration, runs side by side."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from tyro.conf import Positional
+
+from hybridgrasp.config import Validated
+from hybridgrasp.errors import UserError
+
+
+@dataclass(frozen=True)
+class CurvesConfig(Validated):
+    """Plot the evaluation curves of one or more `train hpg|vpg` runs on one figure."""
+
+    runs: Positional[tuple[Path, ...]]
+    """Run directories."""
+    out: Path = Path("runs/figure3.png")
+    """PNG to write."""
+    json: bool = False
+    """Print the figures as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        if not self.runs:
+            raise ValueError("runs must name at least one run directory")
+
+
+def _rows(run: Path) -> tuple[str, list[dict], int | None]:
+    from hybridgrasp.train.common import read_metrics
+    from hybridgrasp.train.pg import switch_iteration
+
+    if not (run / "metrics.jsonl").is_file():
+        raise UserError(f"{run} is not a training run (no metrics.jsonl)")
+    state = json.loads((run / "train_config.json").read_text())
+    algo = json.loads((run / "live" / "config.json").read_text()).get("algo", run.name)
+    from hybridgrasp.train.pg import TrainPGConfig
+
+    switch = switch_iteration(TrainPGConfig(iterations=state["iterations"], switch_fraction=state["switch_fraction"]))
+    return algo, read_metrics(run, key="iteration"), switch if algo == "hpg" else None
+
+
+def plot_runs(runs: list[Path], path: Path) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    summary = {}
+    for run in runs:
+        algo, rows, switch = _rows(Path(run))
+        evals = [r for r in rows if r.get("eval_success") is not None]
+        label = {"hpg": "H-PG", "vpg": "Vanilla-PG"}.get(algo, algo)
+        ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".", label=label)
+        if switch is not None:
+            ax.axvline(switch, linestyle="--", color="grey", alpha=0.7)
+            ax.text(switch, 0.02, " H-PG switch", color="grey", fontsize=8)
+        summary[str(run)] = {"algo": algo, "evaluations": len(evals),
+                             "final": evals[-1]["eval_success"] if evals else None, "switch": switch}
+    ax.set(xlabel="iteration", ylabel="average evaluation reward", ylim=(0, 1), title="Success rate while training")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return summary
+
+
+def run(cfg: CurvesConfig) -> tuple[dict, str]:
+    summary = plot_runs(list(cfg.runs), cfg.out)
+    return {"out": str(cfg.out), "runs": summary}, f"wrote {cfg.out}"

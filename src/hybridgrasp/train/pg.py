@@ -1,0 +1,102 @@
+"""``hybridgrasp train hpg|vpg``: the paper's hybrid policy gradient (sections 3, 4.2) and its Vanilla-PG
+baseline, trained online in the simulated bin with heuristic epsilon-greedy exploration.
+
+Each iteration collects ``batch`` grasps with the current policy (K worker processes), records them to the
+run's MCAP log, and takes one REINFORCE step (Eq. 4-5). H-PG uses the reward-to-go advantage (Eq. 6) for the
+first 10 % of iterations, then freezes the encoder and centres the advantage on the batch mean (Eq. 7),
+updating only the two actor heads; Vanilla-PG uses Eq. 6 throughout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hybridgrasp.config import Validated, require_int, require_positive
+from hybridgrasp.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class TrainPGConfig(Validated):
+    """Train the hybrid policy online (H-PG or Vanilla-PG); checkpoints, curves and MCAP logs in --out."""
+
+    out: Path = Path("runs/hpg")
+    """Run directory."""
+    iterations: int = 1500
+    """Policy-gradient iterations (paper: 1500)."""
+    batch: int = 16
+    """Grasps collected per iteration (the paper does not say; ours)."""
+    lr: float = 1e-4
+    """Adam learning rate (the paper does not say; ours)."""
+    objects: str = "builtin"
+    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    workers: int = 1
+    """Worker processes collecting grasps."""
+    seed: int = 0
+    """Seed of initialisation, training scenes and sampling."""
+    switch_fraction: float = 0.1
+    """H-PG: after this fraction of iterations the encoder freezes and Eq. 7 replaces Eq. 6 (paper: 150/1500)."""
+    explore_fraction: float = 0.3
+    """Epsilon decays linearly from 1 to --epsilon-end over this fraction of iterations (paper: 30 %)."""
+    epsilon_end: float = 0.05
+    """Exploration rate after the decay (paper: 0.05)."""
+    sigma_start: float = 0.4
+    """Standard deviation of the angle (radians) at the start; scheduled, not learned."""
+    sigma_end: float = 0.1
+    """Standard deviation of the angle once exploration has decayed."""
+    eval_every: int = 10
+    """Evaluate the greedy policy every this many iterations."""
+    eval_episodes: int = 20
+    """Evaluation grasps each time, on fixed seeds disjoint from the training seeds."""
+    eval_seed: int = 1_000_003
+    """Base seed of the evaluation scenes (training scenes use --seed)."""
+    checkpoint_every: int = 10
+    """Checkpoint every this many iterations: a kill loses at most this many."""
+    from_batches: Path | None = None
+    """Train offline from a `dataset pg` directory instead of collecting."""
+    resume: bool = False
+    """Continue from the last checkpoint of --out."""
+    stop_after: int | None = None
+    """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the final figures as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters."""
+
+    def validate(self) -> None:
+        for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
+            require_int(name, getattr(self, name), 1)
+        require_int("workers", self.workers, 1, 64)
+        require_int("seed", self.seed, 0)
+        require_positive("lr", self.lr)
+        require_positive("sigma_start", self.sigma_start)
+        require_positive("sigma_end", self.sigma_end)
+        for name in ("switch_fraction", "explore_fraction", "epsilon_end"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.stop_after is not None:
+            require_int("stop_after", self.stop_after, 1)
+        if self.eval_seed == self.seed:
+            raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
+
+
+def switch_iteration(cfg: TrainPGConfig) -> int:
+    """First iteration of H-PG's second phase (frozen encoder, Eq. 7)."""
+    return round(cfg.switch_fraction * cfg.iterations)
+
+
+def epsilon(cfg: TrainPGConfig, iteration: int) -> float:
+    """1 decaying linearly to epsilon_end over the first explore_fraction of iterations, then constant."""
+    span = cfg.explore_fraction * cfg.iterations
+    if span <= 0:
+        return cfg.epsilon_end
+    return max(cfg.epsilon_end, 1.0 - (1.0 - cfg.epsilon_end) * iteration / span)
+
+
+def sigma(cfg: TrainPGConfig, iteration: int) -> float:
+    """Angle standard deviation, scheduled alongside epsilon."""
+    span = cfg.explore_fraction * cfg.iterations
+    frac = min(1.0, iteration / span) if span > 0 else 1.0
+    return cfg.sigma_start + (cfg.sigma_end - cfg.sigma_start) * frac

@@ -1,0 +1,62 @@
+"""One REINFORCE step of the hybrid policy (Eqs. 4-7), and the encoder freeze of H-PG's second phase."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, preprocess
+from hybridgrasp.policies.returns import centred, reward_to_go
+
+PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
+
+
+@dataclass(frozen=True)
+class Batch:
+    """Grasps of one iteration: what the policy saw, what was done, what came of it."""
+
+    depth: np.ndarray
+    """(N, H, W) float32 metres."""
+    pixel: np.ndarray
+    """(N,) row-major pixel index."""
+    angle: np.ndarray
+    """(N,) jaw angle phi."""
+    reward: np.ndarray
+    """(N,) reward of each grasp."""
+    episode: np.ndarray
+    """(N,) episode of each grasp, in time order within an episode."""
+
+
+def advantages(batch: Batch, phase: str) -> np.ndarray:
+    """Eq. 6 (reward-to-go within each episode); in the frozen phase, Eq. 7 (centred on the batch mean)."""
+    out = np.zeros(len(batch.reward))
+    for episode in np.unique(batch.episode):
+        idx = np.nonzero(batch.episode == episode)[0]
+        out[idx] = reward_to_go(batch.reward[idx])
+    return centred(out) if phase == FROZEN else out
+
+
+def freeze_encoder(model: HybridActor) -> None:
+    """Section 4.2: after the switch only the two actor heads learn."""
+    for p in model.encoder.parameters():
+        p.requires_grad_(False)
+
+
+def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
+            sigma: float) -> dict:
+    """loss = -mean_i (log pi(p_i|s_i) + log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
+    adv = torch.as_tensor(advantages(batch, phase), dtype=torch.float32)
+    model.train()
+    logits, mean = model(preprocess(batch.depth))
+    log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel, dtype=torch.long),
+                                     torch.as_tensor(batch.angle, dtype=torch.float32), sigma)
+    loss = -((log_p + log_phi) * adv).mean()
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    with torch.no_grad():
+        entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean()
+    return {"loss": loss.item(), "mean_advantage": adv.mean().item(), "position_entropy": entropy.item(),
+            "mean_log_p": log_p.mean().item()}

@@ -1,0 +1,105 @@
+"""H-PG and Vanilla-PG: the math against hand-computed values, the freeze, resume, and a CI-sized run."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, wrap
+from hybridgrasp.sim import SceneConfig, SimConfig
+from hybridgrasp.train.pg import TrainPGConfig, epsilon, sigma, switch_iteration
+from hybridgrasp.train.pg_run import train_pg
+from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, advantages, freeze_encoder, pg_step
+
+TINY = SimConfig(scene=SceneConfig(image_size=32))
+
+
+def test_hybrid_log_prob_by_hand():
+    logits = torch.tensor([[0.0, math.log(3.0)]])  # softmax: 1/4, 3/4
+    mean = torch.tensor([[0.2, -0.5]])
+    log_p, log_phi = hybrid_log_prob(logits, mean, torch.tensor([1]), torch.tensor([-0.3]), sigma=0.5)
+    assert float(log_p) == pytest.approx(math.log(0.75))
+    expected = -0.5 * (0.2 / 0.5) ** 2 - math.log(0.5 * math.sqrt(2 * math.pi))
+    assert float(log_phi) == pytest.approx(expected)
+
+
+def test_angle_density_respects_jaw_symmetry():
+    # phi = pi/2 - 0.05 and mean -pi/2 + 0.05 are 0.1 apart on the circle of jaw lines.
+    logits, mean = torch.zeros(1, 1), torch.tensor([[-math.pi / 2 + 0.05]])
+    _, near = hybrid_log_prob(logits, mean, torch.tensor([0]), torch.tensor([math.pi / 2 - 0.05]), 0.2)
+    _, same = hybrid_log_prob(logits, mean, torch.tensor([0]), torch.tensor([-math.pi / 2 + 0.15]), 0.2)
+    assert float(near) == pytest.approx(float(same), abs=1e-5)
+    assert float(wrap(torch.tensor(math.pi / 2))) == pytest.approx(-math.pi / 2)
+
+
+def test_advantages_eq6_and_eq7_by_hand():
+    batch = Batch(np.zeros((5, 2, 2), np.float32), np.zeros(5, int), np.zeros(5), np.array([1.0, 0, 1, 0, 0]),
+                  np.array([0, 0, 1, 2, 3]))
+    assert advantages(batch, PRETRAIN).tolist() == [1.0, 0.0, 1.0, 0.0, 0.0]  # episode 0: 1 + 0, then 0
+    assert advantages(batch, FROZEN).tolist() == pytest.approx([0.6, -0.4, 0.6, -0.4, -0.4])
+
+
+def test_schedules_follow_section_3():
+    cfg = TrainPGConfig(iterations=1500)
+    assert switch_iteration(cfg) == 150
+    assert epsilon(cfg, 0) == 1.0 and epsilon(cfg, 450) == pytest.approx(0.05) and epsilon(cfg, 1400) == 0.05
+    assert epsilon(cfg, 225) == pytest.approx(1 - 0.95 / 2)
+    assert sigma(cfg, 0) == 0.4 and sigma(cfg, 1000) == pytest.approx(0.1)
+
+
+def test_frozen_step_changes_heads_only():
+    torch.manual_seed(0)
+    model = HybridActor()
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    freeze_encoder(model)
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+    batch = Batch(np.random.default_rng(0).random((4, 32, 32), dtype=np.float32), np.array([0, 5, 9, 100]),
+                  np.array([0.1, -0.2, 0.3, 1.0]), np.array([1.0, 0.0, 0.0, 1.0]), np.arange(4))
+    pg_step(model, optimizer, batch, FROZEN, 0.2)
+    after = model.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before if k.startswith("encoder."))
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("position_head."))
+    assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("angle_head."))
+
+
+def tiny(out, **kw):
+    base = dict(out=out, iterations=4, batch=2, switch_fraction=0.5, explore_fraction=0.5, eval_every=2,
+                eval_episodes=2, checkpoint_every=1, progress=False, sim=TINY)
+    return TrainPGConfig(**{**base, **kw})
+
+
+def weights(run):
+    return load_file(str(run / "model.safetensors"))
+
+
+def test_hpg_freezes_the_encoder_after_the_switch_and_resume_matches(tmp_path):
+    train_pg(tiny(tmp_path / "a", stop_after=2), "hpg")  # the switch is at iteration 2
+    at_switch = weights(tmp_path / "a")
+    result = train_pg(tiny(tmp_path / "a", resume=True), "hpg")
+    end = weights(tmp_path / "a")
+    assert all(torch.equal(at_switch[k], end[k]) for k in end if k.startswith("encoder."))
+    assert any(not torch.equal(at_switch[k], end[k]) for k in end if k.startswith("position_head."))
+    train_pg(tiny(tmp_path / "b"), "hpg")
+    straight = weights(tmp_path / "b")
+    assert all(torch.equal(straight[k], end[k]) for k in end)
+    assert result["final_eval_success"] is not None
+    files = {p.name for p in (tmp_path / "a").iterdir()}
+    assert {"curve.png", "eval.csv", "metrics.jsonl", "rollouts-00000.mcap"} <= files
+
+
+def test_vpg_keeps_training_the_encoder(tmp_path):
+    train_pg(tiny(tmp_path / "v", stop_after=2), "vpg")
+    mid = weights(tmp_path / "v")
+    train_pg(tiny(tmp_path / "v", resume=True), "vpg")
+    end = weights(tmp_path / "v")
+    assert any(not torch.equal(mid[k], end[k]) for k in end if k.startswith("encoder."))
+
+
+def test_training_logs_record_exploration_and_policy(tmp_path):
+    from hybridgrasp.datasets.logs import read_episodes
+
+    train_pg(tiny(tmp_path / "l", iterations=2, explore_fraction=1.0, epsilon_end=0.5), "hpg")
+    sources = {s.source for e in read_episodes(sorted((tmp_path / "l").glob("rollouts-*.mcap"))) for s in e.steps}
+    assert "exploration" in sources
