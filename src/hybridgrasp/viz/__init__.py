@@ -1,0 +1,1 @@
+"""Rerun replay of logged episodes, and the same content as PNG figures."""

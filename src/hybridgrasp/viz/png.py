@@ -1,0 +1,86 @@
+"""The replayed content as PNG figures (matplotlib), for readers without Rerun; also the Figure 5 grid."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from hybridgrasp.viz.figures import jaw_sizes, jaw_strips
+
+
+def _matplotlib():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_step(axes, label: str, episode, step) -> None:
+    """Three panels of one step: depth with the planned grasp, position probability, angle map."""
+    half_open, pad = jaw_sizes(episode.env)
+    color = "lime" if step.success else "red"
+    ax = axes[0]
+    ax.imshow(step.depth, cmap="viridis_r")
+    for strip in jaw_strips(step.grasp, half_open, pad):
+        ax.plot(strip[:, 0] - 0.5, strip[:, 1] - 0.5, color=color, linewidth=2)
+    ax.plot([step.grasp.u], [step.grasp.v], "o", color=color, markersize=3)
+    outcome = "success" if step.success else step.failure
+    ax.set_title(f"{label}: {step.object_name or episode.objects[0]}, {outcome}", fontsize=8)
+    panels = ((step.position_probability, "inferno", None, "position probability"),
+              (step.angle, "twilight", (-math.pi / 2, math.pi / 2), "angle"))
+    for ax, (image, cmap, limits, title) in zip(axes[1:], panels, strict=True):
+        if image is None:
+            ax.text(0.5, 0.5, "no map", ha="center", va="center", transform=ax.transAxes)
+        else:
+            lo, hi = limits or (None, None)
+            ax.imshow(image, cmap=cmap, vmin=lo, vmax=hi)
+        ax.set_title(f"{label}: {title}", fontsize=8)
+    for ax in axes:
+        ax.set_xticks([])
+        ax.set_yticks([])
+
+
+def write_pngs(columns: dict[str, list], out: Path) -> list[Path]:
+    """One PNG per episode row: for each label, its three panels of the episode's first step."""
+    plt = _matplotlib()
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for row in zip(*columns.values(), strict=True):
+        for k in range(max(len(e.steps) for e in row)):
+            fig, axes = plt.subplots(len(row), 3, figsize=(9, 3.1 * len(row)), squeeze=False)
+            for ax_row, (label, episode) in zip(axes, zip(columns, row, strict=True), strict=True):
+                if k < len(episode.steps):
+                    draw_step(ax_row, label, episode, episode.steps[k])
+            fig.tight_layout()
+            path = out / f"episode-{row[0].episode:05d}-step-{k:02d}.png"
+            fig.savefig(path, dpi=110)
+            plt.close(fig)
+            paths.append(path)
+    return paths
+
+
+def figure5(columns: dict[str, list], path: Path, per_object: int = 1) -> Path:
+    """The paper's Figure 5 grid: one row per object, each label's depth + grasp and probability map."""
+    plt = _matplotlib()
+    labels = list(columns)
+    rows, seen = [], {}
+    for row in zip(*columns.values(), strict=True):
+        name = row[0].objects[0]
+        if seen.get(name, 0) < per_object:
+            seen[name] = seen.get(name, 0) + 1
+            rows.append(row)
+    rows.sort(key=lambda r: r[0].objects[0])
+    fig, axes = plt.subplots(len(rows), 3 * len(labels), figsize=(3 * 3 * len(labels), 2.8 * len(rows)),
+                             squeeze=False)
+    for ax_row, row in zip(axes, rows, strict=True):
+        for j, (label, episode) in enumerate(zip(labels, row, strict=True)):
+            draw_step(ax_row[3 * j: 3 * j + 3], label, episode, episode.steps[0])
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+__all__ = ["draw_step", "figure5", "write_pngs"]

@@ -1,0 +1,134 @@
+"""``hybridgrasp viz``: replay logged episodes into Rerun with an explicit blueprint, or as PNG figures."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from tyro.conf import Positional
+
+from hybridgrasp.config import Validated
+from hybridgrasp.errors import UserError
+
+
+@dataclass(frozen=True)
+class VizConfig(Validated):
+    """Replay logged episodes: depth, planned grasp, probability and angle maps, success over time."""
+
+    logs: Positional[tuple[Path, ...]]
+    """MCAP logs to replay."""
+    episodes: str | None = None
+    """Episodes to show, like 0-9,12 (default: all)."""
+    save: Path | None = None
+    """Write a .rrd file that `rerun FILE.rrd` opens later (works without a display)."""
+    spawn: bool = False
+    """Open a Rerun viewer."""
+    serve: bool = False
+    """Serve the recording over gRPC for a viewer to connect to."""
+    png: Path | None = None
+    """Also write the same content as PNG figures into this directory (one per episode)."""
+    json: bool = False
+    """Print what was replayed as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        if not self.logs:
+            raise ValueError("logs must name at least one MCAP file")
+        if sum([self.save is not None, self.spawn, self.serve]) > 1:
+            raise ValueError("choose one of --save, --spawn and --serve")
+        if self.save is None and not (self.spawn or self.serve) and self.png is None:
+            raise ValueError("nothing to do: give --save OUT.rrd, --spawn, --serve or --png DIR")
+
+
+def load(logs: tuple[Path, ...], selection: str | None):
+    """The selected complete episodes of the logs, in file order."""
+    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.viz.figures import parse_selection
+
+    episodes = list(read_episodes(logs))
+    keep = set(parse_selection(selection, [e.episode for e in episodes]))
+    chosen = [e for e in episodes if e.episode in keep]
+    if not chosen:
+        raise UserError(f"no episodes to replay (the logs hold {len(episodes)}; selection {selection!r})")
+    return chosen
+
+
+def _sink(cfg):
+    def sink(rec, blueprint) -> None:
+        if cfg.save is not None:
+            cfg.save.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(str(cfg.save), default_blueprint=blueprint)
+        elif cfg.spawn:
+            rec.spawn(default_blueprint=blueprint)
+        elif cfg.serve:
+            rec.serve_grpc(default_blueprint=blueprint)
+
+    return sink
+
+
+def show(cfg, columns: dict[str, list]) -> dict:
+    """Send aligned episode columns to Rerun and/or PNG figures, as the config asks."""
+    result = {"episodes": len(next(iter(columns.values()))), "labels": list(columns)}
+    if cfg.save is not None or cfg.spawn or cfg.serve:
+        from hybridgrasp.viz.rerun_log import record
+
+        result["steps"] = record(columns, _sink(cfg))
+        result["rrd"] = str(cfg.save) if cfg.save else None
+    if cfg.png is not None:
+        from hybridgrasp.viz.png import write_pngs
+
+        result["png"] = [str(p) for p in write_pngs(columns, cfg.png)]
+    return result
+
+
+def run(cfg: VizConfig) -> tuple[dict, str]:
+    episodes = load(cfg.logs, cfg.episodes)
+    label = episodes[0].planner
+    result = show(cfg, {label: episodes})
+    return result, (f"viz: {result['episodes']} episodes of {label}"
+                    + (f" -> {cfg.save}" if cfg.save else "") + (f", PNG in {cfg.png}" if cfg.png else ""))
+
+
+@dataclass(frozen=True)
+class CompareConfig(Validated):
+    """Two planners on the same seeds side by side (the paper's Figure 5: H-PG beside GGCNN)."""
+
+    a: Positional[Path]
+    """First log (e.g. H-PG's evaluation)."""
+    b: Positional[Path]
+    """Second log (e.g. GGCNN's on the same seeds)."""
+    episodes: str | None = None
+    """Episodes of the first log to show, like 0-9,12 (default: all shared seeds)."""
+    save: Path | None = None
+    """Write a .rrd file."""
+    spawn: bool = False
+    """Open a Rerun viewer."""
+    serve: bool = False
+    """Serve the recording over gRPC."""
+    png: Path | None = None
+    """Also write PNG figures (one per seed) and a Figure 5 grid (one row per object) into this directory."""
+    json: bool = False
+    """Print what was replayed as one JSON object on stdout."""
+
+    validate = VizConfig.validate
+
+    @property
+    def logs(self) -> tuple[Path, ...]:
+        return (self.a, self.b)
+
+
+def run_compare(cfg: CompareConfig) -> tuple[dict, str]:
+    a, b = load((cfg.a,), cfg.episodes), load((cfg.b,), None)
+    by_seed = {e.seed: e for e in b}
+    pairs = [(e, by_seed[e.seed]) for e in a if e.seed in by_seed]
+    if not pairs:
+        raise UserError(f"{cfg.a} and {cfg.b} share no episode seeds: run both planners on the same seeds")
+    la, lb = a[0].planner, b[0].planner
+    if la == lb:
+        la, lb = f"{la}-a", f"{lb}-b"
+    columns = {la: [p[0] for p in pairs], lb: [p[1] for p in pairs]}
+    result = show(cfg, columns)
+    if cfg.png is not None:
+        from hybridgrasp.viz.png import figure5
+
+        result["figure5"] = str(figure5(columns, cfg.png / "figure5.png"))
+    return result, f"viz compare: {len(pairs)} shared seeds, {la} beside {lb}"

@@ -1,0 +1,87 @@
+"""Rerun replay read back with Rerun's own reader, the PNG equivalent, and bad input."""
+
+import pytest
+
+pytest.importorskip("rerun")
+
+from rerun.chunk import RrdReader  # noqa: E402
+
+from hybridgrasp.cli import main  # noqa: E402
+from hybridgrasp.collect.stage import CollectConfig, collect  # noqa: E402
+from hybridgrasp.errors import UserError  # noqa: E402
+from hybridgrasp.sim import SceneConfig, SimConfig  # noqa: E402
+from hybridgrasp.viz.figures import parse_selection  # noqa: E402
+from hybridgrasp.viz.replay import CompareConfig, VizConfig, run, run_compare  # noqa: E402
+
+SMALL = SimConfig(scene=SceneConfig(image_size=48))
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("viz")
+    for policy in ("heuristic", "oracle", "random"):
+        collect(CollectConfig(out=root / f"{policy}.mcap", policy=policy, episodes=3, seed=4, progress=False,
+                              sim=SMALL))
+    return root
+
+
+def rows_per_entity(rrd) -> dict[str, int]:
+    """Rows with data per entity and component, as Rerun's reader sees the file."""
+    counts: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream():
+        if chunk.is_static:
+            continue
+        batch = chunk.to_record_batch()
+        for name in batch.schema.names:
+            if ":" in name and not name.startswith("rerun.") and not name.startswith("log_") and "Indicator" not in name:
+                key = f"{chunk.entity_path}|{name}"
+                counts[key] = counts.get(key, 0) + sum(v is not None for v in batch.column(name).to_pylist())
+    return counts
+
+
+def test_saved_recording_has_every_entity_once_per_step(logs, tmp_path):
+    rrd = tmp_path / "h.rrd"
+    result, _ = run(VizConfig(logs=(logs / "heuristic.mcap",), save=rrd))
+    assert result["steps"] == 3
+    counts = rows_per_entity(rrd)
+    for entity, component in [("/heuristic/camera/depth", "DepthImage:buffer"),
+                              ("/heuristic/camera/grasp", "LineStrips2D:strips"),
+                              ("/heuristic/policy/position_probability", "Image:buffer"),
+                              ("/heuristic/policy/angle", "Image:buffer"),
+                              ("/metrics/heuristic/success", "Scalars:scalars"),
+                              ("/metrics/heuristic/reward", "Scalars:scalars")]:
+        assert counts.get(f"{entity}|{component}") == 3, (entity, sorted(counts))
+
+
+def test_log_without_maps_still_replays(logs, tmp_path):
+    # The oracle logs a one-hot position map; strip maps by replaying a random log with --episodes.
+    rrd = tmp_path / "r.rrd"
+    run(VizConfig(logs=(logs / "random.mcap",), save=rrd, episodes="1-2"))
+    counts = rows_per_entity(rrd)
+    assert counts["/random/camera/depth|DepthImage:buffer"] == 2
+
+
+def test_png_equivalent_and_compare(logs, tmp_path):
+    result, _ = run_compare(CompareConfig(a=logs / "heuristic.mcap", b=logs / "oracle.mcap", png=tmp_path / "png",
+                                          save=tmp_path / "c.rrd"))
+    assert result["episodes"] == 3 and len(result["png"]) == 3
+    assert (tmp_path / "png" / "figure5.png").stat().st_size > 10_000
+    counts = rows_per_entity(tmp_path / "c.rrd")
+    assert counts["/heuristic/camera/depth|DepthImage:buffer"] == 3
+    assert counts["/oracle/camera/depth|DepthImage:buffer"] == 3
+
+
+def test_selection_parsing():
+    assert parse_selection("0-2,5", list(range(10))) == [0, 1, 2, 5]
+    assert parse_selection(None, [3, 4]) == [3, 4]
+    with pytest.raises(ValueError, match="selection"):
+        parse_selection("a-b", [1])
+
+
+def test_bad_input_is_one_line(logs, tmp_path, capsys):
+    bad = tmp_path / "x.mcap"
+    bad.write_text("not mcap")
+    assert main(["viz", str(bad), "--save", str(tmp_path / "x.rrd")]) == 2
+    assert "not an MCAP file" in capsys.readouterr().err
+    with pytest.raises(UserError, match="no episodes"):
+        run(VizConfig(logs=(logs / "random.mcap",), save=tmp_path / "y.rrd", episodes="50-60"))
