@@ -33,7 +33,7 @@ def rows_per_entity(rrd) -> dict[str, int]:
             continue
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
-            if ":" in name and not name.startswith("rerun.") and not name.startswith("log_") and "Indicator" not in name:
+            if ":" in name and not name.startswith(("rerun.", "log_")) and "Indicator" not in name:
                 key = f"{chunk.entity_path}|{name}"
                 counts[key] = counts.get(key, 0) + sum(v is not None for v in batch.column(name).to_pylist())
     return counts
