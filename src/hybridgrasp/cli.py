@@ -52,6 +52,8 @@ COMMANDS: tuple[Command, ...] = (
             "episodes, planners, success per object, size and clean finish of MCAP logs"),
     Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",
             "complete grasp trials per second and success rate"),
+    Command(("bench", "dataset"), "hybridgrasp.bench.dataset:BenchDatasetConfig", "hybridgrasp.bench.dataset:run",
+            "episodes per second of building a dataset from MCAP logs"),
     Command(("bench", "model"), "hybridgrasp.bench.model:BenchModelConfig", "hybridgrasp.bench.model:run",
             "images per second of the H-PG network, inference and training"),
 )

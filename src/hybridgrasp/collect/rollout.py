@@ -32,6 +32,8 @@ class RolloutSpec:
     checkpoint: Path | None = None
     keep_images: bool = True
     """Return depth and maps with each step (off for pure benchmarking)."""
+    sample: bool = False
+    """Learned planners sample from their probability map instead of taking its best pixel."""
 
 
 @dataclass(frozen=True)
@@ -79,7 +81,7 @@ class Roller:
     def __init__(self, spec: RolloutSpec) -> None:
         self.spec = spec
         self.env = GraspEnv(spec.objects, spec.config)
-        context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint)
+        context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint, sample=spec.sample)
         self.planner: Planner = make_planner(spec.policy, context)
 
     def run(self, episode: int, settings: dict | None = None) -> EpisodeRecord:

@@ -25,6 +25,8 @@ class CollectConfig(Validated):
     """Planner name (random, oracle, heuristic, ggcnn, hpg, vpg)."""
     checkpoint: Path | None = None
     """Run directory of a learned planner."""
+    sample: bool = False
+    """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
     episodes: int = 100
     """Episodes to record."""
     objects: str = "builtin"
@@ -115,7 +117,7 @@ def collect(cfg: CollectConfig) -> dict:
         os.replace(tmp, cfg.out)  # the copy now holds every finished episode; keep writing into it
     write_config(cfg, cfg.out.with_suffix(".config.json"))
     todo = [i for i in range(cfg.episodes) if i not in done]
-    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint)
+    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample)
     outcomes: list[tuple[str, bool]] = []
     start = time.perf_counter()
     bar = tqdm(total=len(todo), unit="ep", disable=not cfg.progress, dynamic_ncols=True, desc="collect",

@@ -99,6 +99,7 @@ def _camera_for(env: dict):
 
 def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     """Write the Parquet files and dataset.json; returns the dataset card."""
+    from hybridgrasp.collect.logformat import DEPTH
     from hybridgrasp.datasets.logs import read_episodes
 
     start = time.perf_counter()
@@ -108,7 +109,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken = None, 0, 0
     for source in sources:
-        for episode in read_episodes(Path(source["path"])):
+        for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
             episodes += 1
             split = "val" if in_validation(source["sha256"], episode.episode, cfg.val_fraction) else "train"
             camera, gripper = _camera_for(episode.env)
@@ -135,7 +136,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     if taken == 0:
         raise UserError(f"the logs hold no successful grasps ({episodes} episodes read): nothing to learn from")
     for shard in shards.values():
-        shard.flush()
+        shard.close()
     card = {"kind": "ggcnn", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
             "successes": taken, "image_size": list(shape), "split": {k: sum(v.values()) for k, v in counts.items()},
             "files": {k: s.files for k, s in shards.items()},

@@ -87,9 +87,9 @@ def _decode_image(data: bytes) -> np.ndarray:
     return np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width).astype(np.float32)
 
 
-def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: bool) -> LoggedStep:
+def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: frozenset[str]) -> LoggedStep:
     def image(topic: str) -> np.ndarray | None:
-        return _decode_image(images[topic]) if decode and topic in images else None
+        return _decode_image(images[topic]) if topic in decode and topic in images else None
 
     return LoggedStep(
         episode=payload["episode"], step=payload["step"], grasp=Grasp(payload["u"], payload["v"], payload["angle"]),
@@ -112,13 +112,23 @@ def _check_magic(path: Path) -> None:
         raise UserError(f"{path} is not an MCAP file (bad magic bytes)")
 
 
-def scan_log(path: Path, images: bool = True, scan: LogScan | None = None,
+def _image_topics(images: bool | Iterable[str]) -> frozenset[str]:
+    if images is True:
+        return frozenset(IMAGE_TOPICS)
+    if images is False:
+        return frozenset()
+    return frozenset(images)
+
+
+def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | None = None,
              raw: list | None = None) -> Iterator[LoggedEpisode]:
     """Episodes of one log file, in file order; ``scan`` collects what else was found.
 
+    ``images``: decode every image topic (True), none (False), or only the named ones.
     ``raw``, when given, receives ``(topic, log_time, data)`` of every message of each complete episode.
     """
     path = Path(path)
+    decode = _image_topics(images)
     _check_magic(path)
     scan = scan if scan is not None else LogScan(path)
     topics: dict[int, str] = {}
@@ -155,7 +165,7 @@ def scan_log(path: Path, images: bool = True, scan: LogScan | None = None,
                     pending.setdefault(record.log_time, {})[topic] = record.data
                 elif topic == lf.GRASP:
                     images_at = pending.pop(record.log_time, {})
-                    steps.append(_step(json.loads(record.data), record.log_time, images_at, images))
+                    steps.append(_step(json.loads(record.data), record.log_time, images_at, decode))
                 elif topic == lf.EPISODE:
                     meta = json.loads(record.data)
                     episode_steps = tuple(s for s in steps if s.episode == meta["episode"])
@@ -179,8 +189,11 @@ def scan_log(path: Path, images: bool = True, scan: LogScan | None = None,
                       TruncatedLogWarning, stacklevel=2)
 
 
-def read_episodes(paths: Path | str | Iterable[Path | str], images: bool = True) -> Iterator[LoggedEpisode]:
-    """Every complete episode of the given log files, file by file; a truncated file warns how much was lost."""
+def read_episodes(paths: Path | str | Iterable[Path | str],
+                  images: bool | Iterable[str] = True) -> Iterator[LoggedEpisode]:
+    """Every complete episode of the given log files, file by file; a truncated file warns how much was lost.
+
+    ``images`` names the image topics to decode (all by default; False for none)."""
     if isinstance(paths, (str, Path)):
         paths = [paths]
     for path in paths:

@@ -2,17 +2,22 @@
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
 
 class ShardWriter:
-    """``<prefix>-00000.parquet``, ``<prefix>-00001.parquet``, ...; array values become list<float32> columns."""
+    """``<prefix>-00000.parquet``, ``<prefix>-00001.parquet``, ...; array values become fixed-size lists of
+    float32. Files are compressed and written on a background thread (pyarrow releases the GIL), while the
+    caller goes on reading logs; ``close`` waits for them."""
 
     def __init__(self, out: Path, prefix: str, rows_per_file: int) -> None:
         self.out, self.prefix, self.rows_per_file = Path(out), prefix, rows_per_file
         self._rows: dict[str, list] = {}
+        self._pool = ThreadPoolExecutor(max_workers=1)
+        self._pending: list[Future] = []
         self.files = 0
         self.rows = 0
 
@@ -27,16 +32,37 @@ class ShardWriter:
             self.flush()
 
     def flush(self) -> None:
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
+        """Hand the buffered rows to the writer thread as the next file."""
         if not len(self):
             return
-        table = pa.table({k: (pa.array(v, type=pa.list_(pa.float32())) if isinstance(v[0], np.ndarray) else v)
-                          for k, v in self._rows.items()})
         name = f"{self.prefix}-{self.files:05d}.parquet"
-        tmp = self.out / f".{name}.tmp"
-        pq.write_table(table, tmp, compression="zstd")
-        tmp.replace(self.out / name)
+        self._pending.append(self._pool.submit(_write, self._rows, self.out, name))
         self.files += 1
         self._rows = {}
+
+    def close(self) -> None:
+        """Write what is buffered and wait until every file is on disk (re-raising a failed write)."""
+        self.flush()
+        for future in self._pending:
+            future.result()
+        self._pending = []
+        self._pool.shutdown()
+
+
+def _write(rows: dict[str, list], out: Path, name: str) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns, arrays = {}, []
+    for key, values in rows.items():
+        if isinstance(values[0], np.ndarray):  # a fixed-size list of float32 (an image), built without copies
+            flat = np.stack(values).astype(np.float32, copy=False).reshape(len(values), -1)
+            columns[key] = pa.FixedSizeListArray.from_arrays(pa.array(flat.reshape(-1)), flat.shape[1])
+            arrays.append(key)
+        else:
+            columns[key] = values
+    table = pa.table(columns)
+    tmp = out / f".{name}.tmp"
+    # Dictionary encoding cannot shrink float images and costs most of the write time.
+    pq.write_table(table, tmp, compression="zstd", use_dictionary=[k for k in columns if k not in arrays])
+    tmp.replace(out / name)

@@ -39,6 +39,7 @@ class PGDatasetConfig(Validated):
 
 
 def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
+    from hybridgrasp.collect.logformat import DEPTH
     from hybridgrasp.datasets.logs import read_episodes
     from hybridgrasp.policies.returns import reward_to_go
 
@@ -47,7 +48,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     sources = [{"path": str(p), "sha256": file_sha256(Path(p)), "bytes": Path(p).stat().st_size} for p in cfg.logs]
     shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
     for source in sources:
-        for episode in read_episodes(Path(source["path"])):
+        for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
             episodes += 1
             togo = reward_to_go([s.reward for s in episode.steps])
             for step, ret in zip(episode.steps, togo, strict=True):
@@ -65,7 +66,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
                                 "exploration": step.source == "exploration"})
     if shard.rows == 0:
         raise UserError(f"the logs hold no grasp steps ({episodes} episodes read)")
-    shard.flush()
+    shard.close()
     card = {"kind": "pg", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
             "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
             "config": to_jsonable(cfg)}
