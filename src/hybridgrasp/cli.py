@@ -44,6 +44,8 @@ COMMANDS: tuple[Command, ...] = (
             "train the hybrid policy with Vanilla-PG (Eq. 6 throughout)"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
+    Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
+            "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
     Command(("viz",), "hybridgrasp.viz.replay:VizConfig", "hybridgrasp.viz.replay:run",
             "replay logged episodes in Rerun (depth, grasp, probability maps) or as PNG"),
     Command(("viz", "compare"), "hybridgrasp.viz.replay:CompareConfig", "hybridgrasp.viz.replay:run_compare",

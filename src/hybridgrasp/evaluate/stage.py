@@ -1,0 +1,208 @@
+"""``hybridgrasp evaluate``: the paper's Table 1 protocol for any registered planners, recorded to MCAP."""
+
+from __future__ import annotations
+
+import csv
+import json
+import warnings
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
+from hybridgrasp.errors import UserError
+from hybridgrasp.evaluate.stats import mean_std, wilson
+from hybridgrasp.sim.config import SimConfig
+
+EVAL_SEED_BASE = 20_000
+
+
+@dataclass(frozen=True)
+class Method:
+    """A planner to evaluate: its registry name, the label in the table, and its checkpoint."""
+
+    label: str
+    policy: str
+    checkpoint: Path | None
+
+
+def parse_method(text: str) -> Method:
+    """``heuristic``, ``ggcnn=RUN`` or ``label:hpg=RUN``."""
+    label, _, rest = text.partition(":") if ":" in text.split("=")[0] else ("", "", text)
+    policy, _, checkpoint = rest.partition("=")
+    if not policy:
+        raise ValueError(f"policy {text!r} is not like NAME or NAME=RUN_DIR")
+    return Method(label or policy, policy, Path(checkpoint) if checkpoint else None)
+
+
+@dataclass(frozen=True)
+class EvaluateConfig(Validated):
+    """Evaluate planners as in the paper's Table 1: for each method and n, n grasps on each of --seeds seeds."""
+
+    policy: tuple[str, ...] = ("heuristic",)
+    """Methods: NAME or NAME=RUN_DIR (e.g. heuristic ggcnn=runs/ggcnn hpg=runs/hpg), or LABEL:NAME=RUN_DIR."""
+    trials: tuple[int, ...] = (50, 100)
+    """Grasps per seed, one table column each (paper: n = 50 and n = 100)."""
+    seeds: int = 5
+    """Environment seeds per n (paper: 5)."""
+    seed_base: int = EVAL_SEED_BASE
+    """Evaluation seed s of column n is seed_base + 1000 * n + s; training runs use other seeds (checked)."""
+    objects: str = "builtin"
+    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    out: Path = Path("runs/evaluate")
+    """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
+    workers: int = 1
+    """Worker processes."""
+    progress: bool = True
+    """Show progress bars on stderr."""
+    json: bool = False
+    """Print the results as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters."""
+
+    def validate(self) -> None:
+        if not self.policy:
+            raise ValueError("policy must name at least one method")
+        for text in self.policy:
+            parse_method(text)
+        if not self.trials:
+            raise ValueError("trials must name at least one n")
+        for n in self.trials:
+            require_int("trials", n, 1, 999)
+        require_int("seeds", self.seeds, 1, 999)
+        require_int("workers", self.workers, 1, 64)
+
+    def seed_values(self, n: int) -> list[int]:
+        return [self.seed_base + 1000 * n + s for s in range(self.seeds)]
+
+
+def training_seeds(method: Method) -> set[int]:
+    """Base seeds a learned method saw while training: its run's seeds and those of the logs behind its data."""
+    seeds: set[int] = set()
+    if method.checkpoint is None:
+        return seeds
+    cfg_path = method.checkpoint / "train_config.json"
+    if cfg_path.is_file():
+        cfg = json.loads(cfg_path.read_text())
+        seeds.update(int(cfg[k]) for k in ("seed", "eval_seed") if k in cfg)
+        data = cfg.get("data") or cfg.get("from_batches")
+        card = Path(data) / "dataset.json" if data else None
+        if card is not None and card.is_file():
+            for source in json.loads(card.read_text()).get("sources", []):
+                seeds.update(_log_seeds(Path(source["path"])))
+    return seeds
+
+
+def _log_seeds(path: Path) -> set[int]:
+    from hybridgrasp.datasets.logs import LogScan, scan_log
+
+    if not path.is_file():
+        return set()
+    scan = LogScan(path)
+    for _ in scan_log(path, images=False, scan=scan):
+        break
+    config = json.loads(scan.metadata.get("config", "{}"))
+    return {int(config["seed"])} if "seed" in config else set()
+
+
+def evaluate(cfg: EvaluateConfig) -> dict:
+    from hybridgrasp.collect.stage import CollectConfig, collect
+
+    methods = [parse_method(t) for t in cfg.policy]
+    if len({m.label for m in methods}) != len(methods):
+        raise UserError("two methods share a label: name them LABEL:NAME=RUN")
+    used = {s for n in cfg.trials for s in cfg.seed_values(n)}
+    for m in methods:
+        overlap = used & training_seeds(m)
+        if overlap:
+            raise UserError(f"evaluation seeds {sorted(overlap)} were used to train {m.label}: "
+                            "pick another --seed-base")
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    write_config(cfg, cfg.out / "evaluate_config.json")
+    cells: dict = {}
+    for m in methods:
+        for n in cfg.trials:
+            per_seed, per_object = [], defaultdict(lambda: [0, 0])
+            for seed in cfg.seed_values(n):
+                log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
+                if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
+                    collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, episodes=n,
+                                          objects=cfg.objects, seed=seed, workers=cfg.workers, resume=log.exists(),
+                                          progress=cfg.progress, sim=cfg.sim))
+                outcomes = log_outcomes(log)
+                per_seed.append(sum(ok for _, ok in outcomes) / len(outcomes))
+                for name, ok in outcomes:
+                    per_object[name][0] += ok
+                    per_object[name][1] += 1
+            mean, std = mean_std(per_seed)
+            wins = sum(s for s, _ in per_object.values())
+            total = sum(t for _, t in per_object.values())
+            cells[(m.label, n)] = {"method": m.label, "policy": m.policy, "checkpoint": str(m.checkpoint or ""),
+                                   "n": n, "seeds": cfg.seed_values(n), "per_seed": per_seed, "mean": mean,
+                                   "std": std, "successes": wins, "trials": total, "ci95": wilson(wins, total),
+                                   "per_object": {k: {"successes": s, "trials": t, "rate": s / t}
+                                                  for k, (s, t) in sorted(per_object.items())}}
+    return _report(cfg, methods, cells)
+
+
+def log_outcomes(log: Path) -> list[tuple[str, bool]]:
+    """(object, success) of every grasp in an evaluation log: the numbers the report is made of."""
+    from hybridgrasp.datasets.logs import read_episodes
+
+    return [(s.object_name or e.objects[0], s.success) for e in read_episodes(log, images=False) for s in e.steps]
+
+
+def _finished(log: Path, episodes: int) -> bool:
+    from hybridgrasp.datasets.logs import LogScan, scan_log
+
+    if not log.is_file():
+        return False
+    scan = LogScan(log)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        count = sum(1 for _ in scan_log(log, images=False, scan=scan))
+    return scan.finished and count == episodes
+
+
+PAPER_TABLE1 = {"Heuristic": {50: (36.40, 7.12), 100: (36.67, 8.49)}, "GGCNN": {50: (37.60, 5.90), 100: (39.40, 5.03)},
+                "Vanilla-PG": {50: (38.80, 5.31), 100: (31.40, 2.94)}, "H-PG": {50: (40.40, 4.27), 100: (40.80, 4.53)}}
+
+
+def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
+    ns = list(cfg.trials)
+    header = "| method | " + " | ".join(f"n={n}" for n in ns) + " |"
+    lines = [header, "|" + " --- |" * (len(ns) + 1)]
+    for m in methods:
+        row = [f"{100 * cells[(m.label, n)]['mean']:.2f} ± {100 * cells[(m.label, n)]['std']:.2f}" for n in ns]
+        lines.append(f"| {m.label} | " + " | ".join(row) + " |")
+    table = "\n".join(lines)
+    objects = sorted({o for c in cells.values() for o in c["per_object"]})
+    obj_lines = ["| method | n | " + " | ".join(objects) + " | all (95 % CI) |", "|" + " --- |" * (len(objects) + 3)]
+    for (label, n), c in cells.items():
+        rates = [f"{100 * c['per_object'][o]['rate']:.0f}" if o in c["per_object"] else "-" for o in objects]
+        lo, hi = c["ci95"]
+        obj_lines.append(f"| {label} | {n} | " + " | ".join(rates)
+                         + f" | {100 * c['successes'] / c['trials']:.1f} ({100 * lo:.1f}-{100 * hi:.1f}) |")
+    seeds = {n: cfg.seed_values(n) for n in ns}
+    text = (f"# Evaluation (paper Table 1 protocol)\n\nObjects: {cfg.objects}. Success rate in %, mean ± std over "
+            f"{cfg.seeds} seeds of n single-object grasps.\n\n{table}\n\n## Per object (pooled over seeds)\n\n"
+            + "\n".join(obj_lines) + "\n\n## Seeds\n\n"
+            + "\n".join(f"- n={n}: base seeds {v}" for n, v in seeds.items())
+            + "\n\nEpisode i of base seed b is the scene SeedSequence([b, i]); no base seed was used in training.\n")
+    (cfg.out / "table.md").write_text(text)
+    with open(cfg.out / "table.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["method", "policy", "n", "mean", "std", "successes", "trials", "ci95_low", "ci95_high",
+                    *[f"seed_{s}" for s in range(cfg.seeds)]])
+        for c in cells.values():
+            w.writerow([c["method"], c["policy"], c["n"], c["mean"], c["std"], c["successes"], c["trials"],
+                        *c["ci95"], *c["per_seed"]])
+    results = {"objects": cfg.objects, "trials": ns, "seeds": seeds, "cells": list(cells.values()),
+               "config": to_jsonable(cfg), "table_markdown": table}
+    (cfg.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    return results
+
+
+def run(cfg: EvaluateConfig) -> tuple[dict, str]:
+    results = evaluate(cfg)
+    return results, results["table_markdown"] + f"\n(report in {cfg.out / 'table.md'})"

@@ -1,0 +1,55 @@
+"""The Table 1 protocol at CI size: layout, numbers recomputed from the logs, seeds, rerun."""
+
+import json
+
+import pytest
+
+from hybridgrasp.errors import UserError
+from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate, log_outcomes, parse_method
+from hybridgrasp.evaluate.stats import mean_std, wilson
+from hybridgrasp.sim import SceneConfig, SimConfig
+
+SMALL = SimConfig(scene=SceneConfig(image_size=48))
+
+
+def test_stats_by_hand():
+    assert mean_std([0.2, 0.4]) == pytest.approx((0.3, 0.1))
+    lo, hi = wilson(8, 10)
+    assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+
+
+def test_method_parsing():
+    m = parse_method("ggcnn=runs/g")
+    assert (m.label, m.policy, str(m.checkpoint)) == ("ggcnn", "ggcnn", "runs/g")
+    assert parse_method("mine:hpg=runs/h").label == "mine"
+    assert parse_method("heuristic").checkpoint is None
+
+
+def test_table_cells_are_the_logs_numbers_and_rerun_keeps_them(tmp_path):
+    cfg = EvaluateConfig(policy=("heuristic", "random"), trials=(3, 4), seeds=2, out=tmp_path / "ev",
+                         progress=False, sim=SMALL)
+    results = evaluate(cfg)
+    assert len(results["cells"]) == 4
+    cell = next(c for c in results["cells"] if c["method"] == "heuristic" and c["n"] == 4)
+    rates = []
+    for seed in cell["seeds"]:
+        outcomes = log_outcomes(tmp_path / "ev" / "logs" / f"heuristic-n4-seed{seed}.mcap")
+        assert len(outcomes) == 4
+        rates.append(sum(ok for _, ok in outcomes) / 4)
+    assert cell["per_seed"] == rates and cell["mean"] == pytest.approx(sum(rates) / 2)
+    table = (tmp_path / "ev" / "table.md").read_text()
+    assert "| heuristic |" in table and "n=3" in table and "95 % CI" in table
+    assert set(cfg.seed_values(3)).isdisjoint(cfg.seed_values(4))
+    stamp = {p: p.stat().st_mtime_ns for p in (tmp_path / "ev" / "logs").iterdir()}
+    again = evaluate(cfg)  # finished logs are kept, not redone
+    assert {p: p.stat().st_mtime_ns for p in (tmp_path / "ev" / "logs").iterdir()} == stamp
+    assert json.dumps(again["cells"]) == json.dumps(results["cells"])
+
+
+def test_evaluation_seeds_used_in_training_are_refused(tmp_path):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "train_config.json").write_text(json.dumps({"seed": 20_000 + 3000, "eval_seed": 7}))
+    cfg = EvaluateConfig(policy=(f"hpg={run}",), trials=(3,), seeds=1, out=tmp_path / "ev", progress=False, sim=SMALL)
+    with pytest.raises(UserError, match="used to train"):
+        evaluate(cfg)
