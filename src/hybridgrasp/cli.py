@@ -46,6 +46,8 @@ COMMANDS: tuple[Command, ...] = (
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
+    Command(("reproduce",), "hybridgrasp.evaluate.reproduce:ReproduceConfig", "hybridgrasp.evaluate.reproduce:run",
+            "the whole pipeline to REPORT.md: Table 1 and Figures 3-5 (smoke or paper scale)"),
     Command(("viz",), "hybridgrasp.viz.replay:VizConfig", "hybridgrasp.viz.replay:run",
             "replay logged episodes in Rerun (depth, grasp, probability maps) or as PNG"),
     Command(("viz", "compare"), "hybridgrasp.viz.replay:CompareConfig", "hybridgrasp.viz.replay:run_compare",

@@ -31,6 +31,9 @@ class TrainGGCNNConfig(Validated):
     """Adam learning rate."""
     channels: int = 16
     """Feature channels of the network (GG-CNN2 uses 16)."""
+    positive_weight: float = 50.0
+    """Extra weight of the quality loss on the labelled footprint (about the ratio of empty to labelled
+    pixels in a 128 x 128 image with one grasp); ours, the paper is silent."""
     augment: bool = True
     """Random flips and 90-degree turns of each batch (the grasp angle turned with it)."""
     seed: int = 0
@@ -47,6 +50,8 @@ class TrainGGCNNConfig(Validated):
         require_int("batch", self.batch, 1)
         require_int("channels", self.channels, 1, 256)
         require_positive("lr", self.lr)
+        if not self.positive_weight >= 0:
+            raise ValueError(f"positive_weight must be non-negative, got {self.positive_weight}")
 
 
 def load_split(data: Path, split: str) -> tuple[np.ndarray, np.ndarray]:
@@ -84,14 +89,23 @@ def augment(depth, targets, rng: np.random.Generator):
     return depth, targets
 
 
-def losses(model, depth, targets) -> dict:
-    """Mean squared error of each head (GGCNN's loss); the quality and angle (cos + sin) losses reported."""
-    import torch.nn.functional as F
-
+def losses(model, depth, targets, positive_weight: float) -> dict:
+    """GGCNN's per-map mean squared errors, adapted to one labelled grasp per image: quality pixels on the
+    footprint weigh ``1 + positive_weight`` (else a net that predicts zero everywhere is nearly optimal), and
+    the angle (cos 2phi, sin 2phi) and width errors count on the footprint only, where they are defined."""
     out = model(depth)
-    per = {k: F.mse_loss(out[:, i], targets[:, i]) for i, k in enumerate(HEADS)}
-    return {"total": sum(per.values()), "quality": per["quality"], "angle": per["cos2"] + per["sin2"],
-            "width": per["gripper_width"]}
+    quality = targets[:, 0]
+    weight = 1.0 + positive_weight * quality
+    q_loss = (weight * (out[:, 0] - quality) ** 2).sum() / weight.sum()
+    mask = quality > 0
+    count = mask.sum().clamp(min=1)
+
+    def on_footprint(i: int):
+        return (((out[:, i] - targets[:, i]) ** 2) * mask).sum() / count
+
+    angle = on_footprint(1) + on_footprint(2)
+    width = on_footprint(3)
+    return {"total": q_loss + angle + width, "quality": q_loss, "angle": angle, "width": width}
 
 
 def _epoch(model, optimizer, depth, targets, cfg: TrainGGCNNConfig, epoch: int, train: bool) -> dict:
@@ -109,7 +123,7 @@ def _epoch(model, optimizer, depth, targets, cfg: TrainGGCNNConfig, epoch: int, 
         if train and cfg.augment:
             x, y = augment(x, y, rng)
         with torch.set_grad_enabled(train):
-            loss = losses(model, x, y)
+            loss = losses(model, x, y, cfg.positive_weight)
         if train:
             optimizer.zero_grad(set_to_none=True)
             loss["total"].backward()

@@ -1,0 +1,208 @@
+"""``hybridgrasp reproduce``: the whole pipeline, heuristic rollouts to REPORT.md (the paper's Table 1 and
+Figures 3-5), resumable stage by stage."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from hybridgrasp.config import Validated, to_jsonable, write_config
+from hybridgrasp.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class Scale:
+    """Sizes of one reproduction."""
+
+    image_size: int
+    collect_episodes: int
+    max_successes: int
+    ggcnn_epochs: int
+    pg_iterations: int
+    pg_batch: int
+    eval_every: int
+    eval_episodes: int
+    trials: tuple[int, ...]
+    seeds: int
+
+
+SCALES = {
+    # Finishes in minutes on a 2-core machine: small images, small everything; checks the plumbing only.
+    "smoke": Scale(image_size=64, collect_episodes=120, max_successes=7000, ggcnn_epochs=3, pg_iterations=20,
+                   pg_batch=8, eval_every=5, eval_episodes=8, trials=(10, 20), seeds=2),
+    # The paper's sizes: 7000 heuristic successes, 1500 iterations, n = 50 and 100, 5 seeds.
+    "paper": Scale(image_size=128, collect_episodes=9500, max_successes=7000, ggcnn_epochs=15, pg_iterations=1500,
+                   pg_batch=16, eval_every=25, eval_episodes=50, trials=(50, 100), seeds=5),
+}
+
+
+@dataclass(frozen=True)
+class ReproduceConfig(Validated):
+    """Collect heuristic rollouts, build the GGCNN set, train GGCNN, Vanilla-PG and H-PG, evaluate all four
+    with random and oracle as references, and write REPORT.md; rerunning skips the finished stages."""
+
+    scale: str = "smoke"
+    """smoke (minutes, small images) or paper (the paper's sizes; hours on a CPU)."""
+    objects: str = "builtin"
+    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    out: Path = Path("runs/reproduce")
+    """Run directory holding every stage's output and REPORT.md."""
+    workers: int = 2
+    """Worker processes for collection, training rollouts and evaluation."""
+    seed: int = 0
+    """Base seed of the training stages (evaluation uses its own, disjoint seeds)."""
+    progress: bool = True
+    """Show progress bars on stderr."""
+    json: bool = False
+    """Print the report's figures as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters (the scale sets the image size)."""
+
+    def validate(self) -> None:
+        if self.scale not in SCALES:
+            raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {self.scale!r}")
+
+    def resolved_sim(self) -> SimConfig:
+        return replace(self.sim, scene=replace(self.sim.scene, image_size=SCALES[self.scale].image_size))
+
+
+def _stage(out: Path, name: str, fn) -> dict:
+    """Run a stage once: its result is kept in ``<name>.done.json`` and reused on reruns."""
+    marker = out / f"{name}.done.json"
+    if marker.is_file():
+        return json.loads(marker.read_text())
+    start = time.perf_counter()
+    result = fn()
+    result = {**result, "stage_seconds": time.perf_counter() - start}
+    marker.write_text(json.dumps(result, indent=1, default=str) + "\n")
+    return result
+
+
+def _stages(cfg: ReproduceConfig) -> dict:
+    from hybridgrasp.collect.stage import CollectConfig, collect
+    from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset
+    from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
+    from hybridgrasp.train.ggcnn import TrainGGCNNConfig, train_ggcnn
+    from hybridgrasp.train.pg import TrainPGConfig
+    from hybridgrasp.train.pg_run import train_pg
+
+    s, out, sim = SCALES[cfg.scale], cfg.out, cfg.resolved_sim()
+    log = out / "heuristic.mcap"
+    results = {"collect": _stage(out, "collect", lambda: collect(CollectConfig(
+        out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
+        workers=cfg.workers, resume=log.exists(), progress=cfg.progress, sim=sim)))}
+    results["dataset"] = _stage(out, "dataset", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
+        logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes)))
+    results["ggcnn"] = _stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
+        data=out / "ggcnn-data", out=out / "ggcnn", epochs=s.ggcnn_epochs, seed=cfg.seed,
+        resume=(out / "ggcnn").exists(), progress=cfg.progress)))
+    for algo in ("vpg", "hpg"):
+        results[algo] = _stage(out, algo, lambda algo=algo: train_pg(TrainPGConfig(
+            out=out / algo, iterations=s.pg_iterations, batch=s.pg_batch, objects=cfg.objects, workers=cfg.workers,
+            seed=cfg.seed + 1, eval_every=s.eval_every, eval_episodes=s.eval_episodes,
+            resume=(out / algo).exists(), progress=cfg.progress, sim=sim), algo))
+    methods = ("random", "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
+    results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
+        policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, out=out / "evaluate",
+        workers=cfg.workers, progress=cfg.progress, sim=sim)))
+    return results
+
+
+def _figures(cfg: ReproduceConfig) -> dict:
+    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.train.common import read_metrics
+    from hybridgrasp.train.curves import plot_runs
+    from hybridgrasp.train.ggcnn import plot_losses
+    from hybridgrasp.viz.png import figure5
+
+    out, s = cfg.out, SCALES[cfg.scale]
+    plot_runs([out / "hpg", out / "vpg"], out / "figure3.png")
+    plot_losses(read_metrics(out / "ggcnn"), out / "figure4.png")
+    from hybridgrasp.evaluate.stage import EvaluateConfig
+
+    n = s.trials[-1]
+    seed = EvaluateConfig(trials=s.trials, seeds=s.seeds).seed_values(n)[0]
+    logs = out / "evaluate" / "logs"
+    columns = {label: list(read_episodes(logs / f"{label}-n{n}-seed{seed}.mcap")) for label in ("hpg", "ggcnn")}
+    figure5({"H-PG": columns["hpg"], "GGCNN": columns["ggcnn"]}, out / "figure5.png")
+    return {"figure3": "figure3.png", "figure4": "figure4.png", "figure5": "figure5.png"}
+
+
+LABELS = {"heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg": "H-PG", "random": "random",
+          "oracle": "oracle"}
+
+
+def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
+    import os
+    import platform
+
+    from hybridgrasp.evaluate.stage import PAPER_TABLE1
+
+    s = SCALES[cfg.scale]
+    ev = results["evaluate"]
+    cells = {(c["method"], c["n"]): c for c in ev["cells"]}
+    head = "| method | " + " | ".join(f"ours n={n}" for n in s.trials) + " | paper n=50 | paper n=100 |"
+    lines = [head, "|" + " --- |" * (len(s.trials) + 3)]
+    for method in ("heuristic", "ggcnn", "vpg", "hpg", "random", "oracle"):
+        ours = [f"{100 * cells[(method, n)]['mean']:.2f} ± {100 * cells[(method, n)]['std']:.2f}" for n in s.trials]
+        paper = PAPER_TABLE1.get(LABELS[method], {})
+        theirs = [f"{paper[n][0]:.2f} ± {paper[n][1]:.2f}" if n in paper else "-" for n in (50, 100)]
+        lines.append(f"| {LABELS[method]} | " + " | ".join(ours + theirs) + " |")
+    stage_times = "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
+    return f"""# hybridgrasp reproduction ({cfg.scale} scale)
+
+Objects: `{cfg.objects}`; {s.image_size} x {s.image_size} depth; {cfg.workers} workers;
+machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}. Wall time {seconds / 60:.1f} min.
+
+Command: `hybridgrasp reproduce --scale {cfg.scale} --objects {cfg.objects} --out {cfg.out}`
+
+## Table 1: single-object grasp success (%), mean ± std over {s.seeds} seeds
+
+{chr(10).join(lines)}
+
+Our simulator is not the paper's (a floating Robotiq-like gripper, our physics), so absolute rates differ;
+random and oracle bound what a planner can do here. The numbers are the evaluate stage's
+(`evaluate/table.md`, `evaluate/results.json`, every grasp in `evaluate/logs/*.mcap`).
+
+## Figure 3: evaluation success while training (H-PG and Vanilla-PG)
+
+![figure 3](figure3.png)
+
+## Figure 4: GGCNN losses
+
+![figure 4](figure4.png)
+
+## Figure 5: H-PG beside GGCNN on the same scenes (depth, planned grasp, probability maps)
+
+![figure 5](figure5.png)
+
+## Stages
+
+| stage | seconds |
+| --- | --- |
+{stage_times}
+
+Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']} successes used), GGCNN
+{s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations of {s.pg_batch} grasps.
+"""
+
+
+def reproduce(cfg: ReproduceConfig) -> dict:
+    start = time.perf_counter()
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    write_config(cfg, cfg.out / "reproduce_config.json")
+    results = _stages(cfg)
+    figures = _figures(cfg)
+    seconds = time.perf_counter() - start
+    (cfg.out / "REPORT.md").write_text(_report(cfg, results, seconds))
+    table = {f"{c['method']} n={c['n']}": {"mean": c["mean"], "std": c["std"]} for c in results["evaluate"]["cells"]}
+    return {"out": str(cfg.out), "scale": cfg.scale, "seconds": seconds, "table": table, "figures": figures,
+            "config": to_jsonable(cfg)}
+
+
+def run(cfg: ReproduceConfig) -> tuple[dict, str]:
+    result = reproduce(cfg)
+    rows = "\n".join(f"  {k:<16} {100 * v['mean']:6.2f} ± {100 * v['std']:5.2f}" for k, v in result["table"].items())
+    return result, f"reproduce ({cfg.scale}): {cfg.out / 'REPORT.md'} in {result['seconds'] / 60:.1f} min\n{rows}"
