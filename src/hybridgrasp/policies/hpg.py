@@ -187,9 +187,9 @@ class EpsilonGreedyPlanner:
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         if not self.policy.greedy and rng.random() < self.epsilon:
+            # The heuristic's own maps explain an exploration grasp (and spare a network pass).
             plan = self.explorer.plan(depth, rng)
-            probability, angles = self.policy.maps(depth)
-            return GraspPlan(plan.grasp, probability, angles, source="exploration")
+            return GraspPlan(plan.grasp, plan.position_probability, plan.angle, source="exploration")
         return self.policy.plan(depth, rng)
 
 
