@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import time
 from collections import Counter
@@ -15,7 +14,7 @@ import numpy as np
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int, to_jsonable
-from hybridgrasp.datasets.parquet import ShardWriter
+from hybridgrasp.datasets.parquet import ShardWriter, sources_of, write_card
 from hybridgrasp.errors import UserError
 
 SCHEMA_VERSION = 1
@@ -47,14 +46,6 @@ def footprint_maps(shape: tuple[int, int], u: int, v: int, angle: float, footpri
     on = mask.astype(np.float32)
     return {"quality": on, "cos2": on * math.cos(2 * angle), "sin2": on * math.sin(2 * angle),
             "gripper_width": on * width_value}
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def in_validation(source_hash: str, episode: int, fraction: float) -> bool:
@@ -104,7 +95,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
 
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
-    sources = [{"path": str(p), "sha256": file_sha256(Path(p)), "bytes": Path(p).stat().st_size} for p in cfg.logs]
+    sources = sources_of(cfg.logs)
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken = None, 0, 0
@@ -143,9 +134,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
             "per_object": {k: dict(sorted(v.items())) for k, v in counts.items()},
             "columns": COLUMNS,
             "config": to_jsonable(cfg)}
-    (cfg.out / "dataset.json").write_text(json.dumps(card, indent=2) + "\n")
-    elapsed = time.perf_counter() - start
-    return {**card, "seconds": elapsed, "episodes_per_second": episodes / elapsed if elapsed else float("nan")}
+    return write_card(cfg.out, card, start)
 
 
 def run(cfg: GGCNNDatasetConfig) -> tuple[dict, str]:

@@ -66,3 +66,28 @@ def _write(rows: dict[str, list], out: Path, name: str) -> None:
     # Dictionary encoding cannot shrink float images and costs most of the write time.
     pq.write_table(table, tmp, compression="zstd", use_dictionary=[k for k in columns if k not in arrays])
     tmp.replace(out / name)
+
+
+def sources_of(logs) -> list[dict]:
+    """Each source log's path, content hash and size, for a dataset card."""
+    import hashlib
+
+    out = []
+    for path in logs:
+        h = hashlib.sha256()
+        with open(path, "rb") as f:
+            for block in iter(lambda f=f: f.read(1 << 20), b""):
+                h.update(block)
+        out.append({"path": str(path), "sha256": h.hexdigest(), "bytes": Path(path).stat().st_size})
+    return out
+
+
+def write_card(out: Path, card: dict, start: float) -> dict:
+    """Write ``dataset.json`` beside the Parquet files; the card plus build time and episodes per second."""
+    import json
+    import time
+
+    (out / "dataset.json").write_text(json.dumps(card, indent=2) + "\n")
+    elapsed = time.perf_counter() - start
+    episodes = card["episodes_read"]
+    return {**card, "seconds": elapsed, "episodes_per_second": episodes / elapsed if elapsed else float("nan")}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,8 +9,7 @@ from pathlib import Path
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int, to_jsonable
-from hybridgrasp.datasets.ggcnn import file_sha256
-from hybridgrasp.datasets.parquet import ShardWriter
+from hybridgrasp.datasets.parquet import ShardWriter, sources_of, write_card
 from hybridgrasp.errors import UserError
 
 SCHEMA_VERSION = 1
@@ -45,7 +43,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
 
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
-    sources = [{"path": str(p), "sha256": file_sha256(Path(p)), "bytes": Path(p).stat().st_size} for p in cfg.logs]
+    sources = sources_of(cfg.logs)
     shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
     for source in sources:
         for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
@@ -70,9 +68,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     card = {"kind": "pg", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
             "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
             "config": to_jsonable(cfg)}
-    (cfg.out / "dataset.json").write_text(json.dumps(card, indent=2) + "\n")
-    elapsed = time.perf_counter() - start
-    return {**card, "seconds": elapsed, "episodes_per_second": episodes / elapsed if elapsed else float("nan")}
+    return write_card(cfg.out, card, start)
 
 
 def run(cfg: PGDatasetConfig) -> tuple[dict, str]:

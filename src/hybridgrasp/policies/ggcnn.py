@@ -15,7 +15,7 @@ from torch import nn
 
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, normalise, register
-from hybridgrasp.policies.checkpoint import load_weights, read_config
+from hybridgrasp.policies.nets import load_model, preprocess
 from hybridgrasp.sim.grasp import Grasp, wrap_angle
 
 ARCHITECTURE = "ggcnn"
@@ -50,23 +50,9 @@ class GGCNN(nn.Module):
         return out
 
 
-def preprocess(depth: np.ndarray | torch.Tensor) -> torch.Tensor:
-    """Depth (..., H, W) metres -> zero-mean network input (N, 1, H, W), as GGCNN does per image."""
-    x = torch.as_tensor(np.asarray(depth, dtype=np.float32))
-    if x.dim() == 2:
-        x = x[None]
-    x = x[:, None]
-    return x - x.mean(dim=(-1, -2), keepdim=True)
-
-
 def load_ggcnn(run: Path) -> tuple[GGCNN, dict]:
     """The trained network of a ``train ggcnn`` run directory, in eval mode."""
-    config = read_config(run)
-    if config.get("architecture") != ARCHITECTURE:
-        raise UserError(f"checkpoint {run} holds a {config.get('architecture')!r} model, not {ARCHITECTURE!r}")
-    model = GGCNN(channels=int(config.get("channels", 16)))
-    load_weights(run, model)
-    return model.eval(), config
+    return load_model(run, ARCHITECTURE, lambda c: GGCNN(channels=int(c.get("channels", 16))))
 
 
 def angle_from_maps(cos2: np.ndarray, sin2: np.ndarray) -> np.ndarray:

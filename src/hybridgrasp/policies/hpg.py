@@ -17,7 +17,8 @@ from torch import nn
 
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, register
-from hybridgrasp.policies.checkpoint import load_weights, read_config
+from hybridgrasp.policies.checkpoint import load_weights
+from hybridgrasp.policies.nets import load_model, preprocess
 from hybridgrasp.sim.grasp import Grasp
 
 ARCHITECTURE = "hybrid-actor"
@@ -96,22 +97,9 @@ def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tenso
     return log_p, log_phi
 
 
-def preprocess(depth: np.ndarray | torch.Tensor) -> torch.Tensor:
-    """Depth (..., H, W) metres -> zero-mean input (N, 1, H, W)."""
-    x = torch.as_tensor(np.asarray(depth, dtype=np.float32))
-    if x.dim() == 2:
-        x = x[None]
-    x = x[:, None]
-    return x - x.mean(dim=(-1, -2), keepdim=True)
-
-
 def load_actor(run: Path) -> tuple[HybridActor, dict]:
-    config = read_config(run)
-    if config.get("architecture") != ARCHITECTURE:
-        raise UserError(f"checkpoint {run} holds a {config.get('architecture')!r} model, not {ARCHITECTURE!r}")
-    model = HybridActor(hidden=int(config.get("hidden", 64)))
-    load_weights(run, model)
-    return model.eval(), config
+    """The trained hybrid actor of a ``train hpg|vpg`` run directory, in eval mode."""
+    return load_model(run, ARCHITECTURE, lambda c: HybridActor(hidden=int(c.get("hidden", 64))))
 
 
 class HybridPlanner:

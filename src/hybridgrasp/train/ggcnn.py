@@ -111,7 +111,7 @@ def losses(model, depth, targets, positive_weight: float) -> dict:
 def _epoch(model, optimizer, depth, targets, cfg: TrainGGCNNConfig, epoch: int, train: bool) -> dict:
     import torch
 
-    from hybridgrasp.policies.ggcnn import preprocess
+    from hybridgrasp.policies.nets import preprocess
 
     rng = np.random.default_rng([cfg.seed, epoch, 0 if train else 1])
     order = rng.permutation(len(depth)) if train else np.arange(len(depth))

@@ -7,7 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, preprocess
+from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob
+from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.policies.returns import centred, reward_to_go
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
