@@ -1,0 +1,111 @@
+"""``hybridgrasp objects``: prepare the YCB objects, list an object set, show one object in the bin."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import tyro
+from tyro.conf import Positional
+
+from hybridgrasp.config import Validated
+from hybridgrasp.sim.config import SimConfig
+
+
+@dataclass(frozen=True)
+class PrepareYcbConfig(Validated):
+    """Make <out>/<name>/model.urdf for YCB objects from the official 16k laser scans."""
+
+    out: Path = Path("ycb")
+    """Folder to write (the layout --objects reads)."""
+    set: str = "paper"
+    """paper (the paper's eight), all (every object in the site's objects.json) or YCB ids, comma-separated
+    (e.g. 011_banana,025_mug)."""
+    from_: Annotated[str | None, tyro.conf.arg(name="from")] = None
+    """Where the <id>_google_16k.tgz archives are: a URL folder, or a local folder (default: the YCB site)."""
+    progress: bool = True
+    """Show download progress."""
+    json: bool = False
+    """Print the result as one JSON object on stdout."""
+
+
+@dataclass(frozen=True)
+class ListConfig(Validated):
+    """What an object set holds: name, mass and size."""
+
+    objects: Positional[str] = "builtin"
+    """builtin or a directory laid out as <name>/model.urdf."""
+    json: bool = False
+    """Print the list as one JSON object on stdout."""
+
+
+@dataclass(frozen=True)
+class ShowConfig(Validated):
+    """Drop one object in the bin and write its depth image as a PNG."""
+
+    name: Positional[str]
+    """The object's name in the set."""
+    objects: str = "builtin"
+    """builtin or a directory laid out as <name>/model.urdf."""
+    png: Path = Path("object.png")
+    """PNG to write."""
+    seed: int = 0
+    """Seed of the drop."""
+    json: bool = False
+    """Print the result as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters."""
+
+
+def run_prepare(cfg: PrepareYcbConfig) -> tuple[dict, str]:
+    from hybridgrasp.sim.ycb import prepare
+
+    done = prepare(cfg.out, cfg.set, cfg.from_, cfg.progress)
+    return {"out": str(cfg.out), "objects": done}, "\n".join(f"{d['name']:<14} {d['id']:<20} {d['status']}"
+                                                             for d in done)
+
+
+def object_rows(objects: str) -> list[dict]:
+    from hybridgrasp.sim._bullet import connect
+    from hybridgrasp.sim.objects import load_object_set
+
+    object_set = load_object_set(objects)
+    client = connect()
+    rows = []
+    try:
+        for spec in object_set.objects:
+            body = client.loadURDF(str(spec.urdf))
+            lo, hi = client.getAABB(body)
+            rows.append({"name": spec.name, "mass": client.getDynamicsInfo(body, -1)[0],
+                         "size": [round(h - low, 4) for low, h in zip(lo, hi, strict=True)], "urdf": str(spec.urdf)})
+            client.removeBody(body)
+    finally:
+        client.disconnect()
+    return rows
+
+
+def run_list(cfg: ListConfig) -> tuple[dict, str]:
+    rows = object_rows(cfg.objects)
+    text = "\n".join(f"{r['name']:<14} {r['mass']:7.3f} kg  {' x '.join(f'{100 * s:.1f}' for s in r['size'])} cm"
+                     for r in rows)
+    return {"objects": rows}, text
+
+
+def run_show(cfg: ShowConfig) -> tuple[dict, str]:
+    import numpy as np
+
+    from hybridgrasp.sim.objects import load_object_set
+    from hybridgrasp.sim.world import BinWorld
+    from hybridgrasp.viz.png import depth_png
+
+    object_set = load_object_set(cfg.objects)
+    object_set.by_name(cfg.name)
+    world = BinWorld(cfg.sim, object_set)
+    try:
+        world.reset(np.random.default_rng(cfg.seed), (cfg.name,))
+        frame = world.render()
+    finally:
+        world.close()
+    depth_png(frame.depth, cfg.png, f"{cfg.name} ({object_set.source})")
+    return {"png": str(cfg.png), "name": cfg.name}, f"wrote {cfg.png}"
