@@ -8,6 +8,9 @@ import warnings
 from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
+
+from tyro.conf import UseAppendAction
 
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
@@ -39,10 +42,11 @@ def parse_method(text: str) -> Method:
 class EvaluateConfig(Validated):
     """Evaluate planners as in the paper's Table 1: for each method and n, n grasps on each of --seeds seeds."""
 
-    policy: tuple[str, ...] = ("heuristic",)
-    """Methods: NAME or NAME=RUN_DIR (e.g. heuristic ggcnn=runs/ggcnn hpg=runs/hpg), or LABEL:NAME=RUN_DIR."""
-    trials: tuple[int, ...] = (50, 100)
-    """Grasps per seed, one table column each (paper: n = 50 and n = 100)."""
+    policy: Annotated[tuple[str, ...], UseAppendAction] = ()
+    """A method, repeatable: --policy heuristic --policy ggcnn=runs/ggcnn (NAME, NAME=RUN_DIR or
+    LABEL:NAME=RUN_DIR); default heuristic."""
+    trials: Annotated[tuple[int, ...], UseAppendAction] = ()
+    """Grasps per seed, repeatable, one table column each: --trials 50 --trials 100 (the default, the paper's)."""
     seeds: int = 5
     """Environment seeds per n (paper: 5)."""
     seed_base: int = EVAL_SEED_BASE
@@ -60,13 +64,16 @@ class EvaluateConfig(Validated):
     sim: SimConfig = field(default_factory=SimConfig)
     """Simulator parameters."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         if not self.policy:
-            raise ValueError("policy must name at least one method")
+            object.__setattr__(self, "policy", ("heuristic",))
+        if not self.trials:
+            object.__setattr__(self, "trials", (50, 100))
+        super().__post_init__()
+
+    def validate(self) -> None:
         for text in self.policy:
             parse_method(text)
-        if not self.trials:
-            raise ValueError("trials must name at least one n")
         for n in self.trials:
             require_int("trials", n, 1, 999)
         require_int("seeds", self.seeds, 1, 999)
