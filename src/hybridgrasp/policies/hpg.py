@@ -23,6 +23,7 @@ from hybridgrasp.sim.grasp import Grasp
 
 ARCHITECTURE = "hybrid-actor"
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
+INPUT_SCALE = 20.0  # per metre: the network sees depth relief in units of 5 cm
 
 
 def _down(cin: int, cout: int, k: int) -> nn.Sequential:
@@ -58,13 +59,21 @@ class Encoder(nn.Module):
 
 
 class HybridActor(nn.Module):
-    """Encoder plus the two actor heads: position logits M_p and angle mean M_phi, both H x W."""
+    """Encoder plus the two actor heads: position logits M_p and angle mean M_phi, both H x W.
+
+    Weights start He-normal with zero biases (PyTorch's default init lets the biases of this plain ten-layer
+    ReLU stack drown the input: the maps come out independent of the image), and the zero-mean depth is
+    scaled by INPUT_SCALE so that centimetre reliefs are of order one."""
 
     def __init__(self, hidden: int = 64) -> None:
         super().__init__()
         self.encoder = Encoder()
         self.position_head = _head(128, hidden)
         self.angle_head = _head(128, hidden)
+        for module in self.modules():
+            if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
+                nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
+                nn.init.zeros_(module.bias)
 
     def heads(self) -> list[nn.Module]:
         return [self.position_head, self.angle_head]
@@ -72,7 +81,7 @@ class HybridActor(nn.Module):
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in (-pi/2, pi/2), (N, H*W)."""
         n, _, h, w = depth.shape
-        features = self.encoder(depth)
+        features = self.encoder(depth * INPUT_SCALE)
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
         both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)

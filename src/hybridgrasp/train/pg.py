@@ -26,7 +26,7 @@ class TrainPGConfig(Validated):
     """Policy-gradient iterations (paper: 1500)."""
     batch: int = 16
     """Grasps collected per iteration (the paper does not say; ours)."""
-    lr: float = 1e-4
+    lr: float = 3e-4
     """Adam learning rate (the paper does not say; ours)."""
     objects: str = "builtin"
     """Object set: builtin or a directory laid out as <name>/model.urdf."""
