@@ -22,7 +22,8 @@ class BenchModelConfig(Validated):
     threads: int = 0
     """torch intra-op threads (0: torch's default, one per core)."""
     variants: tuple[str, ...] = ("baseline", "channels_last", "compile")
-    """Settings to measure: baseline (eager, contiguous), channels_last, compile (torch.compile)."""
+    """Settings to measure: baseline (eager, NCHW), channels_last (the layout the project uses), compile
+    (torch.compile of the channels-last model)."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -56,11 +57,11 @@ def bench_model(cfg: BenchModelConfig) -> dict:
     torch.manual_seed(0)
     results = {}
     for variant in cfg.variants:
-        model = HybridActor()
+        model = HybridActor()  # channels-last, as the planner and training use it
         x = torch.randn(cfg.batch, 1, cfg.image_size, cfg.image_size)
-        if variant == "channels_last":
-            model = model.to(memory_format=torch.channels_last)
-            x = x.contiguous(memory_format=torch.channels_last)
+        if variant == "baseline":  # contiguous (NCHW) layout, what channels_last is measured against
+            model.memory_format = torch.contiguous_format
+            model = model.to(memory_format=torch.contiguous_format)
         net = torch.compile(model) if variant == "compile" else model
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
         pixel = torch.randint(cfg.image_size ** 2, (cfg.batch,))

@@ -74,6 +74,8 @@ class HybridActor(nn.Module):
             if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
                 nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
                 nn.init.zeros_(module.bias)
+        self.memory_format = torch.channels_last  # `bench model`: 1.3x inference, 1.4x training on 2 cores
+        self.to(memory_format=self.memory_format)
 
     def heads(self) -> list[nn.Module]:
         return [self.position_head, self.angle_head]
@@ -81,7 +83,7 @@ class HybridActor(nn.Module):
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in (-pi/2, pi/2), (N, H*W)."""
         n, _, h, w = depth.shape
-        features = self.encoder(depth * INPUT_SCALE)
+        features = self.encoder((depth * INPUT_SCALE).contiguous(memory_format=self.memory_format))
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
         both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)
