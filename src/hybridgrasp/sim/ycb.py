@@ -133,11 +133,13 @@ def extract_mesh(archive: Path, ycb_id: str, into: Path) -> Path:
     return into / "textured.obj"
 
 
-def urdf_text(name: str, mass: float, inertia: tuple[float, float, float], com: tuple[float, float, float]) -> str:
+def urdf_text(name: str, mass: float, inertia: tuple[float, float, float], com: tuple[float, float, float],
+              mass_source: str = "published") -> str:
     ixx, iyy, izz = inertia
     x, y, z = com
     return f"""<?xml version="1.0"?>
-<!-- YCB object "{name}" (Calli et al. 2015, CC BY 4.0), made by hybridgrasp objects prepare-ycb. -->
+<!-- YCB object "{name}" (Calli et al. 2015, CC BY 4.0), made by hybridgrasp objects prepare-ycb.
+     Mass: {mass_source}. -->
 <robot name="{name}">
   <link name="baseLink">
     <contact>
@@ -197,7 +199,8 @@ def build_object(obj: YcbObject, archive: Path, out: Path) -> Path:
         inertia = (mass * (size[1] ** 2 + size[2] ** 2) / 12, mass * (size[0] ** 2 + size[2] ** 2) / 12,
                    mass * (size[0] ** 2 + size[1] ** 2) / 12)
         com = tuple((low + h) / 2 for low, h in zip(lo, hi, strict=True))
-        (work / "model.urdf").write_text(urdf_text(obj.name, mass, inertia, com))
+        source = "published (YCB)" if obj.mass is not None else f"estimated, {DENSITY:.0f} kg/m^3 x half the hull box"
+        (work / "model.urdf").write_text(urdf_text(obj.name, mass, inertia, com, source))
         os.replace(work, final)
         work.mkdir()  # the context manager removes what it made
     return final
