@@ -55,7 +55,7 @@ def write_pngs(columns: dict[str, list], out: Path) -> list[Path]:
                     draw_step(ax_row, label, episode, episode.steps[k])
             fig.tight_layout()
             path = out / f"episode-{row[0].episode:05d}-step-{k:02d}.png"
-            fig.savefig(path, dpi=110)
+            fig.savefig(path, dpi=110, bbox_inches="tight")
             plt.close(fig)
             paths.append(path)
     return paths
@@ -78,7 +78,7 @@ def figure5(columns: dict[str, list], path: Path, per_object: int = 1) -> Path:
         for j, (label, episode) in enumerate(zip(labels, row, strict=True)):
             draw_step(ax_row[3 * j: 3 * j + 3], label, episode, episode.steps[0])
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
 
