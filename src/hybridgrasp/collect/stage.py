@@ -149,9 +149,12 @@ def format_summary(result: dict) -> str:
              f"  success {result['success_rate']:.1%} overall; {result['trials_per_second']:.2f} trials/s with "
              f"{result['workers']} worker(s); recording {result['recording_fraction']:.1%} of the time; "
              f"{result['bytes_per_episode'] / 1000:.1f} kB/episode"]
-    for name, row in result["per_object"].items():
-        lines.append(f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)")
-    return "\n".join(lines)
+    return "\n".join(lines + per_object_lines(result["per_object"]))
+
+
+def per_object_lines(per_object: dict) -> list[str]:
+    """The per-object rows of a summary, as collect and logs info print them."""
+    return [f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)" for name, row in per_object.items()]
 
 
 def run(cfg: CollectConfig) -> tuple[dict, str]:

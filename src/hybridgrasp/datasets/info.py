@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tyro.conf import Positional
 
-from hybridgrasp.collect.stage import summarize
+from hybridgrasp.collect.stage import per_object_lines, summarize
 from hybridgrasp.config import Validated
 
 
@@ -65,8 +65,7 @@ def format_info(result: dict) -> str:
     if result["trials"]:
         lines.append(f"overall: {result['episodes']} episodes, {result['trials']} trials, "
                      f"success {result['success_rate']:.1%}")
-        for name, row in result["per_object"].items():
-            lines.append(f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)")
+        lines += per_object_lines(result["per_object"])
     return "\n".join(lines)
 
 
