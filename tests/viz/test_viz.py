@@ -85,3 +85,18 @@ def test_bad_input_is_one_line(logs, tmp_path, capsys):
     assert "not an MCAP file" in capsys.readouterr().err
     with pytest.raises(UserError, match="no episodes"):
         run(VizConfig(logs=(logs / "random.mcap",), save=tmp_path / "y.rrd", episodes="50-60"))
+
+
+def test_training_streams_curves_and_sample_maps_to_rerun(tmp_path):
+    from hybridgrasp.train.pg import TrainPGConfig
+    from hybridgrasp.train.pg_run import train_pg
+
+    tiny = SimConfig(scene=SceneConfig(image_size=32))
+    cfg = TrainPGConfig(out=tmp_path / "run", iterations=3, batch=2, eval_every=1, eval_episodes=1,
+                        checkpoint_every=3, rerun=True, progress=False, sim=tiny)
+    train_pg(cfg, "hpg")
+    counts = rows_per_entity(tmp_path / "run" / "training.rrd")
+    assert counts["/train/loss|Scalars:scalars"] == 3
+    assert counts["/train/eval_success|Scalars:scalars"] == 3
+    assert counts["/sample/position_probability|Image:buffer"] == 3
+    assert counts["/sample/depth|DepthImage:buffer"] == 3

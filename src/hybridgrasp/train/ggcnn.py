@@ -40,6 +40,8 @@ class TrainGGCNNConfig(Validated):
     """Seed of initialisation and shuffling."""
     resume: bool = False
     """Continue from the last finished epoch of --out."""
+    rerun: bool = False
+    """Also stream the losses and a sample quality map to <out>/training.rrd (open it with `rerun`)."""
     progress: bool = True
     """Show a progress bar on stderr."""
     json: bool = False
@@ -134,6 +136,18 @@ def _epoch(model, optimizer, depth, targets, cfg: TrainGGCNNConfig, epoch: int, 
     return {k: v / max(count, 1) for k, v in sums.items()}
 
 
+def _sample_maps(model, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    import torch
+
+    from hybridgrasp.policies.ggcnn import angle_from_maps
+    from hybridgrasp.policies.nets import preprocess
+
+    model.eval()
+    with torch.inference_mode():
+        out = model(preprocess(depth))[0].numpy()
+    return np.clip(out[0], 0, None), angle_from_maps(out[1], out[2])
+
+
 def plot_losses(rows: list[dict], path: Path, title: str = "GGCNN") -> None:
     """The paper's Figure 4: angle and quality losses per epoch, train and validation."""
     import matplotlib
@@ -193,6 +207,12 @@ def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     meta = {"architecture": ARCHITECTURE, "channels": cfg.channels, "image_size": card["image_size"],
             "dataset": str(cfg.data), "successes": card["successes"]}
     t0 = time.perf_counter()
+    stream = None
+    if cfg.rerun:
+        from hybridgrasp.viz.training import TrainingStream
+
+        stream = TrainingStream("ggcnn", cfg.out / "training.rrd", "epoch")
+    sample = val_x[0] if len(val_x) else train_x[0]
     for epoch in tqdm(range(start, cfg.epochs), desc="train ggcnn", unit="epoch", disable=not cfg.progress,
                       initial=start, total=cfg.epochs):
         tr = _epoch(model, optimizer, train_x, train_y, cfg, epoch, train=True)
@@ -201,6 +221,11 @@ def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
         save_weights(cfg.out, model.state_dict(), {**meta, "epoch": epoch + 1})
         save_training_state(cfg.out, optimizer, {"epoch": epoch + 1, "config": to_jsonable(cfg)})
         append_metrics(cfg.out, row)
+        if stream is not None:
+            stream.scalars(epoch, row)
+            stream.maps(epoch, sample, *_sample_maps(model, sample))
+    if stream is not None:
+        stream.close()
     rows = read_metrics(cfg.out)
     plot_losses(rows, cfg.out / "losses.png")
     last = rows[-1] if rows else {}

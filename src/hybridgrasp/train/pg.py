@@ -58,6 +58,8 @@ class TrainPGConfig(Validated):
     """Continue from the last checkpoint of --out."""
     stop_after: int | None = None
     """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
+    rerun: bool = False
+    """Also stream the curves and sample probability maps to <out>/training.rrd (open it with `rerun`)."""
     progress: bool = True
     """Show a progress bar on stderr."""
     json: bool = False

@@ -161,6 +161,11 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     logs = _Logs(cfg, algo, object_set.source)
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=live)
     t0 = time.perf_counter()
+    stream = None
+    if cfg.rerun:
+        from hybridgrasp.viz.training import TrainingStream
+
+        stream = TrainingStream(algo, cfg.out / "training.rrd", "iteration")
     with EpisodeRunner(spec, cfg.workers) as runner:
         logs.open(start)
         try:
@@ -184,6 +189,11 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                 if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
                     row["eval_success"], eval_records = _evaluate(runner, cfg, it + 1)
                     logs.write(eval_records, it, f"{algo}-eval")
+                    if stream is not None:
+                        first = eval_records[0].steps[0]
+                        stream.maps(it, first.depth, first.position_probability, first.angle_map)
+                if stream is not None:
+                    stream.scalars(it, row)
                 append_metrics(cfg.out, row)
                 if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
                     logs.close()
@@ -192,6 +202,8 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                         logs.open(it + 1)
         finally:
             logs.close()
+            if stream is not None:
+                stream.close()
     rows = read_metrics(cfg.out, key="iteration")
     _curves(cfg.out, rows)
     evals = [r for r in rows if r["eval_success"] is not None]
