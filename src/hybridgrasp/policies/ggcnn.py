@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -19,6 +20,7 @@ from hybridgrasp.policies.nets import load_model, preprocess
 from hybridgrasp.sim.grasp import Grasp, wrap_angle
 
 ARCHITECTURE = "ggcnn"
+QUALITY_SIGMA = 1.0
 
 
 def conv(cin: int, cout: int, k: int, dilation: int = 1) -> nn.Sequential:
@@ -75,7 +77,9 @@ class GGCNNPlanner:
     @torch.inference_mode()
     def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out = self.model(preprocess(depth))[0].numpy()
-        quality = np.clip(out[0], 0.0, None)
+        # Morrison et al. smooth the quality map with a Gaussian (sigma 2 px on their 300 px maps) before the
+        # argmax; the same physical size on our 128 px image is sigma = 1 px.
+        quality = cv2.GaussianBlur(np.clip(out[0], 0.0, None), (0, 0), QUALITY_SIGMA)
         return normalise(quality), angle_from_maps(out[1], out[2])
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
