@@ -34,8 +34,8 @@ def test_footprint_is_an_oriented_rectangle_with_the_angle_encoded():
 
 
 def test_split_is_fixed_and_near_the_fraction():
-    picks = [in_validation("abc", e, 0.2) for e in range(2000)]
-    assert picks == [in_validation("abc", e, 0.2) for e in range(2000)]
+    picks = [in_validation(seed, 0.2) for seed in range(2000)]
+    assert picks == [in_validation(seed, 0.2) for seed in range(2000)]
     assert 0.17 < np.mean(picks) < 0.23
 
 

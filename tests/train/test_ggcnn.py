@@ -21,8 +21,9 @@ SMALL = SimConfig(scene=SceneConfig(image_size=48))
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     root = tmp_path_factory.mktemp("gg")
-    collect(CollectConfig(out=root / "o.mcap", policy="oracle", episodes=10, seed=2, progress=False, sim=SMALL))
-    build_ggcnn_dataset(GGCNNDatasetConfig(logs=(root / "o.mcap",), out=root / "data", val_fraction=0.3))
+    collect(CollectConfig(out=root / "o.mcap", policy="oracle", episodes=16, seed=2, progress=False, sim=SMALL))
+    card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(root / "o.mcap",), out=root / "data", val_fraction=0.3))
+    assert card["split"]["val"] > 0 and card["split"]["train"] > 0  # fixed by the scene seeds
     return root / "data"
 
 

@@ -48,9 +48,10 @@ def footprint_maps(shape: tuple[int, int], u: int, v: int, angle: float, footpri
             "gripper_width": on * width_value}
 
 
-def in_validation(source_hash: str, episode: int, fraction: float) -> bool:
-    """A fixed 80/20 (or other) split by episode: the same answer in every run, on every machine."""
-    digest = hashlib.sha256(f"{source_hash}:{episode}".encode()).digest()
+def in_validation(scene_seed: int, fraction: float) -> bool:
+    """The 80/20 (or other) split by episode, decided by the episode's scene seed alone: the same answer in
+    every run and on every machine, and one scene recorded in two logs never lands in both splits."""
+    digest = hashlib.sha256(f"hybridgrasp-split:{scene_seed}".encode()).digest()
     return int.from_bytes(digest[:8], "big") / 2**64 < fraction
 
 
@@ -102,7 +103,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     for source in sources:
         for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
             episodes += 1
-            split = "val" if in_validation(source["sha256"], episode.episode, cfg.val_fraction) else "train"
+            split = "val" if in_validation(episode.seed, cfg.val_fraction) else "train"
             camera, gripper = _camera_for(episode.env)
             for step in episode.steps:
                 if not step.success or taken >= cfg.max_successes:
