@@ -83,7 +83,6 @@ def figure5(columns: dict[str, list], path: Path, per_object: int = 1) -> Path:
     return path
 
 
-__all__ = ["draw_step", "figure5", "write_pngs"]
 
 
 def depth_png(depth, path: Path, title: str) -> Path:
