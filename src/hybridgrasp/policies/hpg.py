@@ -77,9 +77,6 @@ class HybridActor(nn.Module):
         self.memory_format = torch.channels_last  # `bench model`: 1.3x inference, 1.4x training on 2 cores
         self.to(memory_format=self.memory_format)
 
-    def heads(self) -> list[nn.Module]:
-        return [self.position_head, self.angle_head]
-
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in (-pi/2, pi/2), (N, H*W)."""
         n, _, h, w = depth.shape

@@ -49,9 +49,6 @@ class ObjectSet:
                 return spec
         raise UserError(f"object {name!r} is not in the object set {self.source} (it holds {', '.join(self.names)})")
 
-    def subset(self, names: tuple[str, ...]) -> ObjectSet:
-        return ObjectSet(self.source, tuple(self.by_name(n) for n in names))
-
 
 def builtin_objects() -> ObjectSet:
     root = Path(pybullet_data_path())
