@@ -96,9 +96,10 @@ def collect(cfg: CollectConfig) -> dict:
     from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec
     from hybridgrasp.collect.writer import LogWriter, RunInfo
     from hybridgrasp.sim.objects import load_object_set
-    from hybridgrasp.sim.world import make_camera
+    from hybridgrasp.sim.world import check_robot, make_camera
 
     object_set = load_object_set(cfg.objects)
+    check_robot(cfg.sim)
     if cfg.checkpoint is not None and not cfg.checkpoint.exists():
         raise UserError(f"checkpoint {cfg.checkpoint} does not exist")
     if cfg.out.exists() and not cfg.resume:

@@ -27,7 +27,8 @@ class Footprint:
     """Size of the target footprint drawn for a grasp, in pixels."""
 
     length: float
-    """Along the jaws' closing line: the middle half of the jaw span."""
+    """Along the jaws' closing line: the centre part of the jaw span (a third by default, as in Morrison et
+    al.'s code, which draws the centre third of each grasp rectangle)."""
     width: float
     """Across it: the pad width."""
 
@@ -67,6 +68,9 @@ class GGCNNDatasetConfig(Validated):
     """Fraction of episodes held out for validation (paper: 80/20)."""
     max_successes: int = 7000
     """Use at most this many successful grasps, in log order (paper: 7000)."""
+    footprint_fraction: float = 1 / 3
+    """Length of the positive quality footprint along the closing line, as a fraction of the jaw span
+    (Morrison et al.: the centre third); across it, the pad width."""
     rows_per_file: int = 512
     """Rows per Parquet file; each file is written and closed on its own."""
     json: bool = False
@@ -78,6 +82,8 @@ class GGCNNDatasetConfig(Validated):
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         require_int("max_successes", self.max_successes, 1)
+        if not 0.0 < self.footprint_fraction <= 1.0:
+            raise ValueError(f"footprint_fraction must be in (0, 1], got {self.footprint_fraction}")
         require_int("rows_per_file", self.rows_per_file, 1)
 
 
@@ -117,7 +123,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
                                     f"but earlier ones are {shape}; build one dataset per image size")
                 g = step.grasp
                 mpp = camera.metres_per_pixel(float(step.depth[g.v, g.u]))
-                footprint = Footprint(gripper.max_opening / 2 / mpp, gripper.finger_width / mpp)
+                footprint = Footprint(gripper.max_opening * cfg.footprint_fraction / mpp, gripper.finger_width / mpp)
                 maps = footprint_maps(shape, g.u, g.v, g.angle, footprint)
                 shards[split].append({"source": Path(source["path"]).name, "episode": episode.episode,
                                         "step": step.step, "object": step.object_name or "", "u": g.u, "v": g.v,

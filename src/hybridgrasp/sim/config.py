@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import tyro
 
 from hybridgrasp.config import Validated, require_int
 from hybridgrasp.config import require_positive as _positive
@@ -170,6 +174,34 @@ class SceneConfig(Validated):
 
 
 @dataclass(frozen=True)
+class ArmConfig(Validated):
+    """Where the LR Mate 200iD stands and how it moves (``--robot lrmate200id``)."""
+
+    base_x: float = -0.45
+    """Base position on the table, in metres along x from the bin centre (behind the bin's -x wall, which is
+    0.26 m out): at 0.45 m the whole 30 x 30 cm grasp area is reachable with the tool pointing down from the
+    bin floor to above the lift (the arm's README; our IK test checks the corners to 2 mm). Closer, the
+    nearest row needs the elbow folded past its limit; farther, the far corners at floor height go out of
+    reach."""
+    base_height: float = 0.0
+    """Base height above the table in metres (the arm stands on the table)."""
+    speed_fraction: float = 0.5
+    """Joint speeds as a fraction of the datasheet maxima (7.85-17.45 rad/s)."""
+    ik_tolerance: float = 0.002
+    """Largest TCP position error in metres an inverse-kinematics solution may have; farther is 'unreachable'."""
+
+    def validate(self) -> None:
+        if not 0.0 < self.speed_fraction <= 1.0:
+            raise ValueError(f"arm speed_fraction must be in (0, 1], got {self.speed_fraction}")
+        _positive("ik_tolerance", self.ik_tolerance)
+        if self.base_height < 0:
+            raise ValueError(f"arm base_height must be non-negative, got {self.base_height}")
+
+
+ROBOTS = ("floating", "lrmate200id")
+
+
+@dataclass(frozen=True)
 class SimConfig(Validated):
     """Everything that defines one simulated grasp trial."""
 
@@ -177,6 +209,16 @@ class SimConfig(Validated):
     gripper: GripperConfig = field(default_factory=GripperConfig)
     motion: MotionConfig = field(default_factory=MotionConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    robot: Annotated[str, tyro.conf.arg(name="robot", prefix_name=False, metavar="{floating,lrmate200id}")] = "floating"
+    """What carries the gripper: 'floating' (a Cartesian gantry, fast, the default) or 'lrmate200id' (the
+    paper's FANUC arm, read from --robot-dir)."""
+    robot_dir: Annotated[Path | None, tyro.conf.arg(name="robot-dir", prefix_name=False)] = None
+    """Folder with lrmate200id.urdf and its meshes (default: $HYBRIDGRASP_ROBOT_DIR), for --robot lrmate200id."""
+    arm: ArmConfig = field(default_factory=ArmConfig)
+
+    def validate(self) -> None:
+        if self.robot not in ROBOTS:
+            raise ValueError(f"robot must be one of {', '.join(ROBOTS)}, got {self.robot!r}")
 
 
 def sim_config_from_dict(data: dict) -> SimConfig:
@@ -187,6 +229,9 @@ def sim_config_from_dict(data: dict) -> SimConfig:
         return SimConfig(scene=SceneConfig(**scene, depth_noise=noise),
                          gripper=GripperConfig(**data.get("gripper", {})),
                          motion=MotionConfig(**data.get("motion", {})),
-                         physics=PhysicsConfig(**data.get("physics", {})))
+                         physics=PhysicsConfig(**data.get("physics", {})),
+                         robot=data.get("robot", "floating"),
+                         robot_dir=Path(data["robot_dir"]) if data.get("robot_dir") else None,
+                         arm=ArmConfig(**data.get("arm", {})))
     except TypeError as exc:
         raise ValueError(f"simulator config has an unknown field: {exc}") from None

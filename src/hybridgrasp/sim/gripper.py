@@ -30,8 +30,59 @@ class DescentResult:
     contact_body: int | None
 
 
-class FloatingGripper:
+class Jaws:
+    """The two prismatic fingers, whatever carries them: ``body``, ``left``, ``right`` and ``gripper_links``
+    (links whose contacts count as the gripper touching something) are set by the subclass."""
+
+    p: BulletClient
+    cfg: GripperConfig
+    motion: MotionConfig
+    dt: float
+    step: Callable[[], None]
+    body: int
+    left: int
+    right: int
+    gripper_links: tuple[int, ...]
+
+    def _setup_fingers(self) -> None:
+        for link in (self.left, self.right):
+            self.p.changeDynamics(self.body, link, lateralFriction=self.cfg.finger_friction,
+                                  spinningFriction=self.cfg.finger_spinning_friction)
+
+    def _command_fingers(self, half_gap: float, speed: float, force: float) -> None:
+        p = self.p
+        for joint in (self.left, self.right):
+            p.setJointMotorControl2(self.body, joint, p.POSITION_CONTROL, targetPosition=half_gap,
+                                    force=force, maxVelocity=speed)
+
+    def half_gap(self) -> float:
+        return 0.5 * (self.p.getJointState(self.body, self.left)[0] + self.p.getJointState(self.body, self.right)[0])
+
+    def touching(self, links: tuple[int, ...] | None = None) -> set[int]:
+        """Bodies in contact with the given gripper links (the palm and fingers by default)."""
+        found = set()
+        for link in links or self.gripper_links:
+            for contact in self.p.getContactPoints(bodyA=self.body, linkIndexA=link):
+                if contact[8] <= CONTACT_DISTANCE:  # Bullet also reports points still a few mm apart
+                    found.add(contact[2])
+        return found
+
+    def close(self) -> None:
+        """Close the jaws with the configured force until they stop moving (or fully close)."""
+        self._command_fingers(0.0, speed=self.cfg.closing_speed / 2, force=self.cfg.grip_force)
+        window = max(1, int(0.05 / self.dt))
+        history = [self.half_gap()]
+        for _ in range(int(self.motion.close_timeout / self.dt)):
+            self.step()
+            history.append(self.half_gap())
+            if len(history) > window and abs(history[-1 - window] - history[-1]) < STALL_TRAVEL:
+                break
+
+
+class FloatingGripper(Jaws):
     """Builds the gripper in a PyBullet client and runs the motion primitives of one grasp."""
+
+    left, right, gripper_links = LEFT, RIGHT, (YAW, LEFT, RIGHT)
 
     def __init__(self, client: BulletClient, config: GripperConfig, motion: MotionConfig, time_step: float,
                  step: Callable[[], None]) -> None:
@@ -41,6 +92,7 @@ class FloatingGripper:
         self.motion = motion
         self.dt = time_step
         self.body = self._build()
+        self._setup_fingers()
 
     def _build(self) -> int:
         p, c = self.p, self.cfg
@@ -71,9 +123,6 @@ class FloatingGripper:
             linkJointAxis=[[1, 0, 0], [0, 1, 0], [0, 0, 1], [0, 0, 1], [-1, 0, 0], [1, 0, 0]],
         )
         for link in (LEFT, RIGHT):
-            p.changeDynamics(body, link, lateralFriction=c.finger_friction,
-                             spinningFriction=c.finger_spinning_friction)
-        for link in (LEFT, RIGHT):
             p.setCollisionFilterPair(body, body, YAW, link, 0)
         p.setCollisionFilterPair(body, body, LEFT, RIGHT, 0)
         return body
@@ -84,6 +133,11 @@ class FloatingGripper:
             self.p.resetJointState(self.body, joint, value, 0.0)
         self._command_gantry(x, y, z, yaw)
         self._command_fingers(half_gap, speed=self.cfg.closing_speed / 2, force=self.cfg.grip_force)
+
+    def approach(self, x: float, y: float, z: float, yaw: float, target_z: float,
+                 obstacles: set[int]) -> None:
+        """Put the open jaws above the grasp at height ``z``: the gantry reaches everywhere, never fails."""
+        self.teleport(x, y, z, yaw, self.cfg.max_opening / 2)
 
     def park(self) -> None:
         """Move out of the camera's view (above it)."""
@@ -96,26 +150,8 @@ class FloatingGripper:
             p.setJointMotorControl2(self.body, joint, p.POSITION_CONTROL, targetPosition=target,
                                     force=GANTRY_FORCE, maxVelocity=speed, positionGain=0.3)
 
-    def _command_fingers(self, half_gap: float, speed: float, force: float) -> None:
-        p = self.p
-        for joint in (LEFT, RIGHT):
-            p.setJointMotorControl2(self.body, joint, p.POSITION_CONTROL, targetPosition=half_gap,
-                                    force=force, maxVelocity=speed)
-
     def height(self) -> float:
         return self.p.getJointState(self.body, Z)[0]
-
-    def half_gap(self) -> float:
-        return 0.5 * (self.p.getJointState(self.body, LEFT)[0] + self.p.getJointState(self.body, RIGHT)[0])
-
-    def touching(self, links: tuple[int, ...] = (YAW, LEFT, RIGHT)) -> set[int]:
-        """Bodies in contact with the given gripper links."""
-        found = set()
-        for link in links:
-            for contact in self.p.getContactPoints(bodyA=self.body, linkIndexA=link):
-                if contact[8] <= CONTACT_DISTANCE:  # Bullet also reports points still a few mm apart
-                    found.add(contact[2])
-        return found
 
     def descend(self, x: float, y: float, yaw: float, target_z: float) -> DescentResult:
         """Guarded move down to ``target_z``: stops at the first contact, returning what was hit."""
@@ -132,17 +168,6 @@ class FloatingGripper:
             if abs(self.height() - target_z) < 5e-4:
                 break
         return DescentResult(self.height(), None)
-
-    def close(self) -> None:
-        """Close the jaws with the configured force until they stop moving (or fully close)."""
-        self._command_fingers(0.0, speed=self.cfg.closing_speed / 2, force=self.cfg.grip_force)
-        window = max(1, int(0.05 / self.dt))
-        history = [self.half_gap()]
-        for _ in range(int(self.motion.close_timeout / self.dt)):
-            self.step()
-            history.append(self.half_gap())
-            if len(history) > window and abs(history[-1 - window] - history[-1]) < STALL_TRAVEL:
-                break
 
     def lift(self, x: float, y: float, yaw: float) -> None:
         """Raise the jaws by the configured lift height at the configured speed."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,6 +14,9 @@ from hybridgrasp.sim.camera import Camera, CameraIntrinsics, world_yaw
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.grasp import Failure, Grasp, GraspOutcome
 from hybridgrasp.sim.gripper import FloatingGripper
+
+if TYPE_CHECKING:
+    from hybridgrasp.sim.arm import ArmGripper
 from hybridgrasp.sim.objects import ObjectSet, ObjectSpec
 
 WALL_THICKNESS = 0.02
@@ -41,6 +45,16 @@ def random_quaternion(rng: np.random.Generator) -> list[float]:
             b * math.sin(2 * math.pi * u3), b * math.cos(2 * math.pi * u3)]
 
 
+def check_robot(config: SimConfig):
+    """The URDF to load for the configured robot (None for the floating gripper), built and checked: a
+    missing or malformed robot folder is a UserError here."""
+    if config.robot == "floating":
+        return None
+    from hybridgrasp.sim.arm import robot_urdf
+
+    return robot_urdf(config.robot_dir, config.gripper)
+
+
 class BinWorld:
     """One simulated bin; every episode is rebuilt from scratch so that a seed alone fixes what happens."""
 
@@ -52,7 +66,8 @@ class BinWorld:
         self.bodies: list[int] = []
         self.names: list[str] = []
         self._static: set[int] = set()
-        self.gripper: FloatingGripper | None = None
+        self.gripper: FloatingGripper | ArmGripper | None = None
+        self.robot_urdf = check_robot(config)
         self.settle_time = 0.0
         self._steps = 0
 
@@ -125,15 +140,22 @@ class BinWorld:
     def reset(self, rng: np.random.Generator, names: tuple[str, ...]) -> None:
         """A fresh bin with the named objects dropped at random poses and simulated until at rest."""
         self._build_static()
-        g = self.config
         self._steps = 0
-        self.gripper = FloatingGripper(self.p, g.gripper, g.motion, g.physics.time_step, self.step)
+        self.gripper = self._make_gripper()
         self.gripper.park()
         self.bodies, self.names = [], []
         for layer, name in enumerate(names):
             self.bodies.append(self._drop(self.objects.by_name(name), rng, layer))
             self.names.append(name)
         self._settle()
+
+    def _make_gripper(self):
+        g = self.config
+        if self.robot_urdf is None:
+            return FloatingGripper(self.p, g.gripper, g.motion, g.physics.time_step, self.step)
+        from hybridgrasp.sim.arm import ArmGripper
+
+        return ArmGripper(self.p, self.robot_urdf, g.gripper, g.motion, g.arm, g.physics.time_step, self.step)
 
     def render(self, rng: np.random.Generator | None = None) -> Frame:
         """Depth (float32 metres) and segmentation from the top-down camera; the gripper is parked above it."""
@@ -181,7 +203,10 @@ class BinWorld:
         yaw = world_yaw(grasp.angle)
         target = max(surface - m.grasp_depth, m.floor_clearance)
         start = max(top + m.approach_clearance, target + 0.01)
-        grip.teleport(x, y, start, yaw, self.config.gripper.max_opening / 2)
+        failure = grip.approach(x, y, start, yaw, target, self._static | set(self.bodies))
+        if failure is not None:
+            grip.park()
+            return GraspOutcome(False, failure, (x, y, target), yaw, None, None)
         descent = grip.descend(x, y, yaw, target)
         grip.close()
         touched = grip.touching() & set(self.bodies)

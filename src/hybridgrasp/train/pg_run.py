@@ -143,9 +143,11 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     from hybridgrasp.policies.checkpoint import save_weights
     from hybridgrasp.policies.hpg import ARCHITECTURE, HybridActor
     from hybridgrasp.sim.objects import load_object_set
+    from hybridgrasp.sim.world import check_robot
     from hybridgrasp.train.common import append_metrics, read_metrics
 
     object_set = load_object_set(cfg.objects)
+    check_robot(cfg.sim)
     offline = _offline_batches(cfg) if cfg.from_batches is not None else None
     torch.manual_seed(cfg.seed)
     model = HybridActor()
