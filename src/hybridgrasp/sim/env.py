@@ -9,6 +9,7 @@ a grasped object and end when the bin is empty (terminated) or after ``max_steps
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +49,14 @@ class GraspEnv(gym.Env):
     metadata = {"render_modes": ["depth_array"], "render_fps": 4}
 
     def __init__(self, objects: str | Path | ObjectSet = "builtin", config: SimConfig | None = None,
-                 render_mode: str | None = None) -> None:
-        self.config = config or SimConfig()
+                 render_mode: str | None = None, robot: str | None = None,
+                 robot_dir: str | Path | None = None) -> None:
+        """``robot`` ('floating' or 'lrmate200id') and ``robot_dir`` override those fields of ``config``."""
+        config = config or SimConfig()
+        if robot is not None or robot_dir is not None:
+            config = replace(config, robot=robot or config.robot,
+                             robot_dir=Path(robot_dir) if robot_dir is not None else config.robot_dir)
+        self.config = config
         self.object_set = objects if isinstance(objects, ObjectSet) else load_object_set(objects)
         self.world = BinWorld(self.config, self.object_set)
         self.camera = self.world.camera
