@@ -45,7 +45,8 @@ HULL_GRID = 0.005
 FORMAT_VERSION = 1  # of the built URDF; part of its cache key
 PARK = (0.0, -0.55, -0.75, 0.0, -0.85, 0.0)
 """Joint angles where the arm waits while the camera takes its image: upper arm leaning back, forearm raised,
-tool pointing down behind the bin wall; every link stays outside the camera's view cone (tested)."""
+the gripper 39-54 cm up over the bin's -x edge, where the view cone is narrow; every link stays outside the
+camera's view cone (tested by rendering)."""
 HOME = (0.0, 0.2, -0.4, 0.0, -1.1, 0.0)
 """Bent seed pose for inverse kinematics: elbow up, tool roughly down over the bin."""
 IK_ROUNDS = 12
@@ -53,6 +54,8 @@ COLUMN_STEP = 0.02
 COLUMN_ROUNDS = 4
 ORIENTATION_TOLERANCE = math.radians(1.0)
 SETTLE_STEPS = 24
+APPROACH_SPEED = 0.6
+"""m/s of the move down from above the grasp point to where the guarded descent starts."""
 
 
 @dataclass(frozen=True)
@@ -389,12 +392,14 @@ class ArmGripper(Jaws):
 
     def approach(self, x: float, y: float, z: float, yaw: float, target_z: float,
                  obstacles: set[int]) -> Failure | None:
-        """Plan the column from ``target_z`` to the top of the lift and move, in joint space, from the parking
-        pose to the top of the descent at ``z``; a failure reason if out of reach or something was hit."""
-        self.column = self.plan_column(x, y, yaw, target_z, max(z, target_z) + self.motion.lift_height)
+        """Plan the column from ``target_z`` to the top of the lift, move in joint space from the parking pose
+        to its top (above the grasp point), then straight down to ``z`` where the guarded descent begins; a
+        failure reason if out of reach or if anything was touched on the way."""
+        top = max(z, target_z) + self.motion.lift_height
+        self.column = self.plan_column(x, y, yaw, target_z, top)
         if self.column is None:
             return Failure.UNREACHABLE
-        goal = self.column.at(z)[0]
+        goal = self.column.at(top)[0]
         start = self.joint_positions()
         duration = float(np.max(np.abs(goal - start) / self.max_speed))
         steps = max(1, int(math.ceil(duration / self.dt)))
@@ -405,6 +410,8 @@ class ArmGripper(Jaws):
             self.step()
             if i % 4 == 0 and self._hits(obstacles) is not None:
                 return Failure.COLLIDED
+        if self._vertical(z, APPROACH_SPEED, guarded=True).contact_body is not None:
+            return Failure.COLLIDED  # something stands above the descent's start: a wall, another object
         return None
 
     def _vertical(self, target_z: float, speed: float, guarded: bool) -> DescentResult:
