@@ -62,6 +62,19 @@ def test_ggcnn_dataset_from_logs(logs, tmp_path):
     assert again["split"] == card["split"]
 
 
+def test_footprint_fraction_sets_the_quality_footprint_length(logs, tmp_path):
+    """The centre third of the jaw span (Morrison et al.) by default; a larger fraction draws a longer one."""
+    areas = {}
+    for fraction in (1 / 3, 2 / 3):
+        out = tmp_path / f"d{fraction:.2f}"
+        build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=out, footprint_fraction=fraction))
+        table = pq.read_table(sorted(out.glob("*.parquet"))).to_pandas()
+        areas[fraction] = np.mean([np.count_nonzero(q) for q in table["quality"]])
+    assert 1.6 < areas[2 / 3] / areas[1 / 3] < 2.4
+    with pytest.raises(ValueError, match="footprint_fraction"):
+        GGCNNDatasetConfig(logs=(logs / "h.mcap",), footprint_fraction=0.0)
+
+
 def test_logs_without_successes_are_an_error(logs, tmp_path):
     with pytest.raises(UserError, match="no successful grasps"):
         build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "r.mcap",), out=tmp_path / "d"))
