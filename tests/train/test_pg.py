@@ -103,3 +103,31 @@ def test_training_logs_record_exploration_and_policy(tmp_path):
     train_pg(tiny(tmp_path / "l", iterations=2, explore_fraction=1.0, epsilon_end=0.5), "hpg")
     sources = {s.source for e in read_episodes(sorted((tmp_path / "l").glob("rollouts-*.mcap"))) for s in e.steps}
     assert "exploration" in sources
+
+
+def test_resize_upsampling_has_no_lattice_and_the_paper_default_does():
+    """A constant feature map through each upsampling layer: the paper's stride-2 3x3 transposed convolution
+    gives a period-2 pattern (uneven overlap), our 'resize' deviation gives a constant interior."""
+    from hybridgrasp.policies.hpg import _up
+
+    torch.manual_seed(0)
+    x = torch.ones(1, 8, 8, 8)
+    for upsample, lattice in (("transposed", True), ("resize", False)):
+        layer = _up(8, 4, upsample)[:-1]  # without the ReLU
+        with torch.no_grad():
+            y = layer(x)[0, :, 2:-2, 2:-2]
+        assert y.shape[-1] == 12
+        spread = float((y - y.mean(dim=(1, 2), keepdim=True)).abs().max())
+        assert (spread > 1e-3) is lattice, upsample
+
+
+def test_the_upsampling_choice_travels_with_the_checkpoint(tmp_path):
+    from hybridgrasp.policies.hpg import load_actor
+
+    result = train_pg(tiny(tmp_path / "r", upsample="resize", iterations=1), "hpg")
+    assert result["iterations"] == 1
+    model, config = load_actor(tmp_path / "r")
+    assert config["upsample"] == "resize"
+    assert isinstance(model.encoder.up[0][0], torch.nn.Upsample)
+    with pytest.raises(ValueError, match="upsample"):
+        TrainPGConfig(upsample="bicubic")

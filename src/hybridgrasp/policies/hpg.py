@@ -34,7 +34,18 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
     return nn.Sequential(nn.Conv2d(cin, cout, 5, padding=2 * d, dilation=d), nn.ReLU(inplace=True))
 
 
-def _up(cin: int, cout: int) -> nn.Sequential:
+UPSAMPLING = ("transposed", "resize")
+
+
+def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
+    """Double the resolution with a 3x3 kernel: the paper's stride-2 transposed convolution, or (``resize``,
+    our documented deviation) nearest-neighbour doubling then a 3x3 convolution, which has the same kernel
+    and parameter count but covers every output pixel with the same number of taps: a stride-2, 3x3
+    transposed convolution does not (Odena et al. 2016), and stacked twice it leaves a lattice of bright
+    points in the position map with a period of 8 pixels at 128 px (docs/results.md, Figure 5)."""
+    if upsample == "resize":
+        return nn.Sequential(nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(cin, cout, 3, padding=1),
+                             nn.ReLU(inplace=True))
     return nn.Sequential(nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1), nn.ReLU(inplace=True))
 
 
@@ -48,11 +59,13 @@ class Encoder(nn.Module):
     """Four downsampling layers (kernels 11, 5, 5, 5; inputs 1, 64, 64, 128; ReLU + 2x2 max-pool), two dilated
     5x5 layers (dilation 2, 4; 128 -> 128 -> 256) and two stride-2 3x3 transposed convolutions (256 -> 128 -> 128)."""
 
-    def __init__(self) -> None:
+    def __init__(self, upsample: str = "transposed") -> None:
         super().__init__()
+        if upsample not in UPSAMPLING:
+            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {upsample!r}")
         self.down = nn.Sequential(_down(1, 64, 11), _down(64, 64, 5), _down(64, 128, 5), _down(128, 128, 5))
         self.dilated = nn.Sequential(_dilated(128, 128, 2), _dilated(128, 256, 4))
-        self.up = nn.Sequential(_up(256, 128), _up(128, 128))
+        self.up = nn.Sequential(_up(256, 128, upsample), _up(128, 128, upsample))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.up(self.dilated(self.down(x)))
@@ -65,9 +78,9 @@ class HybridActor(nn.Module):
     ReLU stack drown the input: the maps come out independent of the image), and the zero-mean depth is
     scaled by INPUT_SCALE so that centimetre reliefs are of order one."""
 
-    def __init__(self, hidden: int = 64) -> None:
+    def __init__(self, hidden: int = 64, upsample: str = "transposed") -> None:
         super().__init__()
-        self.encoder = Encoder()
+        self.encoder = Encoder(upsample)
         self.position_head = _head(128, hidden)
         self.angle_head = _head(128, hidden)
         for module in self.modules():
@@ -107,7 +120,8 @@ def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tenso
 
 def load_actor(run: Path) -> tuple[HybridActor, dict]:
     """The trained hybrid actor of a ``train hpg|vpg`` run directory, in eval mode."""
-    return load_model(run, ARCHITECTURE, lambda c: HybridActor(hidden=int(c.get("hidden", 64))))
+    return load_model(run, ARCHITECTURE, lambda c: HybridActor(hidden=int(c.get("hidden", 64)),
+                                                                 upsample=str(c.get("upsample", "transposed"))))
 
 
 class HybridPlanner:

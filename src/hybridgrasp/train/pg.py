@@ -30,6 +30,9 @@ class TrainPGConfig(Validated):
     """Adam learning rate (the paper does not say; ours)."""
     objects: str = "builtin"
     """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    upsample: str = "transposed"
+    """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
+    (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps."""
     seed: int = 0
@@ -68,6 +71,10 @@ class TrainPGConfig(Validated):
     """Simulator parameters."""
 
     def validate(self) -> None:
+        from hybridgrasp.policies.hpg import UPSAMPLING
+
+        if self.upsample not in UPSAMPLING:
+            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
             require_int(name, getattr(self, name), 1)
         require_int("workers", self.workers, 1, 64)

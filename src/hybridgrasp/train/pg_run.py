@@ -150,12 +150,13 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     check_robot(cfg.sim)
     offline = _offline_batches(cfg) if cfg.from_batches is not None else None
     torch.manual_seed(cfg.seed)
-    model = HybridActor()
+    model = HybridActor(upsample=cfg.upsample)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start = _start(cfg, algo, model, optimizer)
     cfg.out.mkdir(parents=True, exist_ok=True)
     write_config(cfg, cfg.out / "train_config.json")
-    meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end}
+    meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
+            "upsample": cfg.upsample}
     live = cfg.out / LIVE
     save_weights(live, model.state_dict(), {**meta, "version": start})
     if algo == "hpg" and start >= switch_iteration(cfg):
