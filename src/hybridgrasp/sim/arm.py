@@ -383,8 +383,9 @@ class ArmGripper(Jaws):
         return None
 
     # -- motion ------------------------------------------------------------------------------------------
-    def _hits(self, bodies: set[int], links: tuple[int, ...] | None = None) -> int | None:
-        for link in links or self.links:
+    def _hits(self, bodies: set[int]) -> int | None:
+        """A body of ``bodies`` that any link of the arm or the gripper touches, if there is one."""
+        for link in self.links:
             for contact in self.p.getContactPoints(bodyA=self.body, linkIndexA=link):
                 if contact[2] in bodies and contact[8] <= 1e-4:
                     return contact[2]
