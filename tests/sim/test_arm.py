@@ -110,6 +110,18 @@ def test_an_unreachable_grasp_fails_cleanly_with_its_reason():
 
 
 @needs_arm
+def test_an_unreachable_grasp_is_logged_with_its_reason(tmp_path):
+    from hybridgrasp.datasets.logs import read_episodes
+
+    out = tmp_path / "far.mcap"
+    code = main(["collect", "--policy", "oracle", "--episodes", "2", "--robot", "lrmate200id", "--robot-dir",
+                 str(ARM), "--sim.arm.base-x", "-1.2", "--out", str(out), "--no-progress"])
+    assert code == 0
+    steps = [s for e in read_episodes(out, images=False) for s in e.steps]
+    assert [s.failure for s in steps] == ["unreachable", "unreachable"]
+
+
+@needs_arm
 def test_oracle_grasps_with_the_arm_and_same_seed_same_outcome(tmp_path):
     from hybridgrasp.datasets.logs import read_episodes
 
