@@ -50,10 +50,13 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     summary = {}
+    algos = [_rows(Path(run))[0] for run in runs]
     for run in runs:
         algo, rows, switch = _rows(Path(run))
         evals = [r for r in rows if r.get("eval_success") is not None]
         label = {"hpg": "H-PG", "vpg": "Vanilla-PG"}.get(algo, algo)
+        if algos.count(algo) > 1:  # two runs of one method: tell them apart by their directories
+            label = f"{label} ({Path(run).name})"
         ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".", label=label)
         if switch is not None:
             ax.axvline(switch, linestyle="--", color="grey", alpha=0.7)
