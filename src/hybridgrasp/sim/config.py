@@ -178,11 +178,10 @@ class ArmConfig(Validated):
     """Where the LR Mate 200iD stands and how it moves (``--robot lrmate200id``)."""
 
     base_x: float = -0.45
-    """Base position on the table, in metres along x from the bin centre (behind the bin's -x wall, which is
-    0.26 m out): at 0.45 m the whole 30 x 30 cm grasp area is reachable with the tool pointing down from the
-    bin floor to above the lift (the arm's README; our IK test checks the corners to 2 mm). Closer, the
-    nearest row needs the elbow folded past its limit; farther, the far corners at floor height go out of
-    reach."""
+    """Base position on the table, in metres along x from the bin centre (the bin's -x wall is 0.26-0.27 m
+    out). Measured: from -0.35 to -0.50 the whole 30 x 30 cm grasp area is reachable with the tool pointing
+    down from the floor to above the lift; at -0.55 the far row is lost. -0.45 (the arm README's placement)
+    keeps 5 cm of reach in hand and the base 8 cm clear of the wall (at -0.35 the base would touch it)."""
     base_height: float = 0.0
     """Base height above the table in metres (the arm stands on the table)."""
     speed_fraction: float = 0.5
