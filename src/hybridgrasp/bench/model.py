@@ -24,10 +24,16 @@ class BenchModelConfig(Validated):
     variants: tuple[str, ...] = ("baseline", "channels_last", "compile")
     """Settings to measure: baseline (eager, NCHW), channels_last (the layout the project uses), compile
     (torch.compile of the channels-last model)."""
+    upsample: str = "transposed"
+    """Encoder upsampling to time: transposed (the paper's) or resize (see `train hpg --upsample`)."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
     def validate(self) -> None:
+        from hybridgrasp.policies.hpg import UPSAMPLING
+
+        if self.upsample not in UPSAMPLING:
+            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
         require_int("image_size", self.image_size, 16, 1024)
         require_int("batch", self.batch, 1)
         require_int("repeats", self.repeats, 1)
@@ -57,7 +63,7 @@ def bench_model(cfg: BenchModelConfig) -> dict:
     torch.manual_seed(0)
     results = {}
     for variant in cfg.variants:
-        model = HybridActor()  # channels-last, as the planner and training use it
+        model = HybridActor(upsample=cfg.upsample)  # channels-last, as the planner and training use it
         x = torch.randn(cfg.batch, 1, cfg.image_size, cfg.image_size)
         if variant == "baseline":  # contiguous (NCHW) layout, what channels_last is measured against
             model.memory_format = torch.contiguous_format
@@ -86,13 +92,15 @@ def bench_model(cfg: BenchModelConfig) -> dict:
                             "train_images_per_second": cfg.batch / statistics.median(tr),
                             "inference_runs_s": inf, "train_runs_s": tr}
     return {"benchmark": "model", "image_size": cfg.image_size, "batch": cfg.batch, "repeats": cfg.repeats,
-            "threads": torch.get_num_threads(), "parameters": sum(p.numel() for p in HybridActor().parameters()),
+            "threads": torch.get_num_threads(), "upsample": cfg.upsample,
+            "parameters": sum(p.numel() for p in HybridActor(upsample=cfg.upsample).parameters()),
             "variants": results}
 
 
 def run(cfg: BenchModelConfig) -> tuple[dict, str]:
     r = bench_model(cfg)
-    lines = [f"bench model: hybrid actor, {r['parameters'] / 1e6:.2f} M parameters, {r['image_size']}^2 input, "
+    lines = [f"bench model: hybrid actor ({r['upsample']} upsampling), {r['parameters'] / 1e6:.2f} M parameters, "
+             f"{r['image_size']}^2 input, "
              f"batch {r['batch']}, {r['threads']} threads, median of {r['repeats']}"]
     for name, v in r["variants"].items():
         lines.append(f"  {name:<14} inference {v['inference_images_per_second']:6.1f} img/s   "
