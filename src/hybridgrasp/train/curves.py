@@ -51,7 +51,7 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
     fig, ax = plt.subplots(figsize=(7, 4))
     summary = {}
     algos = [_rows(Path(run))[0] for run in runs]
-    for run in runs:
+    for k, run in enumerate(runs):
         algo, rows, switch = _rows(Path(run))
         evals = [r for r in rows if r.get("eval_success") is not None]
         label = {"hpg": "H-PG", "vpg": "Vanilla-PG"}.get(algo, algo)
@@ -60,7 +60,8 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
         ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".", label=label)
         if switch is not None:
             ax.axvline(switch, linestyle="--", color="grey", alpha=0.7)
-            ax.text(switch, 0.02, " H-PG switch", color="grey", fontsize=8)
+            ax.text(switch, 0.02 + 0.05 * k, f" switch ({Path(run).name})" if len(runs) > 1 else " H-PG switch",
+                    color="grey", fontsize=8)
         summary[str(run)] = {"algo": algo, "evaluations": len(evals),
                              "final": evals[-1]["eval_success"] if evals else None, "switch": switch}
     ax.set(xlabel="iteration", ylabel="average evaluation reward", ylim=(0, 1), title="Success rate while training")
