@@ -92,3 +92,25 @@ def test_cli_collect_json_and_bad_input(tmp_path, capsys):
     assert err.startswith("hybridgrasp: error:") and "\n" not in err
     assert main(["collect", "--policy", "nope", "--out", str(tmp_path / "z.mcap")]) == 2
     assert "unknown policy" in capsys.readouterr().err
+
+
+def test_corrupt_weights_with_workers_are_one_line_not_a_hang(tmp_path):
+    """A planner that cannot load must fail in this process: inside a pool's initialiser multiprocessing
+    would respawn the workers forever. Run as a subprocess with a timeout so a regression fails, not hangs."""
+    import subprocess
+    import sys
+
+    from hybridgrasp.policies import ggcnn
+    from hybridgrasp.policies.checkpoint import save_weights
+
+    run = tmp_path / "ggcnn"
+    save_weights(run, ggcnn.GGCNN(4).state_dict(), {"architecture": ggcnn.ARCHITECTURE, "channels": 4})
+    (run / "model.safetensors").write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json")
+    out = tmp_path / "x.mcap"
+    code = ("import sys; from hybridgrasp.cli import main; sys.exit(main(sys.argv[1:]))")
+    done = subprocess.run([sys.executable, "-c", code, "collect", "--policy", "ggcnn", "--checkpoint", str(run),
+                           "--episodes", "2", "--workers", "2", "--out", str(out), "--no-progress"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert len(done.stderr.strip().splitlines()) == 1 and "safetensors" in done.stderr
+    assert not out.exists()

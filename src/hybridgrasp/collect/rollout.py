@@ -19,7 +19,6 @@ from hybridgrasp.policies.base import Planner, PlannerContext, make_planner
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.env import GraspEnv
 from hybridgrasp.sim.grasp import Grasp
-from hybridgrasp.sim.world import check_robot
 
 
 @dataclass(frozen=True)
@@ -144,7 +143,9 @@ class EpisodeRunner:
         self._roller = Roller(spec) if workers == 1 else None
         self._pool = None
         if workers > 1:
-            check_robot(spec.config)  # a bad robot folder must fail here, not in every respawned worker
+            # Build one worker's environment and planner here first: an error in a pool's initialiser (a bad
+            # robot folder, corrupt weights) would otherwise make multiprocessing respawn workers forever.
+            Roller(spec).close()
             self._pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(spec,))
             self._pool.map(_ready, range(workers), chunksize=1)
 

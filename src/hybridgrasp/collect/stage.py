@@ -91,20 +91,30 @@ def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
 
 def collect(cfg: CollectConfig) -> dict:
     """Run the collection; returns the summary (per object, overall, speed, recording cost)."""
-    from tqdm import tqdm
-
     from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec
-    from hybridgrasp.collect.writer import LogWriter, RunInfo
     from hybridgrasp.sim.objects import load_object_set
-    from hybridgrasp.sim.world import check_robot, make_camera
 
     object_set = load_object_set(cfg.objects)
-    check_robot(cfg.sim)
     if cfg.checkpoint is not None and not cfg.checkpoint.exists():
         raise UserError(f"checkpoint {cfg.checkpoint} does not exist")
     if cfg.out.exists() and not cfg.resume:
         raise UserError(f"{cfg.out} exists: pass --resume to continue it, or choose another --out")
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample)
+    # Environment and planner are built (and any bad input reported) before a byte of the log is written.
+    runner = EpisodeRunner(spec, cfg.workers)
+    try:
+        return _collect(cfg, object_set, runner)
+    finally:
+        runner.close()
+
+
+def _collect(cfg: CollectConfig, object_set, runner) -> dict:
+    from tqdm import tqdm
+
+    from hybridgrasp.collect.writer import LogWriter, RunInfo
+    from hybridgrasp.sim.world import make_camera
+
     camera = make_camera(cfg.sim)
     mpp = camera.metres_per_pixel(camera.position[2])
     run = RunInfo(object_set.source, cfg.policy, str(cfg.checkpoint) if cfg.checkpoint else None,
@@ -118,20 +128,18 @@ def collect(cfg: CollectConfig) -> dict:
         os.replace(tmp, cfg.out)  # the copy now holds every finished episode; keep writing into it
     write_config(cfg, cfg.out.with_suffix(".config.json"))
     todo = [i for i in range(cfg.episodes) if i not in done]
-    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample)
     outcomes: list[tuple[str, bool]] = []
     start = time.perf_counter()
     bar = tqdm(total=len(todo), unit="ep", disable=not cfg.progress, dynamic_ncols=True, desc="collect",
                mininterval=0.5)
     try:
-        with EpisodeRunner(spec, cfg.workers) as runner:
-            for record in runner.run(todo):
-                writer.write(record, run)
-                outcomes += [(s.object_name or record.objects[0], s.success) for s in record.steps]
-                elapsed = time.perf_counter() - start
-                bar.set_postfix(trials_s=f"{len(outcomes) / elapsed:.1f}",
-                                success=f"{sum(o for _, o in outcomes) / len(outcomes):.1%}")
-                bar.update(1)
+        for record in runner.run(todo):
+            writer.write(record, run)
+            outcomes += [(s.object_name or record.objects[0], s.success) for s in record.steps]
+            elapsed = time.perf_counter() - start
+            bar.set_postfix(trials_s=f"{len(outcomes) / elapsed:.1f}",
+                            success=f"{sum(o for _, o in outcomes) / len(outcomes):.1%}")
+            bar.update(1)
     finally:
         bar.close()
         writer.close()
