@@ -2,6 +2,7 @@
 
 from hybridgrasp.sim.camera import Camera, CameraIntrinsics
 from hybridgrasp.sim.config import (
+    ArmConfig,
     DepthNoise,
     GripperConfig,
     MotionConfig,
@@ -13,7 +14,7 @@ from hybridgrasp.sim.env import GraspEnv
 from hybridgrasp.sim.grasp import Failure, Grasp, GraspOutcome
 from hybridgrasp.sim.objects import ObjectSet, ObjectSpec, load_object_set
 
-__all__ = ["Camera", "CameraIntrinsics", "DepthNoise", "Failure", "Grasp", "GraspEnv", "GraspOutcome",
+__all__ = ["ArmConfig", "Camera", "CameraIntrinsics", "DepthNoise", "Failure", "Grasp", "GraspEnv", "GraspOutcome",
            "GripperConfig", "MotionConfig", "ObjectSet", "ObjectSpec", "PhysicsConfig", "SceneConfig",
            "SimConfig", "load_object_set"]
 
