@@ -14,10 +14,10 @@ from hybridgrasp.sim.camera import Camera, CameraIntrinsics, world_yaw
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.grasp import Failure, Grasp, GraspOutcome
 from hybridgrasp.sim.gripper import FloatingGripper
+from hybridgrasp.sim.objects import ObjectSet, ObjectSpec
 
 if TYPE_CHECKING:
     from hybridgrasp.sim.arm import ArmGripper
-from hybridgrasp.sim.objects import ObjectSet, ObjectSpec
 
 WALL_THICKNESS = 0.02
 BACKGROUND = -1
@@ -149,7 +149,7 @@ class BinWorld:
             self.names.append(name)
         self._settle()
 
-    def _make_gripper(self):
+    def _make_gripper(self) -> FloatingGripper | ArmGripper:
         g = self.config
         if self.robot_urdf is None:
             return FloatingGripper(self.p, g.gripper, g.motion, g.physics.time_step, self.step)
@@ -158,7 +158,8 @@ class BinWorld:
         return ArmGripper(self.p, self.robot_urdf, g.gripper, g.motion, g.arm, g.physics.time_step, self.step)
 
     def render(self, rng: np.random.Generator | None = None) -> Frame:
-        """Depth (float32 metres) and segmentation from the top-down camera; the gripper is parked above it."""
+        """Depth (float32 metres) and segmentation from the top-down camera; the gripper (or the arm) is parked out
+        of its view."""
         cam = self.camera
         w, h = cam.intrinsics.width, cam.intrinsics.height
         _, _, _, zbuf, seg = self.p.getCameraImage(
