@@ -383,14 +383,6 @@ class ArmGripper(Jaws):
         return None
 
     # -- motion ------------------------------------------------------------------------------------------
-    def _hits(self, bodies: set[int]) -> int | None:
-        """A body of ``bodies`` that any link of the arm or the gripper touches, if there is one."""
-        for link in self.links:
-            for contact in self.p.getContactPoints(bodyA=self.body, linkIndexA=link):
-                if contact[2] in bodies and contact[8] <= 1e-4:
-                    return contact[2]
-        return None
-
     def approach(self, x: float, y: float, z: float, yaw: float, target_z: float,
                  obstacles: set[int]) -> Failure | None:
         """Plan the column from ``target_z`` to the top of the lift, move in joint space from the parking pose
@@ -409,7 +401,7 @@ class ArmGripper(Jaws):
             s = min(i, steps) / steps
             self._command(start + s * (goal - start), velocity if i <= steps else None)
             self.step()
-            if i % 4 == 0 and self._hits(obstacles) is not None:
+            if i % 4 == 0 and self.touching(self.links) & obstacles:  # any arm or gripper link
                 return Failure.COLLIDED
         if self._vertical(z, APPROACH_SPEED, guarded=True).contact_body is not None:
             return Failure.COLLIDED  # something stands above the descent's start: a wall, another object
