@@ -8,6 +8,7 @@ import torch
 from safetensors.torch import load_file
 
 from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, wrap
+from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.pg import TrainPGConfig, epsilon, sigma, switch_iteration
 from hybridgrasp.train.pg_run import train_pg
@@ -62,6 +63,31 @@ def test_frozen_step_changes_heads_only():
     assert all(torch.equal(before[k], after[k]) for k in before if k.startswith("encoder."))
     assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("position_head."))
     assert any(not torch.equal(before[k], after[k]) for k in before if k.startswith("angle_head."))
+
+
+def test_leaving_out_zero_advantage_grasps_takes_the_same_step():
+    """Under Eq. 6 a failure's advantage is zero: pg_step skips it, and the step must equal the full-batch one."""
+    rng = np.random.default_rng(1)
+    batch = Batch(rng.random((4, 32, 32), dtype=np.float32), np.array([3, 50, 900, 7]),
+                  np.array([0.1, -0.2, 0.3, 1.0]), np.array([1.0, 0.0, 1.0, 0.0]), np.arange(4))
+    torch.manual_seed(0)
+    model, reference = HybridActor(), HybridActor()
+    reference.load_state_dict(model.state_dict())
+    initial = model.position_head[0].weight.detach().clone()
+    stats = pg_step(model, torch.optim.SGD(model.parameters(), lr=0.1), batch, PRETRAIN, 0.2)
+    assert stats["active"] == 2
+    logits, mean = reference(preprocess(batch.depth))
+    log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel), torch.as_tensor(batch.angle,
+                                     dtype=torch.float32), 0.2)
+    adv = torch.as_tensor(advantages(batch, PRETRAIN), dtype=torch.float32)
+    loss = -((log_p + log_phi) * adv).mean()
+    sgd = torch.optim.SGD(reference.parameters(), lr=0.1)
+    loss.backward()
+    sgd.step()
+    assert stats["loss"] == pytest.approx(loss.item(), rel=1e-5)
+    for (name, a), b in zip(model.state_dict().items(), reference.state_dict().values(), strict=True):
+        assert torch.allclose(a, b, atol=1e-6), name
+    assert not torch.equal(model.position_head[0].weight, initial)  # and it is a step, not a no-op
 
 
 def tiny(out, **kw):

@@ -129,7 +129,10 @@ def _offline_batches(cfg: TrainPGConfig):
     n = len(depth)
 
     def batch(iteration: int) -> Batch:
-        idx = (np.arange(cfg.batch) + iteration * cfg.batch) % n
+        # Each pass over the rows is its own seeded permutation: a function of the iteration alone (resumable).
+        pos = np.arange(cfg.batch) + iteration * cfg.batch
+        orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
+        idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
         return Batch(depth[idx], cols["pixel"][idx], cols["angle"][idx], cols["reward"][idx], cols["episode"][idx])
 
     return batch

@@ -48,16 +48,27 @@ def freeze_encoder(model: HybridActor) -> None:
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
             sigma: float) -> dict:
     """loss = -mean_i (log pi(p_i|s_i) + log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
-    adv = torch.as_tensor(advantages(batch, phase), dtype=torch.float32)
+    adv_all = advantages(batch, phase)
+    # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
+    # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
+    keep = np.flatnonzero(adv_all != 0)
+    if keep.size == 0:  # no signal; Adam still steps on its momentum, as a zero loss would make it
+        for p in model.parameters():
+            if p.requires_grad:
+                p.grad = torch.zeros_like(p)
+        optimizer.step()
+        return {"loss": 0.0, "mean_advantage": float(adv_all.mean()), "position_entropy": None,
+                "mean_log_p": None, "active": 0}
+    adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
     model.train()
-    logits, mean = model(preprocess(batch.depth))
-    log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel, dtype=torch.long),
-                                     torch.as_tensor(batch.angle, dtype=torch.float32), sigma)
-    loss = -((log_p + log_phi) * adv).mean()
+    logits, mean = model(preprocess(batch.depth[keep]))
+    log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel[keep], dtype=torch.long),
+                                     torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
+    loss = -((log_p + log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
     with torch.no_grad():
         entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean()
-    return {"loss": loss.item(), "mean_advantage": adv.mean().item(), "position_entropy": entropy.item(),
-            "mean_log_p": log_p.mean().item()}
+    return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), "position_entropy": entropy.item(),
+            "mean_log_p": log_p.mean().item(), "active": int(keep.size)}
