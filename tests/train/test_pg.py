@@ -157,3 +157,28 @@ def test_the_upsampling_choice_travels_with_the_checkpoint(tmp_path):
     assert isinstance(model.encoder.up[0][0], torch.nn.Upsample)
     with pytest.raises(ValueError, match="upsample"):
         TrainPGConfig(upsample="bicubic")
+
+
+def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
+    """--pretrain-batches: the iterations before the switch read logged grasps, the later ones collect."""
+    from hybridgrasp.collect.stage import CollectConfig, collect
+    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
+    from hybridgrasp.errors import UserError
+
+    collect(CollectConfig(out=tmp_path / "h.mcap", policy="heuristic", episodes=6, seed=3, progress=False, sim=TINY))
+    build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "h.mcap",), out=tmp_path / "pg"))
+    cfg = tiny(tmp_path / "p", pretrain_batches=tmp_path / "pg", pretrain_batch=5, eval_every=4)
+    train_pg(cfg, "hpg")
+    train_iterations = {e.iteration for e in read_episodes(sorted((tmp_path / "p").glob("rollouts-*.mcap")))
+                        if e.planner == "hpg"}
+    assert train_iterations == {2, 3}  # the switch is at 2: iterations 0 and 1 collected nothing
+    import json
+
+    rows = [json.loads(line) for line in (tmp_path / "p" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["phase"] for r in rows] == [PRETRAIN, PRETRAIN, FROZEN, FROZEN]
+    with pytest.raises(UserError, match="32x32"):
+        train_pg(tiny(tmp_path / "q", pretrain_batches=tmp_path / "pg",
+                      sim=SimConfig(scene=SceneConfig(image_size=48))), "hpg")
+    with pytest.raises(ValueError, match="one"):
+        tiny(tmp_path / "r", pretrain_batches=tmp_path / "pg", from_batches=tmp_path / "pg")

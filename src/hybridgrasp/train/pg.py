@@ -57,6 +57,11 @@ class TrainPGConfig(Validated):
     """Checkpoint every this many iterations: a kill loses at most this many."""
     from_batches: Path | None = None
     """Train offline from a `dataset pg` directory instead of collecting."""
+    pretrain_batches: Path | None = None
+    """Run the first phase (the iterations before the switch: reward-to-go, ε near 1) from a `dataset pg`
+    directory of logged heuristic grasps instead of collecting it; the later iterations collect online."""
+    pretrain_batch: int | None = None
+    """Rows per offline iteration of --pretrain-batches (default: --batch)."""
     resume: bool = False
     """Continue from the last checkpoint of --out."""
     stop_after: int | None = None
@@ -85,10 +90,19 @@ class TrainPGConfig(Validated):
         for name in ("switch_fraction", "explore_fraction", "epsilon_end"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.from_batches is not None and self.pretrain_batches is not None:
+            raise ValueError("from_batches trains wholly offline; pretrain_batches only the first phase: pass one")
+        if self.pretrain_batch is not None:
+            require_int("pretrain_batch", self.pretrain_batch, 1)
         if self.stop_after is not None:
             require_int("stop_after", self.stop_after, 1)
         if self.eval_seed == self.seed:
             raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
+
+
+def offline_batch(cfg: TrainPGConfig) -> int:
+    """Rows per offline iteration."""
+    return cfg.pretrain_batch if cfg.pretrain_batches is not None and cfg.pretrain_batch else cfg.batch
 
 
 def switch_iteration(cfg: TrainPGConfig) -> int:

@@ -11,7 +11,7 @@ import numpy as np
 
 from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
-from hybridgrasp.train.pg import TrainPGConfig, epsilon, sigma, switch_iteration
+from hybridgrasp.train.pg import TrainPGConfig, epsilon, offline_batch, sigma, switch_iteration
 from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, freeze_encoder, pg_step
 
 LIVE = "live"
@@ -115,22 +115,28 @@ def _checkpoint(cfg: TrainPGConfig, algo: str, model, optimizer, iteration: int,
     save_training_state(cfg.out, optimizer, {"iteration": iteration, "algo": algo, "config": to_jsonable(cfg)})
 
 
-def _offline_batches(cfg: TrainPGConfig):
-    """Batches of `dataset pg` rows, in order, cycling: (iteration) -> Batch."""
+def _offline_batches(cfg: TrainPGConfig, directory: Path, size: int):
+    """Batches of `dataset pg` rows, `size` at a time, each pass in its own seeded order: (iteration) -> Batch."""
     import pyarrow.parquet as pq
 
-    files = sorted(Path(cfg.from_batches).glob("batch-*.parquet"))
+    files = sorted(Path(directory).glob("batch-*.parquet"))
     if not files:
-        raise UserError(f"{cfg.from_batches} holds no batch-*.parquet files (build them with `dataset pg`)")
-    table = pq.read_table(files)
+        raise UserError(f"{directory} holds no batch-*.parquet files (build them with `dataset pg`)")
+    try:
+        table = pq.read_table(files)
+    except (OSError, ValueError) as exc:
+        raise UserError(f"cannot read the batches in {directory}: {exc}") from exc
     h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
+    size_px = cfg.sim.scene.image_size
+    if (h, w) != (size_px, size_px):
+        raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {size_px}x{size_px}")
     depth = table.column("depth").combine_chunks().flatten().to_numpy().reshape(-1, h, w)
     cols = {k: table.column(k).to_numpy() for k in ("pixel", "angle", "reward", "episode")}
     n = len(depth)
 
     def batch(iteration: int) -> Batch:
         # Each pass over the rows is its own seeded permutation: a function of the iteration alone (resumable).
-        pos = np.arange(cfg.batch) + iteration * cfg.batch
+        pos = np.arange(size) + iteration * size
         orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
         return Batch(depth[idx], cols["pixel"][idx], cols["angle"][idx], cols["reward"][idx], cols["episode"][idx])
@@ -151,7 +157,8 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
 
     object_set = load_object_set(cfg.objects)
     check_robot(cfg.sim)
-    offline = _offline_batches(cfg) if cfg.from_batches is not None else None
+    source = cfg.from_batches if cfg.from_batches is not None else cfg.pretrain_batches
+    offline = None if source is None else _offline_batches(cfg, source, offline_batch(cfg))
     torch.manual_seed(cfg.seed)
     model = HybridActor(upsample=cfg.upsample)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -182,7 +189,7 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                 if algo == "hpg" and it == switch_iteration(cfg):
                     freeze_encoder(model)
                 settings = {"epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it), "version": it}
-                if offline is None:
+                if offline is None or (cfg.from_batches is None and it >= switch_iteration(cfg)):
                     records = list(runner.run(list(range(it * cfg.batch, (it + 1) * cfg.batch)), settings))
                     logs.write(records, it, algo)
                     batch = batch_from_records(records)
