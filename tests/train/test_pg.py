@@ -7,7 +7,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, wrap
+from hybridgrasp.policies.hpg import HybridActor, angle_mean, hybrid_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.pg import TrainPGConfig, epsilon, sigma, switch_iteration
@@ -33,6 +33,26 @@ def test_angle_density_respects_jaw_symmetry():
     _, same = hybrid_log_prob(logits, mean, torch.tensor([0]), torch.tensor([-math.pi / 2 + 0.15]), 0.2)
     assert float(near) == pytest.approx(float(same), abs=1e-5)
     assert float(wrap(torch.tensor(math.pi / 2))) == pytest.approx(-math.pi / 2)
+
+
+@pytest.mark.parametrize("start, target", [(1.2, -1.2), (-1.0, 1.2), (0.3, -0.4)])
+def test_the_wrapped_angle_mean_learns_across_the_seam_and_tanh_does_not(start, target):
+    """Maximising log pi(phi|s, p) for one target jaw angle: the wrapped mean reaches it the short way, also
+    across +-pi/2; the tanh-bounded mean gets it only when no seam lies between, else it stalls at the bound."""
+    def fit(kind):
+        raw = torch.tensor([start if kind == "wrap" else math.atan(start / (math.pi / 2))], requires_grad=True)
+        opt = torch.optim.Adam([raw], lr=0.05)
+        for _ in range(300):
+            _, log_phi = hybrid_log_prob(torch.zeros(1, 1), angle_mean(raw, kind)[None], torch.tensor([0]),
+                                         torch.tensor([target]), 0.2)
+            opt.zero_grad()
+            (-log_phi.sum()).backward()
+            opt.step()
+        return abs(wrap(angle_mean(raw, kind) - target).item())
+
+    assert fit("wrap") < 0.02
+    crosses = abs(start - target) > math.pi / 2  # the short way passes the seam
+    assert (fit("tanh") > 0.3) == crosses
 
 
 def test_advantages_eq6_and_eq7_by_hand():

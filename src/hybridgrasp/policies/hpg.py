@@ -35,6 +35,7 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
 
 
 UPSAMPLING = ("transposed", "resize")
+ANGLE_MEANS = ("wrap", "tanh")
 
 
 def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
@@ -78,8 +79,11 @@ class HybridActor(nn.Module):
     ReLU stack drown the input: the maps come out independent of the image), and the zero-mean depth is
     scaled by INPUT_SCALE so that centimetre reliefs are of order one."""
 
-    def __init__(self, hidden: int = 64, upsample: str = "transposed") -> None:
+    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "wrap") -> None:
         super().__init__()
+        if angle not in ANGLE_MEANS:
+            raise ValueError(f"angle must be one of {', '.join(ANGLE_MEANS)}, got {angle!r}")
+        self.angle = angle
         self.encoder = Encoder(upsample)
         self.position_head = _head(128, hidden)
         self.angle_head = _head(128, hidden)
@@ -91,19 +95,26 @@ class HybridActor(nn.Module):
         self.to(memory_format=self.memory_format)
 
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in (-pi/2, pi/2), (N, H*W)."""
+        """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in [-pi/2, pi/2), (N, H*W)."""
         n, _, h, w = depth.shape
         features = self.encoder((depth * INPUT_SCALE).contiguous(memory_format=self.memory_format))
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
         both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)
-        mean = (math.pi / 2) * torch.tanh(both[:, 1]).reshape(n, h * w)
-        return logits, mean
+        return logits, angle_mean(both[:, 1].reshape(n, h * w), self.angle)
 
 
 def wrap(angle: torch.Tensor) -> torch.Tensor:
     """The same jaw line with its angle in [-pi/2, pi/2)."""
     return torch.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
+
+
+def angle_mean(raw: torch.Tensor, kind: str) -> torch.Tensor:
+    """M_phi from the angle head's one channel. "wrap": the output is an angle on the circle of jaw lines,
+    so the gradient of the wrapped difference always turns it the short way. "tanh" (the first sessions'
+    choice, kept for their checkpoints) bounds it in (-pi/2, pi/2): a target across the +-pi/2 seam then
+    pulls it the long way round, into saturation, and the angle head barely learns (docs/hpg.md)."""
+    return wrap(raw) if kind == "wrap" else (math.pi / 2) * torch.tanh(raw)
 
 
 def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tensor, angle: torch.Tensor,
@@ -121,7 +132,8 @@ def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tenso
 def load_actor(run: Path) -> tuple[HybridActor, dict]:
     """The trained hybrid actor of a ``train hpg|vpg`` run directory, in eval mode."""
     return load_model(run, ARCHITECTURE, lambda c: HybridActor(hidden=int(c.get("hidden", 64)),
-                                                                 upsample=str(c.get("upsample", "transposed"))))
+                                                                 upsample=str(c.get("upsample", "transposed")),
+                                                                 angle=str(c.get("angle", "tanh"))))
 
 
 class HybridPlanner:

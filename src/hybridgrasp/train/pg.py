@@ -33,6 +33,9 @@ class TrainPGConfig(Validated):
     upsample: str = "transposed"
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
+    angle: str = "wrap"
+    """Angle mean M_phi from the head's one channel: 'wrap' (an angle on the circle of jaw lines, the default)
+    or 'tanh' ((pi/2) tanh, bounded; the first sessions' choice; docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps."""
     seed: int = 0
@@ -76,8 +79,10 @@ class TrainPGConfig(Validated):
     """Simulator parameters."""
 
     def validate(self) -> None:
-        from hybridgrasp.policies.hpg import UPSAMPLING
+        from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
 
+        if self.angle not in ANGLE_MEANS:
+            raise ValueError(f"angle must be one of {', '.join(ANGLE_MEANS)}, got {self.angle!r}")
         if self.upsample not in UPSAMPLING:
             raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):

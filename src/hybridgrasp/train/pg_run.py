@@ -160,13 +160,13 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     source = cfg.from_batches if cfg.from_batches is not None else cfg.pretrain_batches
     offline = None if source is None else _offline_batches(cfg, source, offline_batch(cfg))
     torch.manual_seed(cfg.seed)
-    model = HybridActor(upsample=cfg.upsample)
+    model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start = _start(cfg, algo, model, optimizer)
     cfg.out.mkdir(parents=True, exist_ok=True)
     write_config(cfg, cfg.out / "train_config.json")
     meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
-            "upsample": cfg.upsample}
+            "upsample": cfg.upsample, "angle": cfg.angle}
     live = cfg.out / LIVE
     save_weights(live, model.state_dict(), {**meta, "version": start})
     if algo == "hpg" and start >= switch_iteration(cfg):

@@ -43,6 +43,7 @@ def freeze_encoder(model: HybridActor) -> None:
     """Section 4.2: after the switch only the two actor heads learn."""
     for p in model.encoder.parameters():
         p.requires_grad_(False)
+        p.grad = None  # a stale gradient would let Adam keep moving it
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
@@ -53,6 +54,7 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
     keep = np.flatnonzero(adv_all != 0)
     if keep.size == 0:  # no signal; Adam still steps on its momentum, as a zero loss would make it
+        optimizer.zero_grad(set_to_none=True)
         for p in model.parameters():
             if p.requires_grad:
                 p.grad = torch.zeros_like(p)
