@@ -35,7 +35,7 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
 
 
 UPSAMPLING = ("transposed", "resize")
-ANGLE_MEANS = ("wrap", "tanh")
+ANGLE_MEANS = ("tanh", "wrap")
 
 
 def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
@@ -79,7 +79,7 @@ class HybridActor(nn.Module):
     ReLU stack drown the input: the maps come out independent of the image), and the zero-mean depth is
     scaled by INPUT_SCALE so that centimetre reliefs are of order one."""
 
-    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "wrap") -> None:
+    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "tanh") -> None:
         super().__init__()
         if angle not in ANGLE_MEANS:
             raise ValueError(f"angle must be one of {', '.join(ANGLE_MEANS)}, got {angle!r}")
@@ -110,10 +110,11 @@ def wrap(angle: torch.Tensor) -> torch.Tensor:
 
 
 def angle_mean(raw: torch.Tensor, kind: str) -> torch.Tensor:
-    """M_phi from the angle head's one channel. "wrap": the output is an angle on the circle of jaw lines,
-    so the gradient of the wrapped difference always turns it the short way. "tanh" (the first sessions'
-    choice, kept for their checkpoints) bounds it in (-pi/2, pi/2): a target across the +-pi/2 seam then
-    pulls it the long way round, into saturation, and the angle head barely learns (docs/hpg.md)."""
+    """M_phi from the angle head's one channel. "tanh" (the default): (pi/2) tanh, bounded in (-pi/2, pi/2).
+    "wrap": the output read as an angle on the circle of jaw lines, so the gradient of the wrapped
+    difference always turns it the short way, also across the +-pi/2 seam where tanh stalls at its bound.
+    Measured, it learns worse: under the heuristic's conflicting angle targets the unbounded output winds up
+    (docs/hpg.md)."""
     return wrap(raw) if kind == "wrap" else (math.pi / 2) * torch.tanh(raw)
 
 

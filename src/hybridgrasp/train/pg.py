@@ -33,9 +33,9 @@ class TrainPGConfig(Validated):
     upsample: str = "transposed"
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
-    angle: str = "wrap"
-    """Angle mean M_phi from the head's one channel: 'wrap' (an angle on the circle of jaw lines, the default)
-    or 'tanh' ((pi/2) tanh, bounded; the first sessions' choice; docs/hpg.md)."""
+    angle: str = "tanh"
+    """Angle mean M_phi from the head's one channel: 'tanh' ((pi/2) tanh, bounded) or 'wrap' (an angle on the
+    circle of jaw lines; measured worse, docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps."""
     seed: int = 0
