@@ -44,6 +44,8 @@ COMMANDS: tuple[Command, ...] = (
             "train the hybrid policy with Vanilla-PG (Eq. 6 throughout)"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
+    Command(("train", "agreement"), "hybridgrasp.train.agreement:AgreementConfig", "hybridgrasp.train.agreement:run",
+            "how closely a hybrid actor's greedy pixel and mean angle match logged successful grasps"),
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
     Command(("reproduce",), "hybridgrasp.evaluate.reproduce:ReproduceConfig", "hybridgrasp.evaluate.reproduce:run",

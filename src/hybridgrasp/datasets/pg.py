@@ -71,6 +71,23 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     return write_card(cfg.out, card, start)
 
 
+def read_pg_rows(directory: Path, columns: tuple[str, ...] = ("pixel", "angle", "reward", "episode")) -> dict:
+    """A `dataset pg` directory in memory: "depth" (N, H, W) float32 and the named columns as arrays."""
+    import pyarrow.parquet as pq
+
+    files = sorted(Path(directory).glob("batch-*.parquet"))
+    if not files:
+        raise UserError(f"{directory} holds no batch-*.parquet files (build them with `dataset pg`)")
+    try:
+        table = pq.read_table(files, columns=["image_height", "image_width", "depth", *columns])
+    except (OSError, ValueError, KeyError) as exc:
+        raise UserError(f"cannot read the batches in {directory}: {exc}") from exc
+    h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
+    out = {k: table.column(k).to_numpy() for k in columns}
+    out["depth"] = table.column("depth").combine_chunks().flatten().to_numpy().reshape(-1, h, w)
+    return out
+
+
 def run(cfg: PGDatasetConfig) -> tuple[dict, str]:
     card = build_pg_dataset(cfg)
     return card, (f"dataset pg: {card['rows']} steps from {card['episodes_read']} episodes -> {cfg.out}; "

@@ -117,21 +117,14 @@ def _checkpoint(cfg: TrainPGConfig, algo: str, model, optimizer, iteration: int,
 
 def _offline_batches(cfg: TrainPGConfig, directory: Path, size: int):
     """Batches of `dataset pg` rows, `size` at a time, each pass in its own seeded order: (iteration) -> Batch."""
-    import pyarrow.parquet as pq
+    from hybridgrasp.datasets.pg import read_pg_rows
 
-    files = sorted(Path(directory).glob("batch-*.parquet"))
-    if not files:
-        raise UserError(f"{directory} holds no batch-*.parquet files (build them with `dataset pg`)")
-    try:
-        table = pq.read_table(files)
-    except (OSError, ValueError) as exc:
-        raise UserError(f"cannot read the batches in {directory}: {exc}") from exc
-    h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
+    rows = read_pg_rows(directory)
+    h, w = rows["depth"].shape[1:]
     size_px = cfg.sim.scene.image_size
     if (h, w) != (size_px, size_px):
         raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {size_px}x{size_px}")
-    depth = table.column("depth").combine_chunks().flatten().to_numpy().reshape(-1, h, w)
-    cols = {k: table.column(k).to_numpy() for k in ("pixel", "angle", "reward", "episode")}
+    depth, cols = rows["depth"], rows
     n = len(depth)
 
     def batch(iteration: int) -> Batch:
