@@ -39,7 +39,11 @@ def _rows(run: Path) -> tuple[str, list[dict], int | None]:
     from hybridgrasp.train.pg import TrainPGConfig
 
     switch = switch_iteration(TrainPGConfig(iterations=state["iterations"], switch_fraction=state["switch_fraction"]))
-    return algo, read_metrics(run, key="iteration"), switch if algo == "hpg" else None
+    if algo == "hpg":
+        mark = "switch" + (", offline before" if state.get("pretrain_batches") else "")
+    else:  # Vanilla-PG has no switch; with --pretrain-batches its first iterations are offline all the same
+        mark = "online from here" if state.get("pretrain_batches") else None
+    return algo, read_metrics(run, key="iteration"), (switch, mark) if mark else None
 
 
 def plot_runs(runs: list[Path], path: Path) -> dict:
@@ -59,11 +63,13 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
             label = f"{label} ({Path(run).name})"
         ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".", label=label)
         if switch is not None:
-            ax.axvline(switch, linestyle="--", color="grey", alpha=0.7)
-            ax.text(switch, 0.02 + 0.05 * k, f" switch ({Path(run).name})" if len(runs) > 1 else " H-PG switch",
+            at, mark = switch
+            ax.axvline(at, linestyle="--", color="grey", alpha=0.7)
+            ax.text(at, 0.02 + 0.05 * k, f" {mark} ({Path(run).name})" if len(runs) > 1 else f" {mark}",
                     color="grey", fontsize=8)
         summary[str(run)] = {"algo": algo, "evaluations": len(evals),
-                             "final": evals[-1]["eval_success"] if evals else None, "switch": switch}
+                             "final": evals[-1]["eval_success"] if evals else None,
+                             "switch": switch[0] if switch and algo == "hpg" else None}
     ax.set(xlabel="iteration", ylabel="average evaluation reward", ylim=(0, 1), title="Success rate while training")
     ax.grid(alpha=0.3)
     ax.legend()
