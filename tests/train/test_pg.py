@@ -197,6 +197,9 @@ def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
 
     rows = [json.loads(line) for line in (tmp_path / "p" / "metrics.jsonl").read_text().splitlines()]
     assert [r["phase"] for r in rows] == [PRETRAIN, PRETRAIN, FROZEN, FROZEN]
+    train_pg(tiny(tmp_path / "o", from_batches=tmp_path / "pg", eval_every=4), "vpg")  # wholly offline
+    planners = {e.planner for e in read_episodes(sorted((tmp_path / "o").glob("rollouts-*.mcap")))}
+    assert planners == {"vpg-eval"}
     with pytest.raises(UserError, match="32x32"):
         train_pg(tiny(tmp_path / "q", pretrain_batches=tmp_path / "pg",
                       sim=SimConfig(scene=SceneConfig(image_size=48))), "hpg")

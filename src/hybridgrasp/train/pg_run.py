@@ -124,15 +124,14 @@ def _offline_batches(cfg: TrainPGConfig, directory: Path, size: int):
     size_px = cfg.sim.scene.image_size
     if (h, w) != (size_px, size_px):
         raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {size_px}x{size_px}")
-    depth, cols = rows["depth"], rows
-    n = len(depth)
+    n = len(rows["depth"])
 
     def batch(iteration: int) -> Batch:
         # Each pass over the rows is its own seeded permutation: a function of the iteration alone (resumable).
         pos = np.arange(size) + iteration * size
         orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
-        return Batch(depth[idx], cols["pixel"][idx], cols["angle"][idx], cols["reward"][idx], cols["episode"][idx])
+        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode")))
 
     return batch
 
