@@ -239,3 +239,20 @@ def test_agreement_measures_pixel_and_angle_against_logged_successes(tmp_path):
     assert result["per_object"]["b"]["angle_median_deg"] == pytest.approx(30, abs=0.01)
     assert result["per_object"]["a"]["n"] == 2 and result["per_object"]["a"]["angle_median_deg"] < 0.01
     assert result["per_object"]["a"]["pixel_median_px"] == pytest.approx(1.5)  # 0 and 3 px
+
+
+def test_frozen_lr_slows_the_heads_after_the_switch_and_survives_resume(tmp_path):
+    def head_move(run, **kw):
+        """Train to the switch, stop, resume to the end: how far the position head moved after the switch."""
+        train_pg(tiny(run, stop_after=2, **kw), "hpg")
+        at_switch = weights(run)
+        train_pg(tiny(run, resume=True, **kw), "hpg")
+        end = weights(run)
+        return sum(float((end[k] - at_switch[k]).abs().sum()) for k in end if k.startswith("position_head."))
+
+    default_move = head_move(tmp_path / "d")
+    slow_move = head_move(tmp_path / "s", frozen_lr=1e-6)
+    assert 0 < slow_move < default_move / 20
+    train_pg(tiny(tmp_path / "t", frozen_lr=1e-6), "hpg")
+    straight, resumed = weights(tmp_path / "t"), weights(tmp_path / "s")
+    assert all(torch.equal(straight[k], resumed[k]) for k in straight)

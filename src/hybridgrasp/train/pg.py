@@ -28,6 +28,9 @@ class TrainPGConfig(Validated):
     """Grasps collected per iteration (the paper does not say; ours)."""
     lr: float = 3e-4
     """Adam learning rate (the paper does not say; ours)."""
+    frozen_lr: float | None = None
+    """H-PG: learning rate of the heads after the switch (default: --lr). The second phase's centred
+    advantages are noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
     objects: str = "builtin"
     """Object set: builtin or a directory laid out as <name>/model.urdf."""
     upsample: str = "transposed"
@@ -90,6 +93,8 @@ class TrainPGConfig(Validated):
         require_int("workers", self.workers, 1, 64)
         require_int("seed", self.seed, 0)
         require_positive("lr", self.lr)
+        if self.frozen_lr is not None:
+            require_positive("frozen_lr", self.frozen_lr)
         require_positive("sigma_start", self.sigma_start)
         require_positive("sigma_end", self.sigma_end)
         for name in ("switch_fraction", "explore_fraction", "epsilon_end"):

@@ -136,6 +136,13 @@ def _offline_batches(cfg: TrainPGConfig, directory: Path, size: int):
     return batch
 
 
+def _second_phase(cfg: TrainPGConfig, model, optimizer) -> None:
+    """H-PG from the switch on (also when resuming past it): the encoder frozen, the heads at --frozen-lr."""
+    freeze_encoder(model)
+    for group in optimizer.param_groups:
+        group["lr"] = cfg.lr if cfg.frozen_lr is None else cfg.frozen_lr
+
+
 def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     import torch
     from tqdm import tqdm
@@ -162,7 +169,7 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     live = cfg.out / LIVE
     save_weights(live, model.state_dict(), {**meta, "version": start})
     if algo == "hpg" and start >= switch_iteration(cfg):
-        freeze_encoder(model)
+        _second_phase(cfg, model, optimizer)
     logs = _Logs(cfg, algo, object_set.source)
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=live)
     t0 = time.perf_counter()
@@ -179,7 +186,7 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                            total=cfg.iterations, disable=not cfg.progress, mininterval=1.0):
                 phase = phase_of(algo, cfg, it)
                 if algo == "hpg" and it == switch_iteration(cfg):
-                    freeze_encoder(model)
+                    _second_phase(cfg, model, optimizer)
                 settings = {"epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it), "version": it}
                 if offline is None or (cfg.from_batches is None and it >= switch_iteration(cfg)):
                     records = list(runner.run(list(range(it * cfg.batch, (it + 1) * cfg.batch)), settings))
