@@ -9,7 +9,6 @@ a median of 45). Per object as well, since some objects' logged angles are arbit
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +48,7 @@ def agreement(cfg: AgreementConfig) -> dict:
     from hybridgrasp.errors import UserError
     from hybridgrasp.policies.hpg import load_actor
     from hybridgrasp.policies.nets import preprocess
+    from hybridgrasp.sim.grasp import wrap_angle
 
     model, _ = load_actor(cfg.run)
     rows = read_pg_rows(cfg.batches, ("pixel", "angle", "reward", "object"))
@@ -65,8 +65,7 @@ def agreement(cfg: AgreementConfig) -> dict:
             target = rows["pixel"][idx].astype(np.int64)
             pixel_px.append(np.hypot(best % w - target % w, best // w - target // w))
             mu = mean.gather(1, torch.as_tensor(target)[:, None])[:, 0].numpy()
-            diff = np.remainder(rows["angle"][idx] - mu + math.pi / 2, math.pi) - math.pi / 2
-            angle_deg.append(np.degrees(np.abs(diff)))
+            angle_deg.append(np.degrees(np.abs(wrap_angle(rows["angle"][idx] - mu))))
     pixel_px, angle_deg = np.concatenate(pixel_px), np.concatenate(angle_deg)
     objects = rows["object"][chosen].astype(str)
     per_object = {name: _summary(pixel_px[objects == name], angle_deg[objects == name])
