@@ -6,7 +6,7 @@ import statistics
 import time
 from dataclasses import dataclass
 
-from hybridgrasp.config import Validated, require_int
+from hybridgrasp.config import Validated, require_choice, require_int
 
 
 @dataclass(frozen=True)
@@ -32,8 +32,7 @@ class BenchModelConfig(Validated):
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import UPSAMPLING
 
-        if self.upsample not in UPSAMPLING:
-            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
+        require_choice("upsample", self.upsample, UPSAMPLING)
         require_int("image_size", self.image_size, 16, 1024)
         require_int("batch", self.batch, 1)
         require_int("repeats", self.repeats, 1)

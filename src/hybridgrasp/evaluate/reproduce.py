@@ -8,7 +8,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from hybridgrasp.config import Validated, to_jsonable, write_config
+from hybridgrasp.config import Validated, require_choice, to_jsonable, write_config
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -61,8 +61,7 @@ class ReproduceConfig(Validated):
     """Simulator parameters (the scale sets the image size)."""
 
     def validate(self) -> None:
-        if self.scale not in SCALES:
-            raise ValueError(f"scale must be one of {', '.join(SCALES)}, got {self.scale!r}")
+        require_choice("scale", self.scale, SCALES)
 
     def resolved_sim(self) -> SimConfig:
         return replace(self.sim, scene=replace(self.sim.scene, image_size=SCALES[self.scale].image_size))

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from hybridgrasp.config import require_choice
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, register
 from hybridgrasp.policies.checkpoint import load_weights
@@ -62,8 +63,7 @@ class Encoder(nn.Module):
 
     def __init__(self, upsample: str = "transposed") -> None:
         super().__init__()
-        if upsample not in UPSAMPLING:
-            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {upsample!r}")
+        require_choice("upsample", upsample, UPSAMPLING)
         self.down = nn.Sequential(_down(1, 64, 11), _down(64, 64, 5), _down(64, 128, 5), _down(128, 128, 5))
         self.dilated = nn.Sequential(_dilated(128, 128, 2), _dilated(128, 256, 4))
         self.up = nn.Sequential(_up(256, 128, upsample), _up(128, 128, upsample))
@@ -81,8 +81,7 @@ class HybridActor(nn.Module):
 
     def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "tanh") -> None:
         super().__init__()
-        if angle not in ANGLE_MEANS:
-            raise ValueError(f"angle must be one of {', '.join(ANGLE_MEANS)}, got {angle!r}")
+        require_choice("angle", angle, ANGLE_MEANS)
         self.angle = angle
         self.encoder = Encoder(upsample)
         self.position_head = _head(128, hidden)

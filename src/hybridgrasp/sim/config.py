@@ -8,7 +8,7 @@ from typing import Annotated
 
 import tyro
 
-from hybridgrasp.config import Validated, require_int
+from hybridgrasp.config import Validated, require_choice, require_int
 from hybridgrasp.config import require_positive as _positive
 
 
@@ -216,8 +216,7 @@ class SimConfig(Validated):
     arm: ArmConfig = field(default_factory=ArmConfig)
 
     def validate(self) -> None:
-        if self.robot not in ROBOTS:
-            raise ValueError(f"robot must be one of {', '.join(ROBOTS)}, got {self.robot!r}")
+        require_choice("robot", self.robot, ROBOTS)
 
 
 def sim_config_from_dict(data: dict) -> SimConfig:

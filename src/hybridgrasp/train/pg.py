@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hybridgrasp.config import Validated, require_int, require_positive
+from hybridgrasp.config import Validated, require_choice, require_int, require_positive
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -84,10 +84,8 @@ class TrainPGConfig(Validated):
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
 
-        if self.angle not in ANGLE_MEANS:
-            raise ValueError(f"angle must be one of {', '.join(ANGLE_MEANS)}, got {self.angle!r}")
-        if self.upsample not in UPSAMPLING:
-            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
+        require_choice("angle", self.angle, ANGLE_MEANS)
+        require_choice("upsample", self.upsample, UPSAMPLING)
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
             require_int(name, getattr(self, name), 1)
         require_int("workers", self.workers, 1, 64)
