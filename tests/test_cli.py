@@ -9,6 +9,16 @@ import pytest
 from hybridgrasp.cli import COMMANDS, main
 
 
+def test_bench_model_json_reports_each_variant(capsys):
+    assert main(["bench", "model", "--image-size", "32", "--batch", "2", "--repeats", "1", "--threads", "1",
+                 "--variants", "relu_first", "channels_last", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["variants"]) == {"relu_first", "channels_last"}
+    for v in out["variants"].values():
+        assert v["inference_images_per_second"] > 0 and v["train_images_per_second"] > 0
+        assert len(v["train_runs_s"]) == 1
+
+
 def test_bench_sim_json_reports_rates_for_each_worker_count(capsys):
     assert main(["bench", "sim", "--policy", "random", "--episodes", "4", "--repeats", "1", "--workers", "1", "2",
                  "--sim.scene.image-size", "48", "--json"]) == 0

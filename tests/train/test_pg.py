@@ -36,21 +36,27 @@ def test_angle_density_respects_jaw_symmetry():
 
 
 @pytest.mark.parametrize("start, target", [(1.2, -1.2), (-1.0, 1.2), (0.3, -0.4)])
-def test_the_wrapped_angle_mean_learns_across_the_seam_and_tanh_does_not(start, target):
-    """Maximising log pi(phi|s, p) for one target jaw angle: the wrapped mean reaches it the short way, also
-    across +-pi/2; the tanh-bounded mean gets it only when no seam lies between, else it stalls at the bound."""
+def test_the_circular_angle_means_learn_across_the_seam_and_tanh_does_not(start, target):
+    """Maximising log pi(phi|s, p) for one target jaw angle: the wrapped and the vector means reach it the
+    short way, also across +-pi/2; the tanh-bounded mean gets it only when no seam lies between, else it
+    stalls at the bound."""
+    starts = {"wrap": [start], "tanh": [math.atanh(start / (math.pi / 2))],
+              "vector": [math.cos(2 * start), math.sin(2 * start)]}
+
     def fit(kind):
-        raw = torch.tensor([start if kind == "wrap" else math.atan(start / (math.pi / 2))], requires_grad=True)
+        raw = torch.tensor(starts[kind], requires_grad=True)
+        assert angle_mean(raw[None, :, None], kind).item() == pytest.approx(start, abs=1e-5)
         opt = torch.optim.Adam([raw], lr=0.05)
         for _ in range(300):
-            _, log_phi = hybrid_log_prob(torch.zeros(1, 1), angle_mean(raw, kind)[None], torch.tensor([0]),
+            _, log_phi = hybrid_log_prob(torch.zeros(1, 1), angle_mean(raw[None, :, None], kind), torch.tensor([0]),
                                          torch.tensor([target]), 0.2)
             opt.zero_grad()
             (-log_phi.sum()).backward()
             opt.step()
-        return abs(wrap(angle_mean(raw, kind) - target).item())
+        return abs(wrap(angle_mean(raw[None, :, None], kind) - target).item())
 
     assert fit("wrap") < 0.02
+    assert fit("vector") < 0.02
     crosses = abs(start - target) > math.pi / 2  # the short way passes the seam
     assert (fit("tanh") > 0.3) == crosses
 
@@ -167,16 +173,41 @@ def test_resize_upsampling_has_no_lattice_and_the_paper_default_does():
         assert (spread > 1e-3) is lattice, upsample
 
 
-def test_the_upsampling_choice_travels_with_the_checkpoint(tmp_path):
+def test_pooling_before_the_relu_is_the_papers_order_exactly():
+    """The encoder max-pools before each ReLU (cheaper); outputs and gradients equal the paper's order."""
+    torch.manual_seed(0)
+    ours = HybridActor(upsample="resize")
+    paper = HybridActor(upsample="resize")
+    paper.load_state_dict(ours.state_dict())
+    for block in paper.encoder.down:
+        block[1], block[2] = block[2], block[1]
+    assert isinstance(paper.encoder.down[0][1], torch.nn.ReLU) and isinstance(ours.encoder.down[0][1], torch.nn.MaxPool2d)
+    x = torch.randn(2, 1, 64, 64) * 0.02
+    outs = []
+    for model in (ours, paper):
+        logits, mean = model(x)
+        (logits.logsumexp(-1).sum() + mean.sum()).backward()
+        outs.append((logits, mean, model.encoder.down[1][0].weight.grad))
+    for a, b in zip(*outs, strict=True):
+        torch.testing.assert_close(a, b)
+
+
+def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
     from hybridgrasp.policies.hpg import load_actor
 
-    result = train_pg(tiny(tmp_path / "r", upsample="resize", iterations=1), "hpg")
+    result = train_pg(tiny(tmp_path / "r", upsample="resize", angle="vector", iterations=1), "hpg")
     assert result["iterations"] == 1
     model, config = load_actor(tmp_path / "r")
-    assert config["upsample"] == "resize"
+    assert (config["upsample"], config["angle"]) == ("resize", "vector")
     assert isinstance(model.encoder.up[0][0], torch.nn.Upsample)
+    assert model.angle_head[-1].out_channels == 2
+    with torch.no_grad():
+        _, mean = model(torch.randn(2, 1, 32, 32) * 0.01)
+    assert mean.shape == (2, 32 * 32) and float(mean.abs().max()) <= math.pi / 2
     with pytest.raises(ValueError, match="upsample"):
         TrainPGConfig(upsample="bicubic")
+    with pytest.raises(ValueError, match="angle"):
+        TrainPGConfig(angle="sincos")
 
 
 def test_pretrain_batches_replace_the_first_phase_only(tmp_path):

@@ -9,6 +9,9 @@ from dataclasses import dataclass
 from hybridgrasp.config import Validated, require_choice, require_int
 
 
+VARIANTS = ("baseline", "relu_first", "channels_last", "compile")
+
+
 @dataclass(frozen=True)
 class BenchModelConfig(Validated):
     """Time the H-PG network: inference (greedy planning) and a REINFORCE training step, median of runs."""
@@ -21,9 +24,10 @@ class BenchModelConfig(Validated):
     """Timed runs per setting; the median is reported."""
     threads: int = 0
     """torch intra-op threads (0: torch's default, one per core)."""
-    variants: tuple[str, ...] = ("baseline", "channels_last", "compile")
-    """Settings to measure: baseline (eager, NCHW), channels_last (the layout the project uses), compile
-    (torch.compile of the channels-last model)."""
+    variants: tuple[str, ...] = ("baseline", "relu_first", "channels_last", "compile")
+    """Settings to measure: baseline (eager, NCHW, ReLU before each max-pool as the paper lists them),
+    relu_first (the same in channels-last), channels_last (what the project uses: channels-last, each
+    max-pool before its ReLU), compile (torch.compile of that model)."""
     upsample: str = "transposed"
     """Encoder upsampling to time: transposed (the paper's) or resize (see `train hpg --upsample`)."""
     json: bool = False
@@ -37,9 +41,9 @@ class BenchModelConfig(Validated):
         require_int("batch", self.batch, 1)
         require_int("repeats", self.repeats, 1)
         require_int("threads", self.threads, 0, 256)
-        unknown = set(self.variants) - {"baseline", "channels_last", "compile"}
+        unknown = set(self.variants) - set(VARIANTS)
         if unknown:
-            raise ValueError(f"variants must be among baseline, channels_last, compile; got {sorted(unknown)}")
+            raise ValueError(f"variants must be among {', '.join(VARIANTS)}; got {sorted(unknown)}")
 
 
 def _time(fn, repeats: int) -> list[float]:
@@ -67,6 +71,9 @@ def bench_model(cfg: BenchModelConfig) -> dict:
         if variant == "baseline":  # contiguous (NCHW) layout, what channels_last is measured against
             model.memory_format = torch.contiguous_format
             model = model.to(memory_format=torch.contiguous_format)
+        if variant in ("baseline", "relu_first"):  # the paper's order: ReLU on the full map, then the pool
+            for block in model.encoder.down:
+                block[1], block[2] = block[2], block[1]
         net = torch.compile(model) if variant == "compile" else model
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
         pixel = torch.randint(cfg.image_size ** 2, (cfg.batch,))

@@ -28,7 +28,9 @@ INPUT_SCALE = 20.0  # per metre: the network sees depth relief in units of 5 cm
 
 
 def _down(cin: int, cout: int, k: int) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, k, padding=k // 2), nn.ReLU(inplace=True), nn.MaxPool2d(2))
+    """Convolution, ReLU and 2x2 max-pool; pooled before the ReLU, which gives the same output (both are
+    monotone) on a quarter of the values (`bench model` variant relu_first measures the paper's order)."""
+    return nn.Sequential(nn.Conv2d(cin, cout, k, padding=k // 2), nn.MaxPool2d(2), nn.ReLU(inplace=True))
 
 
 def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
@@ -36,7 +38,8 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
 
 
 UPSAMPLING = ("transposed", "resize")
-ANGLE_MEANS = ("tanh", "wrap")
+ANGLE_MEANS = ("tanh", "wrap", "vector")
+ANGLE_CHANNELS = {"tanh": 1, "wrap": 1, "vector": 2}
 
 
 def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
@@ -51,10 +54,11 @@ def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
     return nn.Sequential(nn.ConvTranspose2d(cin, cout, 3, stride=2, padding=1, output_padding=1), nn.ReLU(inplace=True))
 
 
-def _head(cin: int, hidden: int) -> nn.Sequential:
-    """Three per-pixel fully connected layers (1x1 convolutions), ReLU between, one output channel."""
+def _head(cin: int, hidden: int, out: int = 1) -> nn.Sequential:
+    """Three per-pixel fully connected layers (1x1 convolutions), ReLU between, one output channel (two
+    for the angle head of ``--angle vector``)."""
     return nn.Sequential(nn.Conv2d(cin, hidden, 1), nn.ReLU(inplace=True), nn.Conv2d(hidden, hidden, 1),
-                         nn.ReLU(inplace=True), nn.Conv2d(hidden, 1, 1))
+                         nn.ReLU(inplace=True), nn.Conv2d(hidden, out, 1))
 
 
 class Encoder(nn.Module):
@@ -85,7 +89,7 @@ class HybridActor(nn.Module):
         self.angle = angle
         self.encoder = Encoder(upsample)
         self.position_head = _head(128, hidden)
-        self.angle_head = _head(128, hidden)
+        self.angle_head = _head(128, hidden, ANGLE_CHANNELS[angle])
         for module in self.modules():
             if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
                 nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
@@ -100,7 +104,7 @@ class HybridActor(nn.Module):
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
         both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)
-        return logits, angle_mean(both[:, 1].reshape(n, h * w), self.angle)
+        return logits, angle_mean(both[:, 1:].reshape(n, -1, h * w), self.angle)
 
 
 def wrap(angle: torch.Tensor) -> torch.Tensor:
@@ -109,12 +113,16 @@ def wrap(angle: torch.Tensor) -> torch.Tensor:
 
 
 def angle_mean(raw: torch.Tensor, kind: str) -> torch.Tensor:
-    """M_phi from the angle head's one channel. "tanh" (the default): (pi/2) tanh, bounded in (-pi/2, pi/2).
-    "wrap": the output read as an angle on the circle of jaw lines, so the gradient of the wrapped
-    difference always turns it the short way, also across the +-pi/2 seam where tanh stalls at its bound.
-    Measured, it learns worse: under the heuristic's conflicting angle targets the unbounded output winds up
-    (docs/hpg.md)."""
-    return wrap(raw) if kind == "wrap" else (math.pi / 2) * torch.tanh(raw)
+    """M_phi (N, HW) from the angle head's output (N, C, HW). "tanh" (the default): (pi/2) tanh of the one
+    channel, bounded in (-pi/2, pi/2). "wrap": the one channel read as an angle on the circle of jaw lines,
+    so the gradient of the wrapped difference always turns it the short way, also across the +-pi/2 seam
+    where tanh stalls at its bound; measured, it learns worse (its unbounded output winds up, docs/hpg.md).
+    "vector" (our deviation, two channels): the head gives (cos 2phi, sin 2phi) unnormalised and
+    M_phi = atan2(s, c) / 2, so the mean map is continuous where the jaw line turns through +-pi/2: a scalar
+    map cannot be, round an object whose grasp line turns a full half-turn (GG-CNN's encoding)."""
+    if kind == "vector":
+        return 0.5 * torch.atan2(raw[:, 1], raw[:, 0])
+    return wrap(raw[:, 0]) if kind == "wrap" else (math.pi / 2) * torch.tanh(raw[:, 0])
 
 
 def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tensor, angle: torch.Tensor,

@@ -37,8 +37,9 @@ class TrainPGConfig(Validated):
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
     angle: str = "tanh"
-    """Angle mean M_phi from the head's one channel: 'tanh' ((pi/2) tanh, bounded) or 'wrap' (an angle on the
-    circle of jaw lines; measured worse, docs/hpg.md)."""
+    """Angle mean M_phi: 'tanh' ((pi/2) tanh of one channel, bounded), 'wrap' (one channel read as an angle on
+    the circle of jaw lines; measured worse) or 'vector' (two channels (cos 2phi, sin 2phi), our deviation;
+    docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps."""
     seed: int = 0
