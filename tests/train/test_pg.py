@@ -181,7 +181,8 @@ def test_pooling_before_the_relu_is_the_papers_order_exactly():
     paper.load_state_dict(ours.state_dict())
     for block in paper.encoder.down:
         block[1], block[2] = block[2], block[1]
-    assert isinstance(paper.encoder.down[0][1], torch.nn.ReLU) and isinstance(ours.encoder.down[0][1], torch.nn.MaxPool2d)
+    assert isinstance(paper.encoder.down[0][1], torch.nn.ReLU)
+    assert isinstance(ours.encoder.down[0][1], torch.nn.MaxPool2d)
     x = torch.randn(2, 1, 64, 64) * 0.02
     outs = []
     for model in (ours, paper):

@@ -8,7 +8,6 @@ from dataclasses import dataclass
 
 from hybridgrasp.config import Validated, require_choice, require_int
 
-
 VARIANTS = ("baseline", "relu_first", "channels_last", "compile")
 
 
