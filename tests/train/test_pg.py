@@ -116,6 +116,29 @@ def test_leaving_out_zero_advantage_grasps_takes_the_same_step():
     assert not torch.equal(model.position_head[0].weight, initial)  # and it is a step, not a no-op
 
 
+def test_the_natural_angle_step_scales_the_angle_heads_gradient_by_sigma_squared():
+    """--angle-step natural: the angle term's gradient times sigma^2, the position term's unchanged."""
+    rng = np.random.default_rng(2)
+    batch = Batch(rng.random((3, 32, 32), dtype=np.float32), np.array([5, 60, 700]), np.array([0.4, -0.3, 1.2]),
+                  np.array([1.0, 0.0, 1.0]), np.arange(3))
+    torch.manual_seed(0)
+    start = HybridActor()
+    steps = {}
+    for kind in ("score", "natural"):
+        model = HybridActor()
+        model.load_state_dict(start.state_dict())
+        freeze_encoder(model)
+        pg_step(model, torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=1.0), batch, FROZEN,
+                0.25, kind)
+        steps[kind] = {k: v - start.state_dict()[k] for k, v in model.state_dict().items() if "head" in k}
+    for name, step in steps["score"].items():
+        expected = step * 0.25 ** 2 if name.startswith("angle_head") else step
+        torch.testing.assert_close(steps["natural"][name], expected, rtol=1e-4, atol=1e-7)
+    assert float(steps["score"]["angle_head.4.weight"].abs().max()) > 0
+    with pytest.raises(ValueError, match="angle_step"):
+        TrainPGConfig(angle_step="fisher")
+
+
 def tiny(out, **kw):
     base = dict(out=out, iterations=4, batch=2, switch_fraction=0.5, explore_fraction=0.5, eval_every=2,
                 eval_episodes=2, checkpoint_every=1, progress=False, sim=TINY)

@@ -40,6 +40,10 @@ class TrainPGConfig(Validated):
     """Angle mean M_phi: 'tanh' ((pi/2) tanh of one channel, bounded), 'wrap' (one channel read as an angle on
     the circle of jaw lines; measured worse) or 'vector' (two channels (cos 2phi, sin 2phi), our deviation;
     docs/hpg.md)."""
+    angle_step: str = "score"
+    """Weight of the angle term in the update: 'score' (Eq. 4 as written: log pi(phi|s, p), whose gradient
+    grows as 1/sigma^2) or 'natural' (that term times sigma^2: the natural gradient of the Normal mean, an
+    angle error in radians; docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps."""
     seed: int = 0
@@ -84,8 +88,10 @@ class TrainPGConfig(Validated):
 
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
+        from hybridgrasp.train.pg_update import ANGLE_STEPS
 
         require_choice("angle", self.angle, ANGLE_MEANS)
+        require_choice("angle_step", self.angle_step, ANGLE_STEPS)
         require_choice("upsample", self.upsample, UPSAMPLING)
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
             require_int(name, getattr(self, name), 1)

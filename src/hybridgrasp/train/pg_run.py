@@ -194,7 +194,7 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                     batch = batch_from_records(records)
                 else:
                     batch = offline(it)
-                stats = pg_step(model, optimizer, batch, phase, sigma(cfg, it))
+                stats = pg_step(model, optimizer, batch, phase, sigma(cfg, it), cfg.angle_step)
                 save_weights(live, model.state_dict(), {**meta, "version": it + 1})
                 row = {"iteration": it, "phase": phase, "epsilon": settings["epsilon"], "sigma": settings["sigma"],
                        "train_success": float(batch.reward.mean()), **stats, "eval_success": None}

@@ -46,9 +46,17 @@ def freeze_encoder(model: HybridActor) -> None:
         p.grad = None  # a stale gradient would let Adam keep moving it
 
 
+ANGLE_STEPS = ("score", "natural")
+
+
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float) -> dict:
-    """loss = -mean_i (log pi(p_i|s_i) + log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
+            sigma: float, angle_step: str = "score") -> dict:
+    """loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step.
+
+    w = 1 ("score", Eq. 4 as written) or sigma^2 ("natural"): the Normal mean's Fisher information is
+    1/sigma^2, so the score's gradient (phi - mu)/sigma^2 times sigma^2 is the natural gradient, an angle
+    error in radians. With w = 1 the angle term outweighs the position term in the shared encoder's gradient
+    by about 1/sigma^2 (6 to 100 over the sigma schedule)."""
     adv_all = advantages(batch, phase)
     # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
@@ -66,7 +74,8 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     logits, mean = model(preprocess(batch.depth[keep]))
     log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel[keep], dtype=torch.long),
                                      torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
-    loss = -((log_p + log_phi) * adv).sum() / len(adv_all)
+    weight = sigma ** 2 if angle_step == "natural" else 1.0
+    loss = -((log_p + weight * log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
