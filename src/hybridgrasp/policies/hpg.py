@@ -38,8 +38,9 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
 
 
 UPSAMPLING = ("transposed", "resize")
-ANGLE_MEANS = ("tanh", "wrap", "vector")
 ANGLE_CHANNELS = {"tanh": 1, "wrap": 1, "vector": 2}
+"""The angle means (`--angle`) and how many channels the angle head gives each."""
+ANGLE_MEANS = tuple(ANGLE_CHANNELS)
 
 
 def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
