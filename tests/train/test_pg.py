@@ -1,5 +1,6 @@
 """H-PG and Vanilla-PG: the math against hand-computed values, the freeze, resume, and a CI-sized run."""
 
+import json
 import math
 
 import numpy as np
@@ -162,6 +163,23 @@ def test_hpg_freezes_the_encoder_after_the_switch_and_resume_matches(tmp_path):
     assert result["final_eval_success"] is not None
     files = {p.name for p in (tmp_path / "a").iterdir()}
     assert {"curve.png", "eval.csv", "metrics.jsonl", "rollouts-00000.mcap"} <= files
+
+
+def test_resume_refuses_settings_that_would_splice_two_runs(tmp_path):
+    """--resume with another update, schedule or scene setting is refused by name; the refused call changes
+    nothing, and settings that do not change what is computed may be given anew."""
+    from hybridgrasp.errors import UserError
+
+    run = tmp_path / "r"
+    train_pg(tiny(run, stop_after=1), "hpg")
+    before = weights(run)
+    for kw, name in [({"angle_step": "natural"}, "--angle-step"), ({"iterations": 6}, "--iterations"),
+                     ({"sim": SimConfig(scene=SceneConfig(image_size=32, num_objects=2))}, "--sim.scene.num-objects")]:
+        with pytest.raises(UserError, match=name):
+            train_pg(tiny(run, resume=True, **kw), "hpg")
+    assert all(torch.equal(before[k], v) for k, v in weights(run).items())
+    train_pg(tiny(run, resume=True, workers=2, stop_after=2), "hpg")
+    assert json.loads((run / "state.json").read_text())["iteration"] == 2
 
 
 def test_vpg_keeps_training_the_encoder(tmp_path):

@@ -95,6 +95,7 @@ def _start(cfg: TrainPGConfig, algo: str, model, optimizer) -> int:
         state = load_training_state(cfg.out, optimizer)
         if state.get("algo") != algo:
             raise UserError(f"cannot resume {cfg.out} as {algo}: it is a {state.get('algo')} run")
+        _check_same_settings(cfg, state.get("config", {}))
         load_weights(cfg.out, model)
         start = int(state["iteration"])
         for seg in cfg.out.glob("rollouts-*.mcap"):
@@ -105,6 +106,31 @@ def _start(cfg: TrainPGConfig, algo: str, model, optimizer) -> int:
     if cfg.out.exists() and any(cfg.out.iterdir()):
         raise UserError(f"{cfg.out} is not empty: pass --resume to continue it, or choose another --out")
     return 0
+
+
+RESUME_MAY_CHANGE = ("out", "resume", "stop_after", "workers", "progress", "json", "rerun")
+"""Settings a resumed run may give anew: none of them changes what the run computes."""
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def _check_same_settings(cfg: TrainPGConfig, saved: dict) -> None:
+    """Every other setting feeds the schedules, the scenes or the update: resuming with another value would
+    not continue the run but splice two, so it is refused, naming the first that differs. A setting the
+    saved run predates counts as its default."""
+    now, before, default = _flat(to_jsonable(cfg)), _flat(saved), _flat(to_jsonable(TrainPGConfig()))
+    for key in sorted(now):
+        if key.split(".")[0] not in RESUME_MAY_CHANGE and now[key] != before.get(key, default.get(key)):
+            raise UserError(f"cannot resume {cfg.out} with --{key.replace('_', '-')} {now[key]!r}: "
+                            f"the run was started with {before.get(key, default.get(key))!r}")
 
 
 def _checkpoint(cfg: TrainPGConfig, algo: str, model, optimizer, iteration: int, meta: dict) -> None:
