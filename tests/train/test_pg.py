@@ -182,6 +182,35 @@ def test_resume_refuses_settings_that_would_splice_two_runs(tmp_path):
     assert json.loads((run / "state.json").read_text())["iteration"] == 2
 
 
+def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
+    """--branch-from: Vanilla-PG started from an H-PG run's first phase ends with the weights, metrics and
+    first-phase logs of a Vanilla-PG run trained from scratch; other settings or no first phase are refused."""
+    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.errors import UserError
+
+    train_pg(tiny(tmp_path / "h"), "hpg")  # the switch is at iteration 2
+    assert json.loads((tmp_path / "h" / "first-phase" / "state.json").read_text())["iteration"] == 2
+    train_pg(tiny(tmp_path / "b", branch_from=tmp_path / "h"), "vpg")
+    train_pg(tiny(tmp_path / "v"), "vpg")
+    branched, straight = weights(tmp_path / "b"), weights(tmp_path / "v")
+    assert all(torch.equal(branched[k], straight[k]) for k in straight)
+    assert not torch.equal(branched["encoder.down.0.0.weight"], weights(tmp_path / "h")["encoder.down.0.0.weight"])
+
+    def rows(run):
+        lines = (run / "metrics.jsonl").read_text().splitlines()
+        return [(r["iteration"], r["phase"], r["eval_success"], r["loss"]) for r in map(json.loads, lines)]
+
+    assert rows(tmp_path / "b") == rows(tmp_path / "v")
+    assert [r[0] for r in rows(tmp_path / "b")] == [0, 1, 2, 3]
+    first = {e.iteration for e in read_episodes(sorted((tmp_path / "b").glob("rollouts-*.mcap")))}
+    assert first == {0, 1, 2, 3}  # the first phase's grasps came with the branch
+    with pytest.raises(UserError, match="--lr"):
+        train_pg(tiny(tmp_path / "c", branch_from=tmp_path / "h", lr=1e-3), "vpg")
+    train_pg(tiny(tmp_path / "e", stop_after=1), "hpg")
+    with pytest.raises(UserError, match="first-phase"):
+        train_pg(tiny(tmp_path / "d", branch_from=tmp_path / "e"), "vpg")
+
+
 def test_vpg_keeps_training_the_encoder(tmp_path):
     train_pg(tiny(tmp_path / "v", stop_after=2), "vpg")
     mid = weights(tmp_path / "v")

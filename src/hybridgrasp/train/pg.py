@@ -73,6 +73,10 @@ class TrainPGConfig(Validated):
     directory of logged heuristic grasps instead of collecting it; the later iterations collect online."""
     pretrain_batch: int | None = None
     """Rows per offline iteration of --pretrain-batches (default: --batch)."""
+    branch_from: Path | None = None
+    """Start from RUN's first phase (its checkpoint at the switch, kept in RUN/first-phase/) instead of
+    training it again. The first phase is the same for H-PG and Vanilla-PG (Eq. 6, the encoder learning), so
+    runs branched from one first phase differ only after the switch. RUN's settings must be this run's."""
     resume: bool = False
     """Continue from the last checkpoint of --out."""
     stop_after: int | None = None

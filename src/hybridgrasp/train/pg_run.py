@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import shutil
 import time
 from pathlib import Path
 
@@ -15,6 +17,7 @@ from hybridgrasp.train.pg import TrainPGConfig, epsilon, offline_batch, sigma, s
 from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, freeze_encoder, pg_step
 
 LIVE = "live"
+FIRST_PHASE = "first-phase"
 
 
 def phase_of(algo: str, cfg: TrainPGConfig, iteration: int) -> str:
@@ -87,7 +90,8 @@ def _curves(run: Path, rows: list[dict]) -> None:
 
 
 def _start(cfg: TrainPGConfig, algo: str, model, optimizer) -> int:
-    """The first iteration to run: 0, or the last checkpoint's when resuming (dropping what came after it)."""
+    """The first iteration to run: 0, the switch when branching, or the last checkpoint's when resuming
+    (dropping what came after it)."""
     from hybridgrasp.policies.checkpoint import load_weights
     from hybridgrasp.train.common import load_training_state, read_metrics, rewrite_metrics
 
@@ -95,7 +99,7 @@ def _start(cfg: TrainPGConfig, algo: str, model, optimizer) -> int:
         state = load_training_state(cfg.out, optimizer)
         if state.get("algo") != algo:
             raise UserError(f"cannot resume {cfg.out} as {algo}: it is a {state.get('algo')} run")
-        _check_same_settings(cfg, state.get("config", {}))
+        _check_same_settings(cfg, state.get("config", {}), f"resume {cfg.out}")
         load_weights(cfg.out, model)
         start = int(state["iteration"])
         for seg in cfg.out.glob("rollouts-*.mcap"):
@@ -105,11 +109,48 @@ def _start(cfg: TrainPGConfig, algo: str, model, optimizer) -> int:
         return start
     if cfg.out.exists() and any(cfg.out.iterdir()):
         raise UserError(f"{cfg.out} is not empty: pass --resume to continue it, or choose another --out")
-    return 0
+    if cfg.branch_from is None:
+        return 0
+    return _branch(cfg, model, optimizer)
 
 
-RESUME_MAY_CHANGE = ("out", "resume", "stop_after", "workers", "progress", "json", "rerun")
-"""Settings a resumed run may give anew: none of them changes what the run computes."""
+def _branch(cfg: TrainPGConfig, model, optimizer) -> int:
+    """Start at RUN's switch from its first-phase checkpoint; its metrics and logs so far become this run's."""
+    from hybridgrasp.policies.checkpoint import load_weights
+    from hybridgrasp.train.common import STATE, load_training_state, read_metrics, rewrite_metrics
+
+    source = cfg.branch_from / FIRST_PHASE
+    if not (source / STATE).is_file():
+        raise UserError(f"cannot branch from {cfg.branch_from}: it has no {FIRST_PHASE}/ checkpoint (a run "
+                        "keeps one when it reaches its switch)")
+    state = load_training_state(source, optimizer)
+    _check_same_settings(cfg, state.get("config", {}), f"branch from {cfg.branch_from}")
+    load_weights(source, model)
+    start = int(state["iteration"])
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    rewrite_metrics(cfg.out, read_metrics(source, key="iteration"))
+    for seg in sorted(cfg.branch_from.glob("rollouts-*.mcap")):
+        if int(seg.stem.split("-")[1]) < start:
+            shutil.copy2(seg, cfg.out / seg.name)
+    return start
+
+
+def _keep_first_phase(cfg: TrainPGConfig) -> None:
+    """Copy the checkpoint at the switch to out/first-phase/, for --branch-from (replaced whole, atomically)."""
+    from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS
+    from hybridgrasp.train.common import METRICS, OPTIMIZER, STATE
+
+    tmp, kept = cfg.out / f".{FIRST_PHASE}.tmp", cfg.out / FIRST_PHASE
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    for name in (WEIGHTS, CONFIG, OPTIMIZER, STATE, METRICS):
+        shutil.copy2(cfg.out / name, tmp / name)
+    shutil.rmtree(kept, ignore_errors=True)
+    os.replace(tmp, kept)
+
+
+RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "progress", "json", "rerun")
+"""Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
 
 
 def _flat(tree: dict, prefix: str = "") -> dict:
@@ -122,14 +163,14 @@ def _flat(tree: dict, prefix: str = "") -> dict:
     return out
 
 
-def _check_same_settings(cfg: TrainPGConfig, saved: dict) -> None:
+def _check_same_settings(cfg: TrainPGConfig, saved: dict, action: str) -> None:
     """Every other setting feeds the schedules, the scenes or the update: resuming with another value would
     not continue the run but splice two, so it is refused, naming the first that differs. A setting the
     saved run predates counts as its default."""
     now, before, default = _flat(to_jsonable(cfg)), _flat(saved), _flat(to_jsonable(TrainPGConfig()))
     for key in sorted(now):
         if key.split(".")[0] not in RESUME_MAY_CHANGE and now[key] != before.get(key, default.get(key)):
-            raise UserError(f"cannot resume {cfg.out} with --{key.replace('_', '-')} {now[key]!r}: "
+            raise UserError(f"cannot {action} with --{key.replace('_', '-')} {now[key]!r}: "
                             f"the run was started with {before.get(key, default.get(key))!r}")
 
 
@@ -233,9 +274,12 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                 if stream is not None:
                     stream.scalars(it, row)
                 append_metrics(cfg.out, row)
-                if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
+                at_switch = it + 1 == switch_iteration(cfg) < cfg.iterations
+                if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end or at_switch:
                     logs.close()
                     _checkpoint(cfg, algo, model, optimizer, it + 1, meta)
+                    if at_switch:
+                        _keep_first_phase(cfg)
                     if it + 1 < end:
                         logs.open(it + 1)
         finally:
