@@ -74,8 +74,11 @@ def test_train_save_metrics_figure_and_plan(data, tmp_path):
 
 
 def test_resume_gives_the_weights_of_an_uninterrupted_run(data, tmp_path):
+    """More epochs continue the run; another setting is refused by name."""
     train_ggcnn(config(data, tmp_path / "full", 3))
     train_ggcnn(config(data, tmp_path / "part", 1))
+    with pytest.raises(UserError, match="--lr"):  # another learning rate would splice two runs
+        train_ggcnn(TrainGGCNNConfig(**{**config(data, tmp_path / "part", 3).__dict__, "resume": True, "lr": 0.5}))
     train_ggcnn(TrainGGCNNConfig(**{**config(data, tmp_path / "part", 3).__dict__, "resume": True}))
     a = load_file(str(tmp_path / "full" / "model.safetensors"))
     b = load_file(str(tmp_path / "part" / "model.safetensors"))

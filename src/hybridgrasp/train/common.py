@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
 
 import torch
 
+from hybridgrasp.config import to_jsonable
 from hybridgrasp.errors import UserError
 
 OPTIMIZER = "optimizer.safetensors"
@@ -77,3 +79,30 @@ def rewrite_metrics(run: Path, rows: list[dict]) -> None:
     tmp = run / f".{METRICS}.tmp"
     tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
     os.replace(tmp, run / METRICS)
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def _defaults(cfg) -> dict:
+    fields = dataclasses.fields(cfg)
+    return {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            for f in fields if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+
+
+def check_same_settings(cfg, saved: dict, may_change: tuple[str, ...], action: str) -> None:
+    """Refuse to continue a run (resume, branch) with a setting that differs from the one it was started
+    with, naming the first: any setting outside ``may_change`` feeds what the run computes, so another value
+    would not continue the run but splice two. A setting the saved run predates counts as its default."""
+    now, before, default = _flat(to_jsonable(cfg)), _flat(saved), _flat(to_jsonable(_defaults(cfg)))
+    for key in sorted(now):
+        if key.split(".")[0] not in may_change and now[key] != before.get(key, default.get(key)):
+            raise UserError(f"cannot {action} with --{key.replace('_', '-')} {now[key]!r}: "
+                            f"the run was started with {before.get(key, default.get(key))!r}")

@@ -169,6 +169,11 @@ def plot_losses(rows: list[dict], path: Path, title: str = "GGCNN") -> None:
     plt.close(fig)
 
 
+RESUME_MAY_CHANGE = ("out", "resume", "epochs", "rerun", "progress", "json")
+"""Settings a resumed GGCNN run may give anew (each epoch's shuffle is seeded by the epoch alone, so more
+epochs continue the same run)."""
+
+
 def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     import torch
     from tqdm import tqdm
@@ -177,6 +182,7 @@ def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     from hybridgrasp.policies.ggcnn import ARCHITECTURE, GGCNN
     from hybridgrasp.train.common import (
         append_metrics,
+        check_same_settings,
         load_training_state,
         read_metrics,
         rewrite_metrics,
@@ -197,8 +203,10 @@ def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start = 0
     if cfg.resume and (cfg.out / "state.json").is_file():
+        state = load_training_state(cfg.out, optimizer)
+        check_same_settings(cfg, state.get("config", {}), RESUME_MAY_CHANGE, f"resume {cfg.out}")
         load_weights(cfg.out, model)
-        start = load_training_state(cfg.out, optimizer)["epoch"]
+        start = state["epoch"]
         rewrite_metrics(cfg.out, read_metrics(cfg.out, upto=start))
     elif cfg.out.exists() and any(cfg.out.iterdir()) and not cfg.resume:
         raise UserError(f"{cfg.out} is not empty: pass --resume to continue it, or choose another --out")

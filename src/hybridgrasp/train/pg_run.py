@@ -13,6 +13,7 @@ import numpy as np
 
 from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
+from hybridgrasp.train.common import check_same_settings
 from hybridgrasp.train.pg import TrainPGConfig, epsilon, offline_batch, sigma, switch_iteration
 from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, freeze_encoder, pg_step
 
@@ -99,7 +100,7 @@ def _start(cfg: TrainPGConfig, algo: str, model, optimizer) -> int:
         state = load_training_state(cfg.out, optimizer)
         if state.get("algo") != algo:
             raise UserError(f"cannot resume {cfg.out} as {algo}: it is a {state.get('algo')} run")
-        _check_same_settings(cfg, state.get("config", {}), f"resume {cfg.out}")
+        check_same_settings(cfg, state.get("config", {}), RESUME_MAY_CHANGE, f"resume {cfg.out}")
         load_weights(cfg.out, model)
         start = int(state["iteration"])
         for seg in cfg.out.glob("rollouts-*.mcap"):
@@ -124,7 +125,7 @@ def _branch(cfg: TrainPGConfig, model, optimizer) -> int:
         raise UserError(f"cannot branch from {cfg.branch_from}: it has no {FIRST_PHASE}/ checkpoint (a run "
                         "keeps one when it reaches its switch)")
     state = load_training_state(source, optimizer)
-    _check_same_settings(cfg, state.get("config", {}), f"branch from {cfg.branch_from}")
+    check_same_settings(cfg, state.get("config", {}), RESUME_MAY_CHANGE, f"branch from {cfg.branch_from}")
     load_weights(source, model)
     start = int(state["iteration"])
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -151,27 +152,6 @@ def _keep_first_phase(cfg: TrainPGConfig) -> None:
 
 RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "progress", "json", "rerun")
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-
-
-def _flat(tree: dict, prefix: str = "") -> dict:
-    out = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
-
-
-def _check_same_settings(cfg: TrainPGConfig, saved: dict, action: str) -> None:
-    """Every other setting feeds the schedules, the scenes or the update: resuming with another value would
-    not continue the run but splice two, so it is refused, naming the first that differs. A setting the
-    saved run predates counts as its default."""
-    now, before, default = _flat(to_jsonable(cfg)), _flat(saved), _flat(to_jsonable(TrainPGConfig()))
-    for key in sorted(now):
-        if key.split(".")[0] not in RESUME_MAY_CHANGE and now[key] != before.get(key, default.get(key)):
-            raise UserError(f"cannot {action} with --{key.replace('_', '-')} {now[key]!r}: "
-                            f"the run was started with {before.get(key, default.get(key))!r}")
 
 
 def _checkpoint(cfg: TrainPGConfig, algo: str, model, optimizer, iteration: int, meta: dict) -> None:
