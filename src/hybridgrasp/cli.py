@@ -48,6 +48,8 @@ COMMANDS: tuple[Command, ...] = (
             "how closely a hybrid actor's greedy pixel and mean angle match logged successful grasps"),
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
+    Command(("evaluate", "paired"), "hybridgrasp.evaluate.paired:PairedConfig", "hybridgrasp.evaluate.paired:run",
+            "two evaluated methods grasp by grasp on the same scenes (exact McNemar test)"),
     Command(("reproduce",), "hybridgrasp.evaluate.reproduce:ReproduceConfig", "hybridgrasp.evaluate.reproduce:run",
             "the whole pipeline to REPORT.md: Table 1 and Figures 3-5 (smoke or paper scale)"),
     Command(("viz",), "hybridgrasp.viz.replay:VizConfig", "hybridgrasp.viz.replay:run",

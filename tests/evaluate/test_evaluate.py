@@ -6,7 +6,7 @@ import pytest
 
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate, log_outcomes, parse_method
-from hybridgrasp.evaluate.stats import mean_std, wilson
+from hybridgrasp.evaluate.stats import mcnemar_exact, mean_std, wilson
 from hybridgrasp.sim import SceneConfig, SimConfig
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
@@ -16,6 +16,12 @@ def test_stats_by_hand():
     assert mean_std([0.2, 0.4]) == pytest.approx((0.3, 0.1))
     lo, hi = wilson(8, 10)
     assert lo == pytest.approx(0.4902, abs=1e-3) and hi == pytest.approx(0.9433, abs=1e-3)
+
+
+def test_exact_mcnemar_by_hand():
+    assert mcnemar_exact(3, 0) == pytest.approx(2 / 8)  # three fair coins all one way, either way
+    assert mcnemar_exact(1, 4) == pytest.approx(2 * 6 / 32)  # P(X <= 1) for X ~ Bin(5, 1/2), doubled
+    assert mcnemar_exact(5, 5) == 1.0 and mcnemar_exact(0, 0) == 1.0
 
 
 def test_method_parsing():
@@ -53,3 +59,28 @@ def test_evaluation_seeds_used_in_training_are_refused(tmp_path):
     cfg = EvaluateConfig(policy=(f"hpg={run}",), trials=(3,), seeds=1, out=tmp_path / "ev", progress=False, sim=SMALL)
     with pytest.raises(UserError, match="used to train"):
         evaluate(cfg)
+
+
+def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):
+    from hybridgrasp.cli import main
+    from hybridgrasp.evaluate.paired import compare, read_outcomes
+
+    cfg = EvaluateConfig(policy=("heuristic", "random"), trials=(4,), seeds=2, out=tmp_path / "ev", progress=False,
+                         sim=SMALL)
+    evaluate(cfg)
+    a, b = (read_outcomes(f"{tmp_path / 'ev'}:{label}", 4) for label in ("heuristic", "random"))
+    result = compare(a, b)["objects"]["all"]
+    logs = {label: [ok for seed in cfg.seed_values(4)
+                    for _, ok in log_outcomes(tmp_path / "ev" / "logs" / f"{label}-n4-seed{seed}.mcap")]
+            for label in ("heuristic", "random")}
+    pairs = list(zip(logs["heuristic"], logs["random"], strict=True))  # the same scenes, in the same order
+    assert result["grasps"] == 8
+    assert result["only_a"] == sum(x and not y for x, y in pairs)
+    assert result["only_b"] == sum(y and not x for x, y in pairs)
+    assert result["p"] == mcnemar_exact(result["only_a"], result["only_b"])
+    with pytest.raises(UserError, match="name one"):
+        read_outcomes(str(tmp_path / "ev"), 4)
+    assert main(["evaluate", "paired", str(tmp_path / "nothing"), f"{tmp_path / 'ev'}:random"]) == 2
+    both = [f"{tmp_path / 'ev'}:heuristic", f"{tmp_path / 'ev'}:random"]
+    assert main(["evaluate", "paired", *both, "--trials", "4"]) == 0
+    assert main(["evaluate", "paired", *both]) == 2  # no n=100 column

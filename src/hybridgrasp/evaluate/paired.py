@@ -1,0 +1,104 @@
+"""``hybridgrasp evaluate paired``: two evaluated methods compared grasp by grasp on the scenes both saw.
+
+Table 1's means over five seeds hide how much two methods differ on the same scenes. The evaluation logs
+hold every grasp with its scene's seed, so the comparison can be paired: the grasps only one method won
+decide it, and the exact McNemar test says how likely so lopsided a split is if the two were equal.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from tyro.conf import Positional
+
+from hybridgrasp.config import Validated, require_int
+from hybridgrasp.errors import UserError
+from hybridgrasp.evaluate.stats import mcnemar_exact
+
+
+@dataclass(frozen=True)
+class PairedConfig(Validated):
+    """Compare two `evaluate` outputs on their common scenes: discordant grasps and the exact McNemar test."""
+
+    methods: Positional[tuple[str, str]]
+    """A and B: each an `evaluate --out` directory, DIR:LABEL where it holds several methods."""
+    trials: int = 100
+    """The table column (grasps per seed) to compare."""
+    json: bool = False
+    """Print the results as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        require_int("trials", self.trials, 1, 999)
+
+
+@dataclass(frozen=True)
+class Outcomes:
+    label: str
+    directory: Path
+    grasps: dict[tuple[int, int], tuple[str, bool]]
+    """(scene seed, step) -> (object, success)."""
+
+
+def read_outcomes(spec: str, n: int) -> Outcomes:
+    """Every grasp of one method's n-trial column, keyed by the scene it was made in."""
+    from hybridgrasp.datasets.logs import read_episodes
+
+    directory, _, label = spec.partition(":")
+    logs = Path(directory) / "logs"
+    if not logs.is_dir():
+        raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ inside)")
+    files = sorted(logs.glob(f"{label or '*'}-n{n}-seed*.mcap"))
+    labels = sorted({f.name.rsplit(f"-n{n}-seed", 1)[0] for f in files})
+    if not files:
+        raise UserError(f"{directory} has no n={n} logs{f' for {label!r}' if label else ''}")
+    if len(labels) > 1:
+        raise UserError(f"{directory} holds {', '.join(labels)}: name one as {directory}:LABEL")
+    grasps = {}
+    for f in files:
+        for episode in read_episodes(f, images=False):
+            for s in episode.steps:
+                grasps[(episode.seed, s.step)] = (s.object_name or episode.objects[0], s.success)
+    return Outcomes(labels[0], Path(directory), grasps)
+
+
+def compare(a: Outcomes, b: Outcomes) -> dict:
+    common = sorted(set(a.grasps) & set(b.grasps))
+    if not common:
+        raise UserError(f"{a.directory} and {b.directory} share no scene: evaluate both on the same seeds")
+    counts = defaultdict(lambda: [0, 0, 0, 0])  # both, only a, only b, neither
+    for key in common:
+        (obj_a, ok_a), (obj_b, ok_b) = a.grasps[key], b.grasps[key]
+        if obj_a != obj_b:
+            raise UserError(f"scene {key[0]} holds {obj_a} for {a.label} but {obj_b} for {b.label}: "
+                            "not the same object set or simulator settings")
+        for name in (obj_a, "all"):
+            counts[name][(0 if ok_a and ok_b else 1 if ok_a else 2 if ok_b else 3)] += 1
+    rows = {}
+    for name, (both, only_a, only_b, neither) in sorted(counts.items()):
+        total = both + only_a + only_b + neither
+        rows[name] = {"grasps": total, "a": (both + only_a) / total, "b": (both + only_b) / total, "both": both,
+                      "only_a": only_a, "only_b": only_b, "neither": neither, "p": mcnemar_exact(only_a, only_b)}
+    return {"a": {"label": a.label, "directory": str(a.directory), "grasps": len(a.grasps)},
+            "b": {"label": b.label, "directory": str(b.directory), "grasps": len(b.grasps)}, "objects": rows}
+
+
+def _text(result: dict) -> str:
+    a, b, rows = result["a"], result["b"], result["objects"]
+    lines = [f"paired on {rows['all']['grasps']} common scenes: A = {a['label']} ({a['directory']}), "
+             f"B = {b['label']} ({b['directory']})",
+             f"  {'object':<14} {'A %':>6} {'B %':>6} {'only A':>7} {'only B':>7} {'p':>9}"]
+    for name, r in sorted(rows.items(), key=lambda kv: kv[0] == "all"):
+        lines.append(f"  {name:<14} {100 * r['a']:6.1f} {100 * r['b']:6.1f} {r['only_a']:7d} {r['only_b']:7d} "
+                     f"{r['p']:9.2g}")
+    lines.append("  p: two-sided exact McNemar test on the grasps only one of the two won")
+    return "\n".join(lines)
+
+
+def run(cfg: PairedConfig) -> tuple[dict, str]:
+    result = compare(*(read_outcomes(spec, cfg.trials) for spec in cfg.methods))
+    result["trials"] = cfg.trials
+    json.dumps(result)
+    return result, _text(result)
