@@ -59,6 +59,16 @@ def test_evaluation_seeds_used_in_training_are_refused(tmp_path):
     cfg = EvaluateConfig(policy=(f"hpg={run}",), trials=(3,), seeds=1, out=tmp_path / "ev", progress=False, sim=SMALL)
     with pytest.raises(UserError, match="used to train"):
         evaluate(cfg)
+    # ... also when the seed is that of a log behind the batches its first phase read (--pretrain-batches)
+    from hybridgrasp.collect.stage import CollectConfig, collect
+
+    collect(CollectConfig(out=tmp_path / "h.mcap", episodes=1, seed=20_000 + 3000, progress=False, sim=SMALL))
+    (tmp_path / "pg").mkdir()
+    (tmp_path / "pg" / "dataset.json").write_text(json.dumps({"sources": [{"path": str(tmp_path / "h.mcap")}]}))
+    pretrained = {"seed": 5, "eval_seed": 7, "pretrain_batches": str(tmp_path / "pg")}
+    (run / "train_config.json").write_text(json.dumps(pretrained))
+    with pytest.raises(UserError, match="used to train"):
+        evaluate(cfg)
 
 
 def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):

@@ -92,11 +92,11 @@ def training_seeds(method: Method) -> set[int]:
     if cfg_path.is_file():
         cfg = json.loads(cfg_path.read_text())
         seeds.update(int(cfg[k]) for k in ("seed", "eval_seed") if k in cfg)
-        data = cfg.get("data") or cfg.get("from_batches")
-        card = Path(data) / "dataset.json" if data else None
-        if card is not None and card.is_file():
-            for source in json.loads(card.read_text()).get("sources", []):
-                seeds.update(_log_seeds(Path(source["path"])))
+        for data in filter(None, (cfg.get(k) for k in ("data", "from_batches", "pretrain_batches"))):
+            card = Path(data) / "dataset.json"
+            if card.is_file():
+                for source in json.loads(card.read_text()).get("sources", []):
+                    seeds.update(_log_seeds(Path(source["path"])))
     return seeds
 
 
