@@ -42,9 +42,9 @@ def bench_dataset(cfg: BenchDatasetConfig) -> dict:
         with tempfile.TemporaryDirectory() as tmp:
             out = Path(tmp) / "data"
             if cfg.kind == "ggcnn":
-                card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=cfg.logs, out=out))
+                card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=cfg.logs, out=out, progress=False))
             else:
-                card = build_pg_dataset(PGDatasetConfig(logs=cfg.logs, out=out))
+                card = build_pg_dataset(PGDatasetConfig(logs=cfg.logs, out=out, progress=False))
         if k:
             rates.append(card["episodes_per_second"])
     return {"benchmark": "dataset", "kind": cfg.kind, "episodes": card["episodes_read"],

@@ -14,7 +14,7 @@ import numpy as np
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int, to_jsonable
-from hybridgrasp.datasets.parquet import ShardWriter, sources_of, write_card
+from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
 
 SCHEMA_VERSION = 1
@@ -73,6 +73,8 @@ class GGCNNDatasetConfig(Validated):
     (Morrison et al.: the centre third); across it, the pad width."""
     rows_per_file: int = 512
     """Rows per Parquet file; each file is written and closed on its own."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -97,40 +99,36 @@ def _camera_for(env: dict):
 
 def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     """Write the Parquet files and dataset.json; returns the dataset card."""
-    from hybridgrasp.collect.logformat import DEPTH
-    from hybridgrasp.datasets.logs import read_episodes
-
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources = sources_of(cfg.logs)
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken = None, 0, 0
-    for source in sources:
-        for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
-            episodes += 1
-            split = "val" if in_validation(episode.seed, cfg.val_fraction) else "train"
-            camera, gripper = _camera_for(episode.env)
-            for step in episode.steps:
-                if not step.success or taken >= cfg.max_successes:
-                    continue
-                if step.depth is None:
-                    raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
-                if shape is None:
-                    shape = step.depth.shape
-                elif step.depth.shape != shape:
-                    raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
-                                    f"but earlier ones are {shape}; build one dataset per image size")
-                g = step.grasp
-                mpp = camera.metres_per_pixel(float(step.depth[g.v, g.u]))
-                footprint = Footprint(gripper.max_opening * cfg.footprint_fraction / mpp, gripper.finger_width / mpp)
-                maps = footprint_maps(shape, g.u, g.v, g.angle, footprint)
-                shards[split].append({"source": Path(source["path"]).name, "episode": episode.episode,
-                                        "step": step.step, "object": step.object_name or "", "u": g.u, "v": g.v,
-                                        "angle": g.angle, "image_height": shape[0], "image_width": shape[1],
-                                        "depth": step.depth.reshape(-1), **{k: maps[k].reshape(-1) for k in MAPS}})
-                counts[split][step.object_name or ""] += 1
-                taken += 1
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn"):
+        episodes += 1
+        split = "val" if in_validation(episode.seed, cfg.val_fraction) else "train"
+        camera, gripper = _camera_for(episode.env)
+        for step in episode.steps:
+            if not step.success or taken >= cfg.max_successes:
+                continue
+            if step.depth is None:
+                raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
+            if shape is None:
+                shape = step.depth.shape
+            elif step.depth.shape != shape:
+                raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
+                                f"but earlier ones are {shape}; build one dataset per image size")
+            g = step.grasp
+            mpp = camera.metres_per_pixel(float(step.depth[g.v, g.u]))
+            footprint = Footprint(gripper.max_opening * cfg.footprint_fraction / mpp, gripper.finger_width / mpp)
+            maps = footprint_maps(shape, g.u, g.v, g.angle, footprint)
+            shards[split].append({"source": Path(source["path"]).name, "episode": episode.episode,
+                                    "step": step.step, "object": step.object_name or "", "u": g.u, "v": g.v,
+                                    "angle": g.angle, "image_height": shape[0], "image_width": shape[1],
+                                    "depth": step.depth.reshape(-1), **{k: maps[k].reshape(-1) for k in MAPS}})
+            counts[split][step.object_name or ""] += 1
+            taken += 1
     if taken == 0:
         raise UserError(f"the logs hold no successful grasps ({episodes} episodes read): nothing to learn from")
     for shard in shards.values():

@@ -68,6 +68,21 @@ def _write(rows: dict[str, list], out: Path, name: str) -> None:
     tmp.replace(out / name)
 
 
+def logged_episodes(sources: list[dict], progress: bool, desc: str):
+    """(source, episode) for every episode of the source logs in order, depth images read; a progress bar
+    (episodes read and per second) on stderr."""
+    from tqdm import tqdm
+
+    from hybridgrasp.collect.logformat import DEPTH
+    from hybridgrasp.datasets.logs import read_episodes
+
+    with tqdm(desc=desc, unit="episode", disable=not progress, mininterval=1.0) as bar:
+        for source in sources:
+            for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
+                bar.update()
+                yield source, episode
+
+
 def sources_of(logs) -> list[dict]:
     """Each source log's path, content hash and size, for a dataset card."""
     import hashlib

@@ -9,7 +9,7 @@ from pathlib import Path
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int, to_jsonable
-from hybridgrasp.datasets.parquet import ShardWriter, sources_of, write_card
+from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
 
 SCHEMA_VERSION = 1
@@ -27,6 +27,8 @@ class PGDatasetConfig(Validated):
     """Output directory: batch-*.parquet and dataset.json."""
     rows_per_file: int = 512
     """Rows per Parquet file; each file is written and closed on its own."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -37,31 +39,28 @@ class PGDatasetConfig(Validated):
 
 
 def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
-    from hybridgrasp.collect.logformat import DEPTH
-    from hybridgrasp.datasets.logs import read_episodes
     from hybridgrasp.policies.returns import reward_to_go
 
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources = sources_of(cfg.logs)
     shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
-    for source in sources:
-        for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
-            episodes += 1
-            togo = reward_to_go([s.reward for s in episode.steps])
-            for step, ret in zip(episode.steps, togo, strict=True):
-                if step.depth is None:
-                    raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
-                shape = shape or step.depth.shape
-                if step.depth.shape != shape:
-                    raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
-                                    f"but earlier ones are {shape}; build one dataset per image size")
-                shard.append({"source": Path(source["path"]).name, "episode": episode.episode, "step": step.step,
-                                "iteration": -1 if episode.iteration is None else episode.iteration,
-                                "object": step.object_name or "", "image_height": shape[0], "image_width": shape[1],
-                                "depth": step.depth.reshape(-1), "pixel": step.grasp.index(shape[1]),
-                                "angle": step.grasp.angle, "reward": step.reward, "reward_to_go": float(ret),
-                                "exploration": step.source == "exploration"})
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg"):
+        episodes += 1
+        togo = reward_to_go([s.reward for s in episode.steps])
+        for step, ret in zip(episode.steps, togo, strict=True):
+            if step.depth is None:
+                raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
+            shape = shape or step.depth.shape
+            if step.depth.shape != shape:
+                raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
+                                f"but earlier ones are {shape}; build one dataset per image size")
+            shard.append({"source": Path(source["path"]).name, "episode": episode.episode, "step": step.step,
+                            "iteration": -1 if episode.iteration is None else episode.iteration,
+                            "object": step.object_name or "", "image_height": shape[0], "image_width": shape[1],
+                            "depth": step.depth.reshape(-1), "pixel": step.grasp.index(shape[1]),
+                            "angle": step.grasp.angle, "reward": step.reward, "reward_to_go": float(ret),
+                            "exploration": step.source == "exploration"})
     if shard.rows == 0:
         raise UserError(f"the logs hold no grasp steps ({episodes} episodes read)")
     shard.close()

@@ -93,7 +93,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
         out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
         workers=cfg.workers, resume=log.exists(), progress=cfg.progress, sim=sim)))}
     results["dataset"] = _stage(out, "dataset", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
-        logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes)))
+        logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes, progress=cfg.progress)))
     results["ggcnn"] = _stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
         data=out / "ggcnn-data", out=out / "ggcnn", epochs=s.ggcnn_epochs, seed=cfg.seed,
         resume=(out / "ggcnn").exists(), progress=cfg.progress)))
