@@ -44,6 +44,9 @@ class TrainPGConfig(Validated):
     """Weight of the angle term in the update: 'score' (Eq. 4 as written: log pi(phi|s, p), whose gradient
     grows as 1/sigma^2) or 'natural' (that term times sigma^2: the natural gradient of the Normal mean, an
     angle error in radians; docs/hpg.md)."""
+    augment: bool = False
+    """Mirror and quarter-turn each grasp of a batch at random before the update (the square bin's eight
+    symmetries, as GGCNN's training does; our addition, the paper does not say)."""
     workers: int = 1
     """Worker processes collecting grasps."""
     seed: int = 0

@@ -15,7 +15,7 @@ from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.train.common import check_same_settings
 from hybridgrasp.train.pg import TrainPGConfig, epsilon, offline_batch, sigma, switch_iteration
-from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, freeze_encoder, pg_step
+from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, augment, freeze_encoder, pg_step
 
 LIVE = "live"
 FIRST_PHASE = "first-phase"
@@ -241,6 +241,8 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                     batch = batch_from_records(records)
                 else:
                     batch = offline(it)
+                if cfg.augment:  # seeded by the iteration alone, so a resumed run draws the same
+                    batch = augment(batch, np.random.default_rng([cfg.seed, it, 5]))
                 stats = pg_step(model, optimizer, batch, phase, sigma(cfg, it), cfg.angle_step)
                 save_weights(live, model.state_dict(), {**meta, "version": it + 1})
                 row = {"iteration": it, "phase": phase, "epsilon": settings["epsilon"], "sigma": settings["sigma"],

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, replace
 
 import numpy as np
 import torch
@@ -28,6 +29,29 @@ class Batch:
     """(N,) reward of each grasp."""
     episode: np.ndarray
     """(N,) episode of each grasp, in time order within an episode."""
+
+
+def augment(batch: Batch, rng: np.random.Generator) -> Batch:
+    """Each grasp mirrored at random and turned by a random number of quarter turns, its pixel and jaw angle
+    with it: the bin is square and centred under a camera looking straight down, so each of these eight
+    symmetries maps a scene and grasp to another that the simulator would score alike (GGCNN's training
+    augments the same way). phi is the jaw line's direction (cos phi, sin phi) in (u, v): a mirror in u
+    sends it to -phi, a quarter turn of np.rot90 to phi - pi/2."""
+    n, h, w = batch.depth.shape
+    if h != w:
+        raise ValueError(f"augment needs square images, got {h}x{w}")
+    depth, angle = batch.depth.copy(), batch.angle.astype(np.float64).copy()
+    v, u = np.divmod(batch.pixel.astype(np.int64), w)
+    turns, mirror = rng.integers(4, size=n), rng.random(n) < 0.5
+    for i in range(n):
+        image = depth[i]
+        if mirror[i]:
+            image, u[i], angle[i] = image[:, ::-1], w - 1 - u[i], -angle[i]
+        for _ in range(turns[i]):
+            image, (v[i], u[i]), angle[i] = np.rot90(image), (w - 1 - u[i], v[i]), angle[i] - math.pi / 2
+        depth[i] = image
+    angle = np.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
+    return replace(batch, depth=depth, pixel=v * w + u, angle=angle.astype(batch.angle.dtype))
 
 
 def advantages(batch: Batch, phase: str) -> np.ndarray:
