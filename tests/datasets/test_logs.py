@@ -102,3 +102,16 @@ def test_rerun_imports_our_log_and_shows_depth_as_an_image(chunked_log, tmp_path
         if chunk.entity_path == "/camera/depth" and "Image:buffer" in batch.schema.names:
             images += sum(v is not None for v in batch.column("Image:buffer").to_pylist())
     assert images == sum(len(r.steps) for r in records)
+
+
+def test_logs_info_counts_episodes_successes_and_jaw_angles(chunked_log):
+    from hybridgrasp.datasets.info import LogsInfoConfig, format_info, logs_info
+
+    path, records, _ = chunked_log
+    result = logs_info(LogsInfoConfig(paths=(path,)))
+    steps = [s for r in records for s in r.steps]
+    assert result["episodes"] == len(records) and result["trials"] == len(steps)
+    assert result["success_rate"] == pytest.approx(sum(s.success for s in steps) / len(steps))
+    bins = [int((np.degrees(s.grasp.angle) + 90) // 15) for s in steps]  # 12 bins of 15 degrees from -90
+    assert result["angle_histogram"] == [bins.count(b) for b in range(12)]
+    assert "jaw angles" in format_info(result)

@@ -6,6 +6,8 @@ import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from tyro.conf import Positional
 
 from hybridgrasp.collect.stage import per_object_lines, summarize
@@ -26,23 +28,34 @@ class LogsInfoConfig(Validated):
             raise ValueError("paths must name at least one log file")
 
 
+ANGLE_BIN_DEG = 15
+"""Width of the jaw-angle histogram's bins, from -90 degrees."""
+
+
+def angle_histogram(angles: list[float]) -> list[int]:
+    """Grasps per ANGLE_BIN_DEG-degree bin of the jaw angle over [-90, 90) degrees."""
+    edges = np.arange(-90, 90 + ANGLE_BIN_DEG, ANGLE_BIN_DEG)
+    return np.histogram(np.degrees(np.asarray(angles, dtype=np.float64)), bins=edges)[0].tolist()
+
+
 def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
     """One file's figures, and its (object, success) outcomes."""
     from hybridgrasp.datasets.logs import LogScan, TruncatedLogWarning, scan_log
 
     scan = LogScan(path)
-    outcomes, planners, episodes = [], set(), 0
+    outcomes, planners, episodes, angles = [], set(), 0, []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TruncatedLogWarning)
         for episode in scan_log(path, images=False, scan=scan):
             episodes += 1
             planners.add(episode.planner)
             outcomes += [(s.object_name or episode.objects[0], s.success) for s in episode.steps]
+            angles += [s.grasp.angle for s in episode.steps]
     size = path.stat().st_size
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),
             "bytes": size, "bytes_per_episode": size / episodes if episodes else None,
             "lost_messages": scan.lost_messages, "version": scan.metadata.get("version"),
-            **summarize(outcomes)}, outcomes
+            "angle_histogram": angle_histogram(angles), **summarize(outcomes)}, outcomes
 
 
 def logs_info(cfg: LogsInfoConfig) -> dict:
@@ -51,7 +64,9 @@ def logs_info(cfg: LogsInfoConfig) -> dict:
         info, pairs = file_info(Path(path))
         files.append(info)
         outcomes += pairs
-    return {"files": files, "episodes": sum(f["episodes"] for f in files), **summarize(outcomes)}
+    histogram = np.sum([f["angle_histogram"] for f in files], axis=0).tolist()
+    return {"files": files, "episodes": sum(f["episodes"] for f in files), "angle_histogram": histogram,
+            **summarize(outcomes)}
 
 
 def format_info(result: dict) -> str:
@@ -66,6 +81,8 @@ def format_info(result: dict) -> str:
         lines.append(f"overall: {result['episodes']} episodes, {result['trials']} trials, "
                      f"success {result['success_rate']:.1%}")
         lines += per_object_lines(result["per_object"])
+        lines.append(f"jaw angles, grasps per {ANGLE_BIN_DEG} degrees from -90 to 90: "
+                     + " ".join(str(c) for c in result["angle_histogram"]))
     return "\n".join(lines)
 
 
