@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
 from tyro.conf import Positional
 
 from hybridgrasp.collect.stage import per_object_lines, summarize
