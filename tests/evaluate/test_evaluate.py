@@ -1,7 +1,9 @@
 """The Table 1 protocol at CI size: layout, numbers recomputed from the logs, seeds, rerun."""
 
 import json
+import math
 
+import numpy as np
 import pytest
 
 from hybridgrasp.errors import UserError
@@ -88,6 +90,13 @@ def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):
     assert result["only_a"] == sum(x and not y for x, y in pairs)
     assert result["only_b"] == sum(y and not x for x, y in pairs)
     assert result["p"] == mcnemar_exact(result["only_a"], result["only_b"])
+    # with random as A, how far its grasps were from the heuristic's on the scenes only the heuristic won
+    flipped = compare(b, a)["objects"]["all"]
+    apart = [(math.hypot(ga.u - gb.u, ga.v - gb.v), math.degrees(abs((ga.angle - gb.angle + math.pi / 2) % math.pi
+                                                                     - math.pi / 2)))
+             for key, (_, ok_b, gb) in b.grasps.items() for _, ok_a, ga in [a.grasps[key]] if ok_a and not ok_b]
+    assert flipped["only_b"] == len(apart) > 0
+    assert [flipped["only_b_pixels"], flipped["only_b_degrees"]] == pytest.approx(np.median(apart, axis=0).tolist())
     with pytest.raises(UserError, match="name one"):
         read_outcomes(str(tmp_path / "ev"), 4)
     assert main(["evaluate", "paired", str(tmp_path / "nothing"), f"{tmp_path / 'ev'}:random"]) == 2

@@ -8,15 +8,18 @@ decide it, and the exact McNemar test says how likely so lopsided a split is if 
 from __future__ import annotations
 
 import json
+import math
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stats import mcnemar_exact
+from hybridgrasp.sim.grasp import Grasp
 
 
 @dataclass(frozen=True)
@@ -38,8 +41,8 @@ class PairedConfig(Validated):
 class Outcomes:
     label: str
     directory: Path
-    grasps: dict[tuple[int, int], tuple[str, bool]]
-    """(scene seed, step) -> (object, success)."""
+    grasps: dict[tuple[int, int], tuple[str, bool, Grasp]]
+    """(scene seed, step) -> (object, success, grasp)."""
 
 
 def read_outcomes(spec: str, n: int) -> Outcomes:
@@ -60,8 +63,14 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
     for f in files:
         for episode in read_episodes(f, images=False):
             for s in episode.steps:
-                grasps[(episode.seed, s.step)] = (s.object_name or episode.objects[0], s.success)
+                grasps[(episode.seed, s.step)] = (s.object_name or episode.objects[0], s.success, s.grasp)
     return Outcomes(labels[0], Path(directory), grasps)
+
+
+def _apart(x: Grasp, y: Grasp) -> tuple[float, float]:
+    """Pixel distance and jaw-line angle difference (degrees, 0-90) between two grasps."""
+    turn = abs((x.angle - y.angle + math.pi / 2) % math.pi - math.pi / 2)
+    return math.hypot(x.u - y.u, x.v - y.v), math.degrees(turn)
 
 
 def compare(a: Outcomes, b: Outcomes) -> dict:
@@ -69,18 +78,23 @@ def compare(a: Outcomes, b: Outcomes) -> dict:
     if not common:
         raise UserError(f"{a.directory} and {b.directory} share no scene: evaluate both on the same seeds")
     counts = defaultdict(lambda: [0, 0, 0, 0])  # both, only a, only b, neither
+    lost = defaultdict(list)  # (pixels, degrees) between the two grasps where only B succeeded
     for key in common:
-        (obj_a, ok_a), (obj_b, ok_b) = a.grasps[key], b.grasps[key]
+        (obj_a, ok_a, g_a), (obj_b, ok_b, g_b) = a.grasps[key], b.grasps[key]
         if obj_a != obj_b:
             raise UserError(f"scene {key[0]} holds {obj_a} for {a.label} but {obj_b} for {b.label}: "
                             "not the same object set or simulator settings")
         for name in (obj_a, "all"):
             counts[name][(0 if ok_a and ok_b else 1 if ok_a else 2 if ok_b else 3)] += 1
+            if ok_b and not ok_a:
+                lost[name].append(_apart(g_a, g_b))
     rows = {}
     for name, (both, only_a, only_b, neither) in sorted(counts.items()):
         total = both + only_a + only_b + neither
+        apart = np.median(lost[name], axis=0).tolist() if lost[name] else [None, None]
         rows[name] = {"grasps": total, "a": (both + only_a) / total, "b": (both + only_b) / total, "both": both,
-                      "only_a": only_a, "only_b": only_b, "neither": neither, "p": mcnemar_exact(only_a, only_b)}
+                      "only_a": only_a, "only_b": only_b, "neither": neither, "p": mcnemar_exact(only_a, only_b),
+                      "only_b_pixels": apart[0], "only_b_degrees": apart[1]}
     return {"a": {"label": a.label, "directory": str(a.directory), "grasps": len(a.grasps)},
             "b": {"label": b.label, "directory": str(b.directory), "grasps": len(b.grasps)}, "objects": rows}
 
@@ -89,11 +103,14 @@ def _text(result: dict) -> str:
     a, b, rows = result["a"], result["b"], result["objects"]
     lines = [f"paired on {rows['all']['grasps']} common scenes: A = {a['label']} ({a['directory']}), "
              f"B = {b['label']} ({b['directory']})",
-             f"  {'object':<14} {'A %':>6} {'B %':>6} {'only A':>7} {'only B':>7} {'p':>9}"]
+             f"  {'object':<14} {'A %':>6} {'B %':>6} {'only A':>7} {'only B':>7} {'p':>9}   only B: A apart by"]
     for name, r in sorted(rows.items(), key=lambda kv: kv[0] == "all"):
+        apart = (f"{r['only_b_pixels']:5.1f} px {r['only_b_degrees']:4.0f} deg" if r["only_b"] else "")
         lines.append(f"  {name:<14} {100 * r['a']:6.1f} {100 * r['b']:6.1f} {r['only_a']:7d} {r['only_b']:7d} "
-                     f"{r['p']:9.2g}")
-    lines.append("  p: two-sided exact McNemar test on the grasps only one of the two won")
+                     f"{r['p']:9.2g}   {apart}")
+    lines += ["  p: two-sided exact McNemar test on the grasps only one of the two won",
+              "  only B: A apart by: median pixel distance and jaw-angle difference of A's grasp from B's, "
+              "on the scenes only B won"]
     return "\n".join(lines)
 
 
