@@ -7,7 +7,6 @@ decide it, and the exact McNemar test says how likely so lopsided a split is if 
 
 from __future__ import annotations
 
-import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass
@@ -19,7 +18,7 @@ from tyro.conf import Positional
 from hybridgrasp.config import Validated, require_int
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stats import mcnemar_exact
-from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.grasp import Grasp, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -69,8 +68,7 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
 
 def _apart(x: Grasp, y: Grasp) -> tuple[float, float]:
     """Pixel distance and jaw-line angle difference (degrees, 0-90) between two grasps."""
-    turn = abs((x.angle - y.angle + math.pi / 2) % math.pi - math.pi / 2)
-    return math.hypot(x.u - y.u, x.v - y.v), math.degrees(turn)
+    return math.hypot(x.u - y.u, x.v - y.v), math.degrees(abs(wrap_angle(x.angle - y.angle)))
 
 
 def compare(a: Outcomes, b: Outcomes) -> dict:
@@ -117,5 +115,4 @@ def _text(result: dict) -> str:
 def run(cfg: PairedConfig) -> tuple[dict, str]:
     result = compare(*(read_outcomes(spec, cfg.trials) for spec in cfg.methods))
     result["trials"] = cfg.trials
-    json.dumps(result)
     return result, _text(result)
