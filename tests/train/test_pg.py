@@ -242,6 +242,10 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     assert [r[0] for r in rows(tmp_path / "b")] == [0, 1, 2, 3]
     first = {e.iteration for e in read_episodes(sorted((tmp_path / "b").glob("rollouts-*.mcap")))}
     assert first == {0, 1, 2, 3}  # the first phase's grasps came with the branch
+    # a branch stopped before its first iteration resumes from the branch point
+    train_pg(tiny(tmp_path / "k", branch_from=tmp_path / "h", stop_after=2), "vpg")
+    train_pg(tiny(tmp_path / "k", branch_from=tmp_path / "h", resume=True), "vpg")
+    assert all(torch.equal(weights(tmp_path / "k")[k], straight[k]) for k in straight)
     with pytest.raises(UserError, match="--lr"):
         train_pg(tiny(tmp_path / "c", branch_from=tmp_path / "h", lr=1e-3), "vpg")
     train_pg(tiny(tmp_path / "e", stop_after=1), "hpg")

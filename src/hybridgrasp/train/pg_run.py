@@ -213,6 +213,8 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     write_config(cfg, cfg.out / "train_config.json")
     meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
             "upsample": cfg.upsample, "angle": cfg.angle}
+    if not (cfg.out / "state.json").is_file():  # a new or branched run: resumable before its first interval
+        _checkpoint(cfg, algo, model, optimizer, start, meta)
     live = cfg.out / LIVE
     save_weights(live, model.state_dict(), {**meta, "version": start})
     if algo == "hpg" and start >= switch_iteration(cfg):

@@ -11,6 +11,7 @@ import torch
 from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.policies.returns import centred, reward_to_go
+from hybridgrasp.sim.grasp import wrap_angle
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 
@@ -50,8 +51,7 @@ def augment(batch: Batch, rng: np.random.Generator) -> Batch:
         for _ in range(turns[i]):
             image, (v[i], u[i]), angle[i] = np.rot90(image), (w - 1 - u[i], v[i]), angle[i] - math.pi / 2
         depth[i] = image
-    angle = np.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
-    return replace(batch, depth=depth, pixel=v * w + u, angle=angle.astype(batch.angle.dtype))
+    return replace(batch, depth=depth, pixel=v * w + u, angle=wrap_angle(angle).astype(batch.angle.dtype))
 
 
 def advantages(batch: Batch, phase: str) -> np.ndarray:
