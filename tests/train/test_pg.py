@@ -13,7 +13,16 @@ from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.pg import TrainPGConfig, epsilon, sigma, switch_iteration
 from hybridgrasp.train.pg_run import train_pg
-from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, advantages, freeze_encoder, pg_step
+from hybridgrasp.train.pg_update import (
+    FROZEN,
+    PRETRAIN,
+    Batch,
+    JawFootprint,
+    advantages,
+    footprint_log_prob,
+    freeze_encoder,
+    pg_step,
+)
 
 TINY = SimConfig(scene=SceneConfig(image_size=32))
 
@@ -176,6 +185,74 @@ def test_the_natural_angle_step_scales_the_angle_heads_gradient_by_sigma_squared
     assert float(steps["score"]["angle_head.4.weight"].abs().max()) > 0
     with pytest.raises(ValueError, match="angle_step"):
         TrainPGConfig(angle_step="fisher")
+
+
+def test_the_footprint_angle_term_is_the_pixel_term_averaged_over_the_jaws():
+    """--angle-target footprint: sum_k w_k log N(phi; M_phi[k], sigma); one-hot weights give Eq. 1b's term,
+    and the gradient on M_phi is w_k (phi - M_phi[k]) / sigma^2 at each footprint pixel, nothing elsewhere."""
+    mean = torch.tensor([[0.2, -0.5, 1.4, 0.0]], requires_grad=True)
+    angle, sigma = torch.tensor([-0.9]), 0.5
+    _, at_pixel = hybrid_log_prob(torch.zeros(1, 4), mean.detach(), torch.tensor([2]), angle, sigma)
+    one_hot = torch.tensor([[0.0, 0.0, 1.0, 0.0]])
+    assert float(footprint_log_prob(mean, one_hot, angle, sigma).detach()) == pytest.approx(float(at_pixel))
+    weights = torch.tensor([[0.5, 0.25, 0.25, 0.0]])
+    footprint_log_prob(mean, weights, angle, sigma).backward()
+    # 1.4 -> -0.9 is a turn of -2.3 + pi = +0.84 the short way round the circle of jaw lines
+    d = [-0.9 - 0.2, -0.9 + 0.5, -0.9 - 1.4 + math.pi, 0.0]
+    expected = [w * x / sigma ** 2 for w, x in zip([0.5, 0.25, 0.25, 0.0], d, strict=True)]
+    torch.testing.assert_close(mean.grad[0], torch.tensor(expected, dtype=torch.float32))
+
+
+def test_the_jaw_footprint_weights_cover_the_jaws_along_the_closing_line():
+    sim = SimConfig()
+    from hybridgrasp.sim.world import make_camera
+
+    footprint = JawFootprint(make_camera(sim), sim.gripper)
+    angle = np.array([0.0, math.pi / 2 - 0.01, 0.6])
+    pixel = np.array([64 * 128 + 40, 100 * 128 + 90, 20 * 128 + 64])
+    depth = np.full((3, 128, 128), 0.4, np.float32)  # 22.5 cm below the camera: a tall object's top
+    w = footprint.weights(depth, pixel, angle)
+    np.testing.assert_allclose(w.sum(1), 1.0, rtol=1e-6)
+    for i, (index, phi) in enumerate(zip(pixel, angle, strict=True)):
+        v, u = divmod(int(index), 128)
+        ys, xs = np.nonzero(w[i].reshape(128, 128))
+        assert w[i, index] > 0 and abs(xs.mean() - u) < 0.6 and abs(ys.mean() - v) < 0.6
+        _, axes = np.linalg.eigh(np.cov(np.stack([xs, ys])))
+        long_axis = math.atan2(axes[1, 1], axes[0, 1])  # the centre third of the jaw span beats the pad width
+        assert abs(float(wrap(torch.tensor(long_axis - phi)))) < math.radians(10)
+    table = footprint.weights(np.full((1, 128, 128), 0.6, np.float32), pixel[:1], angle[:1])
+    assert (table > 0).sum() < (w[0] > 0).sum() / 1.5  # farther from the camera the jaws cover fewer pixels
+
+
+def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
+    """pg_step(..., footprint) is -(log pi(p|s) + sigma^2 sum_k w_k log N(phi; M_phi[k])) A, one SGD step."""
+    from hybridgrasp.sim.world import make_camera
+
+    rng = np.random.default_rng(3)
+    batch = Batch(0.3 + 0.01 * rng.random((3, 32, 32), dtype=np.float32), np.array([16 * 32 + 16, 8 * 32 + 20, 40]),
+                  np.array([1.0, -0.4, 0.2]), np.array([1.0, 0.0, 1.0]), np.arange(3))
+    sim = SimConfig(scene=SceneConfig(image_size=32))
+    footprint = JawFootprint(make_camera(sim), sim.gripper)
+    w = footprint.weights(batch.depth, batch.pixel, batch.angle)
+    assert ((w > 0).sum(1) > 4).all()  # several pixels per grasp, so this is not the pixel loss again
+    torch.manual_seed(0)
+    model, reference = HybridActor(), HybridActor()
+    reference.load_state_dict(model.state_dict())
+    pg_step(model, torch.optim.SGD(model.parameters(), lr=0.1), batch, PRETRAIN, 0.3, "natural", footprint)
+    logits, mean = reference(preprocess(batch.depth))
+    log_p, _ = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel), torch.tensor([1.0, -0.4, 0.2]), 0.3)
+    log_phi = footprint_log_prob(mean, torch.from_numpy(w), torch.tensor([1.0, -0.4, 0.2]), 0.3)
+    loss = -((log_p + 0.09 * log_phi) * torch.tensor([1.0, 0.0, 1.0])).mean()
+    loss.backward()
+    torch.optim.SGD(reference.parameters(), lr=0.1).step()
+    for (name, a), b in zip(model.state_dict().items(), reference.state_dict().values(), strict=True):
+        assert torch.allclose(a, b, atol=1e-6), name
+    torch.manual_seed(0)
+    plain = HybridActor()
+    pg_step(plain, torch.optim.SGD(plain.parameters(), lr=0.1), batch, PRETRAIN, 0.3, "natural")
+    assert not torch.allclose(plain.angle_head[4].weight, model.angle_head[4].weight, atol=1e-6)
+    with pytest.raises(ValueError, match="angle_target"):
+        TrainPGConfig(angle_target="disk")
 
 
 def tiny(out, **kw):

@@ -32,11 +32,17 @@ class Footprint:
     width: float
     """Across it: the pad width."""
 
+    @classmethod
+    def of_jaws(cls, camera, gripper, depth: float, fraction: float = 1 / 3) -> Footprint:
+        """The footprint of the gripper's jaws seen at `depth` metres: `fraction` of the full jaw span long
+        (Morrison et al.: the centre third), the pad width across."""
+        mpp = camera.metres_per_pixel(depth)
+        return cls(gripper.max_opening * fraction / mpp, gripper.finger_width / mpp)
 
-def footprint_maps(shape: tuple[int, int], u: int, v: int, angle: float, footprint: Footprint,
-                   width_value: float = 1.0) -> dict[str, np.ndarray]:
-    """GGCNN target maps for one grasp: quality 1 on the jaw footprint (a rectangle oriented by phi), and
-    cos 2phi, sin 2phi and the (normalised) gripper width on it; zero elsewhere."""
+
+def footprint_mask(shape: tuple[int, int], u: int, v: int, angle: float, footprint: Footprint) -> np.ndarray:
+    """The jaw footprint of a grasp as a 0/1 uint8 image: a rectangle centred on (u, v), its length along the
+    closing line phi; the grasp pixel itself always on."""
     c, s = math.cos(angle), math.sin(angle)
     half_l, half_w = footprint.length / 2, footprint.width / 2
     corners = np.array([[u + dx * c - dy * s, v + dx * s + dy * c]
@@ -44,7 +50,14 @@ def footprint_maps(shape: tuple[int, int], u: int, v: int, angle: float, footpri
     mask = np.zeros(shape, np.uint8)
     cv2.fillPoly(mask, [np.round(corners * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
     mask[v, u] = 1
-    on = mask.astype(np.float32)
+    return mask
+
+
+def footprint_maps(shape: tuple[int, int], u: int, v: int, angle: float, footprint: Footprint,
+                   width_value: float = 1.0) -> dict[str, np.ndarray]:
+    """GGCNN target maps for one grasp: quality 1 on the jaw footprint (a rectangle oriented by phi), and
+    cos 2phi, sin 2phi and the (normalised) gripper width on it; zero elsewhere."""
+    on = footprint_mask(shape, u, v, angle, footprint).astype(np.float32)
     return {"quality": on, "cos2": on * math.cos(2 * angle), "sin2": on * math.sin(2 * angle),
             "gripper_width": on * width_value}
 
@@ -120,8 +133,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
                 raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
                                 f"but earlier ones are {shape}; build one dataset per image size")
             g = step.grasp
-            mpp = camera.metres_per_pixel(float(step.depth[g.v, g.u]))
-            footprint = Footprint(gripper.max_opening * cfg.footprint_fraction / mpp, gripper.finger_width / mpp)
+            footprint = Footprint.of_jaws(camera, gripper, float(step.depth[g.v, g.u]), cfg.footprint_fraction)
             maps = footprint_maps(shape, g.u, g.v, g.angle, footprint)
             shards[split].append({"source": Path(source["path"]).name, "episode": episode.episode,
                                     "step": step.step, "object": step.object_name or "", "u": g.u, "v": g.v,

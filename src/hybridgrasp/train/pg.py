@@ -44,6 +44,10 @@ class TrainPGConfig(Validated):
     """Weight of the angle term in the update: 'score' (Eq. 4 as written: log pi(phi|s, p), whose gradient
     grows as 1/sigma^2) or 'natural' (that term times sigma^2: the natural gradient of the Normal mean, an
     angle error in radians; docs/hpg.md)."""
+    angle_target: str = "pixel"
+    """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
+    (averaged over the grasp's jaw footprint, ~7 x 6 px, GGCNN's dense angle target; our deviation:
+    docs/hpg.md). The position term is Eq. 4's either way."""
     augment: bool = False
     """Mirror and quarter-turn each grasp of a batch at random before the update (the square bin's eight
     symmetries, as GGCNN's training does; our addition, the paper does not say)."""
@@ -95,10 +99,11 @@ class TrainPGConfig(Validated):
 
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
-        from hybridgrasp.train.pg_update import ANGLE_STEPS
+        from hybridgrasp.train.pg_update import ANGLE_STEPS, ANGLE_TARGETS
 
         require_choice("angle", self.angle, ANGLE_MEANS)
         require_choice("angle_step", self.angle_step, ANGLE_STEPS)
+        require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
         require_choice("upsample", self.upsample, UPSAMPLING)
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
             require_int(name, getattr(self, name), 1)

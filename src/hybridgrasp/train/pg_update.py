@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob
+from hybridgrasp.policies.hpg import LOG_SQRT_2PI, HybridActor, hybrid_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.policies.returns import centred, reward_to_go
 from hybridgrasp.sim.grasp import wrap_angle
@@ -71,16 +71,52 @@ def freeze_encoder(model: HybridActor) -> None:
 
 
 ANGLE_STEPS = ("score", "natural")
+ANGLE_TARGETS = ("pixel", "footprint")
+"""Where the angle term of the update reads M_phi: at the grasp's pixel (Eq. 4) or over its jaw footprint."""
+
+
+@dataclass(frozen=True)
+class JawFootprint:
+    """The pixels an angle label covers under ``--angle-target footprint``: the grasp's jaw footprint, the
+    oriented rectangle GGCNN's targets are drawn on (the centre third of the jaw span, the pad width across,
+    scaled by the depth at the pixel), ~7 x 6 px at 128 px."""
+
+    camera: object
+    """The camera (its metres per pixel at a depth)."""
+    gripper: object
+    """The gripper (jaw span and pad width)."""
+
+    def weights(self, depth: np.ndarray, pixel: np.ndarray, angle: np.ndarray) -> np.ndarray:
+        """(N, H*W) float32: each grasp's footprint, normalised to sum to one."""
+        from hybridgrasp.datasets.ggcnn import Footprint, footprint_mask
+
+        n, h, w = depth.shape
+        out = np.zeros((n, h * w), np.float32)
+        for i, (index, phi) in enumerate(zip(pixel, angle, strict=True)):
+            v, u = divmod(int(index), w)
+            mask = footprint_mask((h, w), u, v, float(phi),
+                                  Footprint.of_jaws(self.camera, self.gripper, float(depth[i, v, u])))
+            out[i] = mask.reshape(-1) / mask.sum()
+        return out
+
+
+def footprint_log_prob(mean: torch.Tensor, weights: torch.Tensor, angle: torch.Tensor, sigma: float) -> torch.Tensor:
+    """sum_k w_k log N(phi; M_phi[k], sigma) over each grasp's footprint pixels k: the angle term of Eq. 4
+    read at every pixel the jaws cover rather than at the one sampled (our deviation, GGCNN-style dense
+    angle supervision; with weights one-hot at the pixel it is log pi(phi|s, p) exactly)."""
+    d = wrap(angle[:, None] - mean)
+    return (weights * (-0.5 * (d / sigma) ** 2)).sum(-1) - math.log(sigma) - LOG_SQRT_2PI
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, angle_step: str = "score") -> dict:
+            sigma: float, angle_step: str = "score", footprint: JawFootprint | None = None) -> dict:
     """loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step.
 
     w = 1 ("score", Eq. 4 as written) or sigma^2 ("natural"): the Normal mean's Fisher information is
     1/sigma^2, so the score's gradient (phi - mu)/sigma^2 times sigma^2 is the natural gradient, an angle
     error in radians. With w = 1 the angle term outweighs the position term in the shared encoder's gradient
-    by about 1/sigma^2 (6 to 100 over the sigma schedule)."""
+    by about 1/sigma^2 (6 to 100 over the sigma schedule). With a `footprint`, the angle term is averaged over
+    each grasp's jaw footprint (`footprint_log_prob`) instead of read at its pixel alone."""
     adv_all = advantages(batch, phase)
     # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
@@ -97,6 +133,10 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     model.train()
     logits, mean = model(preprocess(batch.depth[keep]))
     log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel[keep], dtype=torch.long),
+                                     torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
+    if footprint is not None:
+        weights = footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep])
+        log_phi = footprint_log_prob(mean, torch.from_numpy(weights),
                                      torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
     weight = sigma ** 2 if angle_step == "natural" else 1.0
     loss = -((log_p + weight * log_phi) * adv).sum() / len(adv_all)
