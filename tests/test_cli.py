@@ -19,6 +19,15 @@ def test_bench_model_json_reports_each_variant(capsys):
         assert len(v["train_runs_s"]) == 1
 
 
+def test_bench_model_times_ggcnn_in_both_layouts(capsys):
+    assert main(["bench", "model", "--network", "ggcnn", "--image-size", "32", "--batch", "2", "--repeats", "1",
+                 "--threads", "1", "--variants", "baseline", "channels_last", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["network"] == "ggcnn" and out["parameters"] < 100_000  # GGCNN's ~70 k, not the actor's millions
+    assert all(v["train_images_per_second"] > 0 for v in out["variants"].values())
+    assert main(["bench", "model", "--network", "ggcnn", "--variants", "relu_first"]) == 2
+
+
 def test_bench_sim_json_reports_rates_for_each_worker_count(capsys):
     assert main(["bench", "sim", "--policy", "random", "--episodes", "4", "--repeats", "1", "--workers", "1", "2",
                  "--sim.scene.image-size", "48", "--json"]) == 0

@@ -42,11 +42,12 @@ class GGCNN(nn.Module):
             nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False), conv(c, c, 3),
         )
         self.heads = nn.Conv2d(c, 4, 1)
+        self.memory_format = torch.contiguous_format  # `bench model --network ggcnn` times channels-last too
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
         """(N, 1, H, W) normalised depth -> (N, 4, H, W): quality, cos 2phi, sin 2phi, width."""
         h, w = depth.shape[-2:]
-        out = self.heads(self.features(depth))
+        out = self.heads(self.features(depth.contiguous(memory_format=self.memory_format)))
         if out.shape[-2:] != (h, w):
             out = nn.functional.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
         return out
