@@ -159,6 +159,10 @@ def test_leaving_out_zero_advantage_grasps_takes_the_same_step():
     loss.backward()
     sgd.step()
     assert stats["loss"] == pytest.approx(loss.item(), rel=1e-5)
+    pulled = [0, 2]  # the two successes: how far the angle map was from their angles, at their pixels
+    at_pixel = mean.detach()[pulled, batch.pixel[pulled]]
+    off = wrap(torch.as_tensor(batch.angle[pulled], dtype=torch.float32) - at_pixel).abs()
+    assert stats["angle_error"] == pytest.approx(off.mean().item(), rel=1e-5)
     for (name, a), b in zip(model.state_dict().items(), reference.state_dict().values(), strict=True):
         assert torch.allclose(a, b, atol=1e-6), name
     assert not torch.equal(model.position_head[0].weight, initial)  # and it is a step, not a no-op

@@ -128,7 +128,7 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
                 p.grad = torch.zeros_like(p)
         optimizer.step()
         return {"loss": 0.0, "mean_advantage": float(adv_all.mean()), "position_entropy": None,
-                "mean_log_p": None, "active": 0}
+                "mean_log_p": None, "active": 0, "angle_error": None}
     adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
     model.train()
     logits, mean = model(preprocess(batch.depth[keep]))
@@ -145,5 +145,10 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     optimizer.step()
     with torch.no_grad():
         entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean()
+        # How far the angle map is, at the grasp's pixel, from the angles the update pulls it towards.
+        pulled = adv > 0
+        mu = mean.gather(1, torch.as_tensor(batch.pixel[keep], dtype=torch.long)[:, None])[:, 0]
+        off = wrap(torch.as_tensor(batch.angle[keep], dtype=torch.float32) - mu).abs()[pulled]
     return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), "position_entropy": entropy.item(),
-            "mean_log_p": log_p.mean().item(), "active": int(keep.size)}
+            "mean_log_p": log_p.mean().item(), "active": int(keep.size),
+            "angle_error": off.mean().item() if off.numel() else None}
