@@ -329,6 +329,9 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     assert all(torch.equal(weights(tmp_path / "k")[k], straight[k]) for k in straight)
     with pytest.raises(UserError, match="--lr"):
         train_pg(tiny(tmp_path / "c", branch_from=tmp_path / "h", lr=1e-3), "vpg")
+    # --frozen-lr acts only after the switch: a branch may set it (and Vanilla-PG ignores it)
+    train_pg(tiny(tmp_path / "f", branch_from=tmp_path / "h", frozen_lr=1e-5), "vpg")
+    assert all(torch.equal(weights(tmp_path / "f")[k], straight[k]) for k in straight)
     train_pg(tiny(tmp_path / "e", stop_after=1), "hpg")
     with pytest.raises(UserError, match="first-phase"):
         train_pg(tiny(tmp_path / "d", branch_from=tmp_path / "e"), "vpg")

@@ -125,7 +125,7 @@ def _branch(cfg: TrainPGConfig, model, optimizer) -> int:
         raise UserError(f"cannot branch from {cfg.branch_from}: it has no {FIRST_PHASE}/ checkpoint (a run "
                         "keeps one when it reaches its switch)")
     state = load_training_state(source, optimizer)
-    check_same_settings(cfg, state.get("config", {}), RESUME_MAY_CHANGE, f"branch from {cfg.branch_from}")
+    check_same_settings(cfg, state.get("config", {}), BRANCH_MAY_CHANGE, f"branch from {cfg.branch_from}")
     load_weights(source, model)
     start = int(state["iteration"])
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -152,6 +152,9 @@ def _keep_first_phase(cfg: TrainPGConfig) -> None:
 
 RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "progress", "json", "rerun")
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr")
+"""A branch may also set --frozen-lr: it acts only after the switch, so the first phase never saw it (and
+Vanilla-PG ignores it)."""
 
 
 def _checkpoint(cfg: TrainPGConfig, algo: str, model, optimizer, iteration: int, meta: dict) -> None:
