@@ -42,7 +42,9 @@ class GGCNN(nn.Module):
             nn.Upsample(scale_factor=2, mode="bilinear", align_corners=False), conv(c, c, 3),
         )
         self.heads = nn.Conv2d(c, 4, 1)
-        self.memory_format = torch.contiguous_format  # `bench model --network ggcnn` times channels-last too
+        # `bench model --network ggcnn --batch 32`: channels-last 1.6x NCHW for training, 1.7x for inference
+        self.memory_format = torch.channels_last
+        self.to(memory_format=self.memory_format)
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
         """(N, 1, H, W) normalised depth -> (N, 4, H, W): quality, cos 2phi, sin 2phi, width."""
