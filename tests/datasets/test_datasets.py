@@ -75,6 +75,18 @@ def test_footprint_fraction_sets_the_quality_footprint_length(logs, tmp_path):
         GGCNNDatasetConfig(logs=(logs / "h.mcap",), footprint_fraction=0.0)
 
 
+def test_max_successes_takes_the_first_ones_and_stops_reading(logs, tmp_path):
+    full = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "all"))
+    assert full["successes"] >= 3
+    card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "two", max_successes=2))
+    assert card["successes"] == 2 and card["episodes_read"] < full["episodes_read"]
+    first = pq.read_table(sorted((tmp_path / "all").glob("*.parquet"))).to_pandas()
+    taken = pq.read_table(sorted((tmp_path / "two").glob("*.parquet"))).to_pandas()
+    key = ["episode", "step"]
+    expected = first.sort_values(key)[key].head(2).to_numpy().tolist()
+    assert taken.sort_values(key)[key].to_numpy().tolist() == expected
+
+
 def test_logs_without_successes_are_an_error(logs, tmp_path):
     with pytest.raises(UserError, match="no successful grasps"):
         build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "r.mcap",), out=tmp_path / "d"))

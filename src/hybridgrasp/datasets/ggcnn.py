@@ -119,6 +119,8 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken = None, 0, 0
     for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn"):
+        if taken >= cfg.max_successes:
+            break  # the rest of the logs would be read for nothing
         episodes += 1
         split = "val" if in_validation(episode.seed, cfg.val_fraction) else "train"
         camera, gripper = _camera_for(episode.env)
