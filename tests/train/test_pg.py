@@ -16,6 +16,7 @@ from hybridgrasp.train.pg_run import train_pg
 from hybridgrasp.train.pg_update import (
     FROZEN,
     PRETRAIN,
+    AngleTerm,
     Batch,
     JawFootprint,
     advantages,
@@ -169,26 +170,32 @@ def test_leaving_out_zero_advantage_grasps_takes_the_same_step():
 
 
 def test_the_natural_angle_step_scales_the_angle_heads_gradient_by_sigma_squared():
-    """--angle-step natural: the angle term's gradient times sigma^2, the position term's unchanged."""
+    """--angle-step natural: the angle term's gradient times sigma^2, the position term's unchanged; and
+    --angle-weight multiplies it again."""
     rng = np.random.default_rng(2)
     batch = Batch(rng.random((3, 32, 32), dtype=np.float32), np.array([5, 60, 700]), np.array([0.4, -0.3, 1.2]),
                   np.array([1.0, 0.0, 1.0]), np.arange(3))
     torch.manual_seed(0)
     start = HybridActor()
     steps = {}
-    for kind in ("score", "natural"):
+    terms = {"score": AngleTerm("score"), "natural": AngleTerm("natural"), "weighted": AngleTerm("natural", 3.0)}
+    for kind, term in terms.items():
         model = HybridActor()
         model.load_state_dict(start.state_dict())
         freeze_encoder(model)
         pg_step(model, torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=1.0), batch, FROZEN,
-                0.25, kind)
+                0.25, term)
         steps[kind] = {k: v - start.state_dict()[k] for k, v in model.state_dict().items() if "head" in k}
     for name, step in steps["score"].items():
-        expected = step * 0.25 ** 2 if name.startswith("angle_head") else step
-        torch.testing.assert_close(steps["natural"][name], expected, rtol=1e-4, atol=1e-7)
+        angle = name.startswith("angle_head")
+        torch.testing.assert_close(steps["natural"][name], step * 0.25 ** 2 if angle else step, rtol=1e-4, atol=1e-7)
+        torch.testing.assert_close(steps["weighted"][name], step * 3 * 0.25 ** 2 if angle else step, rtol=1e-4,
+                                   atol=1e-7)
     assert float(steps["score"]["angle_head.4.weight"].abs().max()) > 0
     with pytest.raises(ValueError, match="angle_step"):
         TrainPGConfig(angle_step="fisher")
+    with pytest.raises(ValueError, match="angle_weight"):
+        TrainPGConfig(angle_weight=0.0)
 
 
 def test_the_footprint_angle_term_is_the_pixel_term_averaged_over_the_jaws():
@@ -242,7 +249,8 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
     torch.manual_seed(0)
     model, reference = HybridActor(), HybridActor()
     reference.load_state_dict(model.state_dict())
-    pg_step(model, torch.optim.SGD(model.parameters(), lr=0.1), batch, PRETRAIN, 0.3, "natural", footprint)
+    sgd = torch.optim.SGD(model.parameters(), lr=0.1)
+    pg_step(model, sgd, batch, PRETRAIN, 0.3, AngleTerm("natural", 1.0, footprint))
     logits, mean = reference(preprocess(batch.depth))
     log_p, _ = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel), torch.tensor([1.0, -0.4, 0.2]), 0.3)
     log_phi = footprint_log_prob(mean, torch.from_numpy(w), torch.tensor([1.0, -0.4, 0.2]), 0.3)
@@ -253,7 +261,7 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
         assert torch.allclose(a, b, atol=1e-6), name
     torch.manual_seed(0)
     plain = HybridActor()
-    pg_step(plain, torch.optim.SGD(plain.parameters(), lr=0.1), batch, PRETRAIN, 0.3, "natural")
+    pg_step(plain, torch.optim.SGD(plain.parameters(), lr=0.1), batch, PRETRAIN, 0.3, AngleTerm("natural"))
     assert not torch.allclose(plain.angle_head[4].weight, model.angle_head[4].weight, atol=1e-6)
     with pytest.raises(ValueError, match="angle_target"):
         TrainPGConfig(angle_target="disk")

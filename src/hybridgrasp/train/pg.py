@@ -44,6 +44,9 @@ class TrainPGConfig(Validated):
     """Weight of the angle term in the update: 'score' (Eq. 4 as written: log pi(phi|s, p), whose gradient
     grows as 1/sigma^2) or 'natural' (that term times sigma^2: the natural gradient of the Normal mean, an
     angle error in radians; docs/hpg.md)."""
+    angle_weight: float = 1.0
+    """A further factor on the angle term's weight (after --angle-step): above 1 the shared encoder's
+    gradient leans towards the angle (our addition; 1 is Eq. 4's balance)."""
     angle_target: str = "pixel"
     """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
     (averaged over the grasp's jaw footprint, ~7 x 6 px, GGCNN's dense angle target; our deviation:
@@ -110,6 +113,7 @@ class TrainPGConfig(Validated):
         require_int("workers", self.workers, 1, 64)
         require_int("seed", self.seed, 0)
         require_positive("lr", self.lr)
+        require_positive("angle_weight", self.angle_weight)
         if self.frozen_lr is not None:
             require_positive("frozen_lr", self.frozen_lr)
         require_positive("sigma_start", self.sigma_start)

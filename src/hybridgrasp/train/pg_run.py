@@ -15,7 +15,16 @@ from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.train.common import check_same_settings
 from hybridgrasp.train.pg import TrainPGConfig, epsilon, offline_batch, sigma, switch_iteration
-from hybridgrasp.train.pg_update import FROZEN, PRETRAIN, Batch, JawFootprint, augment, freeze_encoder, pg_step
+from hybridgrasp.train.pg_update import (
+    FROZEN,
+    PRETRAIN,
+    AngleTerm,
+    Batch,
+    JawFootprint,
+    augment,
+    freeze_encoder,
+    pg_step,
+)
 
 LIVE = "live"
 FIRST_PHASE = "first-phase"
@@ -223,7 +232,8 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
     if algo == "hpg" and start >= switch_iteration(cfg):
         _second_phase(cfg, model, optimizer)
     logs = _Logs(cfg, algo, object_set.source)
-    footprint = JawFootprint(logs.camera, cfg.sim.gripper) if cfg.angle_target == "footprint" else None
+    angle_term = AngleTerm(cfg.angle_step, cfg.angle_weight, JawFootprint(logs.camera, cfg.sim.gripper)
+                           if cfg.angle_target == "footprint" else None)
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=live)
     t0 = time.perf_counter()
     stream = None
@@ -249,7 +259,7 @@ def train_pg(cfg: TrainPGConfig, algo: str) -> dict:
                     batch = offline(it)
                 if cfg.augment:  # seeded by the iteration alone, so a resumed run draws the same
                     batch = augment(batch, np.random.default_rng([cfg.seed, it, 5]))
-                stats = pg_step(model, optimizer, batch, phase, sigma(cfg, it), cfg.angle_step, footprint)
+                stats = pg_step(model, optimizer, batch, phase, sigma(cfg, it), angle_term)
                 save_weights(live, model.state_dict(), {**meta, "version": it + 1})
                 row = {"iteration": it, "phase": phase, "epsilon": settings["epsilon"], "sigma": settings["sigma"],
                        "train_success": float(batch.reward.mean()), **stats, "eval_success": None}

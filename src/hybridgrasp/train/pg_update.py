@@ -108,15 +108,31 @@ def footprint_log_prob(mean: torch.Tensor, weights: torch.Tensor, angle: torch.T
     return (weights * (-0.5 * (d / sigma) ** 2)).sum(-1) - math.log(sigma) - LOG_SQRT_2PI
 
 
+@dataclass(frozen=True)
+class AngleTerm:
+    """How the update weighs and reads the angle term of Eq. 4 (`train hpg|vpg --angle-step, --angle-weight,
+    --angle-target`); the default is Eq. 4 as written."""
+
+    step: str = "score"
+    """'score' (w = 1) or 'natural' (w = sigma^2)."""
+    weight: float = 1.0
+    """A further factor on w (1: none)."""
+    footprint: JawFootprint | None = None
+    """Read M_phi over each grasp's jaw footprint (None: at its pixel)."""
+
+    def factor(self, sigma: float) -> float:
+        return (sigma ** 2 if self.step == "natural" else 1.0) * self.weight
+
+
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, angle_step: str = "score", footprint: JawFootprint | None = None) -> dict:
+            sigma: float, angle: AngleTerm = AngleTerm()) -> dict:
     """loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step.
 
-    w = 1 ("score", Eq. 4 as written) or sigma^2 ("natural"): the Normal mean's Fisher information is
-    1/sigma^2, so the score's gradient (phi - mu)/sigma^2 times sigma^2 is the natural gradient, an angle
+    w = 1 ("score", Eq. 4 as written) or sigma^2 ("natural"), times `angle.weight`. The Normal mean's Fisher
+    information is 1/sigma^2, so the score's gradient (phi - mu)/sigma^2 times sigma^2 is the natural gradient, an angle
     error in radians. With w = 1 the angle term outweighs the position term in the shared encoder's gradient
-    by about 1/sigma^2 (6 to 100 over the sigma schedule). With a `footprint`, the angle term is averaged over
-    each grasp's jaw footprint (`footprint_log_prob`) instead of read at its pixel alone."""
+    by about 1/sigma^2 (6 to 100 over the sigma schedule). With `angle.footprint`, the angle term is averaged
+    over each grasp's jaw footprint (`footprint_log_prob`) instead of read at its pixel alone."""
     adv_all = advantages(batch, phase)
     # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
@@ -134,12 +150,11 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     logits, mean = model(preprocess(batch.depth[keep]))
     log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel[keep], dtype=torch.long),
                                      torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
-    if footprint is not None:
-        weights = footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep])
+    if angle.footprint is not None:
+        weights = angle.footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep])
         log_phi = footprint_log_prob(mean, torch.from_numpy(weights),
                                      torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
-    weight = sigma ** 2 if angle_step == "natural" else 1.0
-    loss = -((log_p + weight * log_phi) * adv).sum() / len(adv_all)
+    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
