@@ -25,6 +25,14 @@ def test_bench_model_times_ggcnn_in_both_layouts(capsys):
     out = json.loads(capsys.readouterr().out)
     assert out["network"] == "ggcnn" and out["parameters"] < 100_000  # GGCNN's ~70 k, not the actor's millions
     assert all(v["train_images_per_second"] > 0 for v in out["variants"].values())
+    # GGCNN's convolutions at 32 px by hand: 2 * cin * cout * k^2 * pixels each
+    layers = [(1, 16, 11, 32), (16, 16, 5, 32), (16, 16, 5, 16), (16, 16, 5, 16), (16, 32, 5, 8), (32, 32, 5, 8),
+              (32, 16, 3, 16), (16, 16, 3, 32), (16, 4, 1, 32)]
+    by_hand = sum(2 * cin * cout * k * k * size * size for cin, cout, k, size in layers) / 1e9
+    assert out["inference_gflop_per_image"] == pytest.approx(by_hand, rel=1e-6)
+    assert 2 < out["train_gflop_per_image"] / out["inference_gflop_per_image"] < 3  # backward: about twice forward
+    v = out["variants"]["channels_last"]
+    assert v["train_gflops"] == pytest.approx(v["train_images_per_second"] * out["train_gflop_per_image"])
     assert main(["bench", "model", "--network", "ggcnn", "--variants", "relu_first"]) == 2
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from hybridgrasp.config import Validated, require_choice, require_int
 
@@ -135,9 +135,30 @@ def bench_model(cfg: BenchModelConfig) -> dict:
         results[variant] = {"inference_images_per_second": cfg.batch / statistics.median(inf),
                             "train_images_per_second": cfg.batch / statistics.median(tr),
                             "inference_runs_s": inf, "train_runs_s": tr}
+    flops = _flops(cfg, make)
+    for v in results.values():  # how much of the CPU's arithmetic each setting uses
+        v["inference_gflops"] = v["inference_images_per_second"] * flops["inference_gflop_per_image"]
+        v["train_gflops"] = v["train_images_per_second"] * flops["train_gflop_per_image"]
     return {"benchmark": "model", "network": cfg.network, "image_size": cfg.image_size, "batch": cfg.batch,
             "repeats": cfg.repeats, "threads": torch.get_num_threads(), "upsample": cfg.upsample,
-            "parameters": sum(p.numel() for p in make(cfg, "channels_last")[0].parameters()), "variants": results}
+            "parameters": sum(p.numel() for p in make(cfg, "channels_last")[0].parameters()), **flops,
+            "variants": results}
+
+
+def _flops(cfg: BenchModelConfig, make) -> dict:
+    """Floating-point operations per image of one inference and one training step (forward and backward),
+    counted by torch's FLOP counter (convolutions and matrix products, 2 per multiply-add)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model, loss = make(replace(cfg, batch=1), "channels_last")
+    x = torch.randn(1, 1, cfg.image_size, cfg.image_size)
+    with FlopCounterMode(display=False) as train:
+        loss(model, x).backward()
+    with FlopCounterMode(display=False) as infer, torch.inference_mode():
+        model(x)
+    return {"inference_gflop_per_image": infer.get_total_flops() / 1e9,
+            "train_gflop_per_image": train.get_total_flops() / 1e9}
 
 
 def run(cfg: BenchModelConfig) -> tuple[dict, str]:
@@ -146,7 +167,10 @@ def run(cfg: BenchModelConfig) -> tuple[dict, str]:
     lines = [f"bench model: {name}, {r['parameters'] / 1e6:.2f} M parameters, "
              f"{r['image_size']}^2 input, "
              f"batch {r['batch']}, {r['threads']} threads, median of {r['repeats']}"]
+    lines.append(f"  {r['inference_gflop_per_image']:.2f} GFLOP per image inferred, "
+                 f"{r['train_gflop_per_image']:.2f} per image trained (forward and backward)")
     for name, v in r["variants"].items():
-        lines.append(f"  {name:<14} inference {v['inference_images_per_second']:6.1f} img/s   "
-                     f"training {v['train_images_per_second']:6.1f} img/s")
+        lines.append(f"  {name:<14} inference {v['inference_images_per_second']:6.1f} img/s "
+                     f"({v['inference_gflops']:5.1f} GFLOP/s)   training {v['train_images_per_second']:6.1f} img/s "
+                     f"({v['train_gflops']:5.1f} GFLOP/s)")
     return r, "\n".join(lines)
