@@ -33,6 +33,7 @@ def test_bench_model_times_ggcnn_in_both_layouts(capsys):
     assert 2 < out["train_gflop_per_image"] / out["inference_gflop_per_image"] < 3  # backward: about twice forward
     v = out["variants"]["channels_last"]
     assert v["train_gflops"] == pytest.approx(v["train_images_per_second"] * out["train_gflop_per_image"])
+    assert out["matmul_gflops"] > 0
     assert main(["bench", "model", "--network", "ggcnn", "--variants", "relu_first"]) == 2
 
 

@@ -135,7 +135,7 @@ def bench_model(cfg: BenchModelConfig) -> dict:
         results[variant] = {"inference_images_per_second": cfg.batch / statistics.median(inf),
                             "train_images_per_second": cfg.batch / statistics.median(tr),
                             "inference_runs_s": inf, "train_runs_s": tr}
-    flops = _flops(cfg, make)
+    flops = {**_flops(cfg, make), "matmul_gflops": _matmul_gflops(cfg.repeats)}
     for v in results.values():  # how much of the CPU's arithmetic each setting uses
         v["inference_gflops"] = v["inference_images_per_second"] * flops["inference_gflop_per_image"]
         v["train_gflops"] = v["train_images_per_second"] * flops["train_gflop_per_image"]
@@ -143,6 +143,15 @@ def bench_model(cfg: BenchModelConfig) -> dict:
             "repeats": cfg.repeats, "threads": torch.get_num_threads(), "upsample": cfg.upsample,
             "parameters": sum(p.numel() for p in make(cfg, "channels_last")[0].parameters()), **flops,
             "variants": results}
+
+
+def _matmul_gflops(repeats: int, n: int = 2048) -> float:
+    """What this CPU's BLAS does on one large n x n float32 matrix product (2 n^3 FLOP), median of runs: the
+    reference the network's GFLOP/s can be held against."""
+    import torch
+
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    return 2 * n ** 3 / statistics.median(_time(lambda: torch.mm(a, b), repeats)) / 1e9
 
 
 def _flops(cfg: BenchModelConfig, make) -> dict:
@@ -168,7 +177,8 @@ def run(cfg: BenchModelConfig) -> tuple[dict, str]:
              f"{r['image_size']}^2 input, "
              f"batch {r['batch']}, {r['threads']} threads, median of {r['repeats']}"]
     lines.append(f"  {r['inference_gflop_per_image']:.2f} GFLOP per image inferred, "
-                 f"{r['train_gflop_per_image']:.2f} per image trained (forward and backward)")
+                 f"{r['train_gflop_per_image']:.2f} per image trained (forward and backward); "
+                 f"a {2048}^2 matrix product runs at {r['matmul_gflops']:.1f} GFLOP/s")
     for name, v in r["variants"].items():
         lines.append(f"  {name:<14} inference {v['inference_images_per_second']:6.1f} img/s "
                      f"({v['inference_gflops']:5.1f} GFLOP/s)   training {v['train_images_per_second']:6.1f} img/s "
