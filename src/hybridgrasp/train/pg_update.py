@@ -148,12 +148,12 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
     model.train()
     logits, mean = model(preprocess(batch.depth[keep]))
-    log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel[keep], dtype=torch.long),
-                                     torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
+    pixel = torch.as_tensor(batch.pixel[keep], dtype=torch.long)
+    phi = torch.as_tensor(batch.angle[keep], dtype=torch.float32)
+    log_p, log_phi = hybrid_log_prob(logits, mean, pixel, phi, sigma)
     if angle.footprint is not None:
         weights = angle.footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep])
-        log_phi = footprint_log_prob(mean, torch.from_numpy(weights),
-                                     torch.as_tensor(batch.angle[keep], dtype=torch.float32), sigma)
+        log_phi = footprint_log_prob(mean, torch.from_numpy(weights), phi, sigma)
     loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
@@ -162,8 +162,7 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
         entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean()
         # How far the angle map is, at the grasp's pixel, from the angles the update pulls it towards.
         pulled = adv > 0
-        mu = mean.gather(1, torch.as_tensor(batch.pixel[keep], dtype=torch.long)[:, None])[:, 0]
-        off = wrap(torch.as_tensor(batch.angle[keep], dtype=torch.float32) - mu).abs()[pulled]
+        off = wrap(phi - mean.gather(1, pixel[:, None])[:, 0]).abs()[pulled]
     return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), "position_entropy": entropy.item(),
             "mean_log_p": log_p.mean().item(), "active": int(keep.size),
             "angle_error": off.mean().item() if off.numel() else None}
