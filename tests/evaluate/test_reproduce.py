@@ -30,3 +30,31 @@ def test_tiny_reproduction_runs_every_stage_and_reports(tmp_path, monkeypatch):
     assert len(stamps) == 6
     rp.reproduce(cfg)  # rerun: finished stages are kept, not redone
     assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.done.json")} == stamps
+
+
+def test_our_recipe_pretrains_on_the_log_and_branches_vanilla_pg(tmp_path, monkeypatch):
+    import json
+    from dataclasses import replace
+
+    from hybridgrasp.errors import UserError
+    from hybridgrasp.train.common import read_metrics
+
+    monkeypatch.setitem(rp.SCALES, "smoke", replace(TINY, pretrain_batch=4))
+    out = tmp_path / "r"
+    cfg = rp.ReproduceConfig(out=out, recipe="ours", workers=1, progress=False)
+    result = rp.reproduce(cfg)
+    assert result["recipe"] == "ours"
+    assert len(list(out.glob("*.done.json"))) == 7  # the pg-data stage besides the six
+    hpg = json.loads((out / "hpg" / "train_config.json").read_text())
+    for key, value in rp.RECIPES["ours"].train.items():
+        assert hpg[key] == value
+    assert hpg["pretrain_batches"] == str(out / "pg-data") and hpg["pretrain_batch"] == 4
+    vpg = json.loads((out / "vpg" / "train_config.json").read_text())
+    assert vpg["branch_from"] == str(out / "hpg")
+    # Iteration 0 (the first phase: round(0.3 * 2) = 1 iteration, offline) is shared; then they part.
+    h, v = read_metrics(out / "hpg"), read_metrics(out / "vpg")
+    assert len(h) == len(v) == 2 and h[0] == v[0] and h[1]["phase"] != v[1]["phase"]
+    report = (out / "REPORT.md").read_text()
+    assert "--recipe ours" in report and "first 1 iterations offline on the heuristic log, 4 rows each" in report
+    with pytest.raises(UserError, match="recipe"):  # the finished stages are the other recipe's
+        rp.reproduce(replace(cfg, recipe="paper"))

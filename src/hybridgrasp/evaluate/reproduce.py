@@ -26,15 +26,45 @@ class Scale:
     eval_episodes: int
     trials: tuple[int, ...]
     seeds: int
+    pretrain_batch: int = 64
+    """Rows per offline iteration of H-PG's first phase (the `ours` recipe)."""
 
 
 SCALES = {
     # Finishes in minutes on a 2-core machine: small images, small everything; checks the plumbing only.
     "smoke": Scale(image_size=64, collect_episodes=120, max_successes=7000, ggcnn_epochs=3, pg_iterations=20,
-                   pg_batch=8, eval_every=5, eval_episodes=8, trials=(10, 20), seeds=2),
+                   pg_batch=8, eval_every=5, eval_episodes=8, trials=(10, 20), seeds=2, pretrain_batch=16),
     # The paper's sizes: 7000 heuristic successes, 1500 iterations, n = 50 and 100, 5 seeds.
     "paper": Scale(image_size=128, collect_episodes=9500, max_successes=7000, ggcnn_epochs=15, pg_iterations=1500,
                    pg_batch=16, eval_every=25, eval_episodes=50, trials=(50, 100), seeds=5),
+}
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """How a reproduction trains H-PG and Vanilla-PG."""
+
+    train: dict = field(default_factory=dict)
+    """TrainPGConfig settings that differ from the paper's defaults."""
+    pretrain: bool = False
+    """H-PG's first phase runs offline on every grasp of the heuristic log (a `dataset pg` set)."""
+    branch: bool = False
+    """Vanilla-PG starts from H-PG's first phase (--branch-from): the two differ only after the switch."""
+    sizes: dict = field(default_factory=dict)
+    """Per scale name, the Scale fields that differ under this recipe."""
+
+
+RECIPES = {
+    # Sections 3 and 4: both methods trained online from scratch, 10 % first phase, Eq. 4's angle term.
+    "paper": Recipe(),
+    # docs/hpg.md "The recipe we recommend" (Table 1's first row in docs/results.md): the vector angle head read
+    # over the jaw footprint, the natural angle step, a first phase of 30 % run offline on 28 000 logged
+    # heuristic grasps, then 70 % online with the encoder frozen.
+    "ours": Recipe(
+        train={"angle": "vector", "angle_target": "footprint", "angle_step": "natural", "upsample": "resize",
+               "frozen_lr": 3e-5, "switch_fraction": 0.3},
+        pretrain=True, branch=True,
+        sizes={"paper": {"collect_episodes": 28000, "pg_iterations": 1000, "eval_every": 100, "eval_episodes": 32}}),
 }
 
 
@@ -45,6 +75,9 @@ class ReproduceConfig(Validated):
 
     scale: str = "smoke"
     """smoke (minutes, small images) or paper (the paper's sizes; hours on a CPU)."""
+    recipe: str = "paper"
+    """How H-PG and Vanilla-PG are trained: paper (sections 3-4 as written) or ours (docs/hpg.md's recommended
+    recipe: its first phase offline on the heuristic log, vector angle head, footprint target)."""
     objects: str = "builtin"
     """Object set: builtin or a directory laid out as <name>/model.urdf."""
     out: Path = Path("runs/reproduce")
@@ -62,9 +95,13 @@ class ReproduceConfig(Validated):
 
     def validate(self) -> None:
         require_choice("scale", self.scale, SCALES)
+        require_choice("recipe", self.recipe, RECIPES)
+
+    def sizes(self) -> Scale:
+        return replace(SCALES[self.scale], **RECIPES[self.recipe].sizes.get(self.scale, {}))
 
     def resolved_sim(self) -> SimConfig:
-        return replace(self.sim, scene=replace(self.sim.scene, image_size=SCALES[self.scale].image_size))
+        return replace(self.sim, scene=replace(self.sim.scene, image_size=self.sizes().image_size))
 
 
 def _stage(out: Path, name: str, fn) -> dict:
@@ -82,12 +119,13 @@ def _stage(out: Path, name: str, fn) -> dict:
 def _stages(cfg: ReproduceConfig) -> dict:
     from hybridgrasp.collect.stage import CollectConfig, collect
     from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset
+    from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
     from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
     from hybridgrasp.train.ggcnn import TrainGGCNNConfig, train_ggcnn
     from hybridgrasp.train.pg import TrainPGConfig
     from hybridgrasp.train.pg_run import train_pg
 
-    s, out, sim = SCALES[cfg.scale], cfg.out, cfg.resolved_sim()
+    s, out, sim, recipe = cfg.sizes(), cfg.out, cfg.resolved_sim(), RECIPES[cfg.recipe]
     log = out / "heuristic.mcap"
     results = {"collect": _stage(out, "collect", lambda: collect(CollectConfig(
         out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
@@ -97,11 +135,18 @@ def _stages(cfg: ReproduceConfig) -> dict:
     results["ggcnn"] = _stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
         data=out / "ggcnn-data", out=out / "ggcnn", epochs=s.ggcnn_epochs, seed=cfg.seed,
         resume=(out / "ggcnn").exists(), progress=cfg.progress)))
-    for algo in ("vpg", "hpg"):
-        results[algo] = _stage(out, algo, lambda algo=algo: train_pg(TrainPGConfig(
-            out=out / algo, iterations=s.pg_iterations, batch=s.pg_batch, objects=cfg.objects, workers=cfg.workers,
-            seed=cfg.seed + 1, eval_every=s.eval_every, eval_episodes=s.eval_episodes,
-            resume=(out / algo).exists(), progress=cfg.progress, sim=sim), algo))
+    pretrain = {}
+    if recipe.pretrain:
+        results["pg-data"] = _stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
+            logs=(log,), out=out / "pg-data", progress=cfg.progress)))
+        pretrain = {"pretrain_batches": out / "pg-data", "pretrain_batch": s.pretrain_batch}
+    for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
+        run = out / algo
+        branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}
+        results[algo] = _stage(out, algo, lambda algo=algo, run=run, branch=branch: train_pg(TrainPGConfig(
+            out=run, iterations=s.pg_iterations, batch=s.pg_batch, objects=cfg.objects, workers=cfg.workers,
+            seed=cfg.seed + 1, eval_every=s.eval_every, eval_episodes=s.eval_episodes, resume=run.exists(),
+            progress=cfg.progress, sim=sim, **recipe.train, **pretrain, **branch), algo))
     methods = ("random", "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
     results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, out=out / "evaluate",
@@ -116,7 +161,7 @@ def _figures(cfg: ReproduceConfig) -> dict:
     from hybridgrasp.train.ggcnn import plot_losses
     from hybridgrasp.viz.png import figure5
 
-    out, s = cfg.out, SCALES[cfg.scale]
+    out, s = cfg.out, cfg.sizes()
     plot_runs([out / "hpg", out / "vpg"], out / "figure3.png")
     plot_losses(read_metrics(out / "ggcnn"), out / "figure4.png")
     from hybridgrasp.evaluate.stage import EvaluateConfig
@@ -139,7 +184,7 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
 
     from hybridgrasp.evaluate.stage import PAPER_TABLE1
 
-    s = SCALES[cfg.scale]
+    s = cfg.sizes()
     ev = results["evaluate"]
     cells = {(c["method"], c["n"]): c for c in ev["cells"]}
     head = "| method | " + " | ".join(f"ours n={n}" for n in s.trials) + " | paper n=50 | paper n=100 |"
@@ -155,7 +200,7 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
 Objects: `{cfg.objects}`; {s.image_size} x {s.image_size} depth; {cfg.workers} workers;
 machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}. Wall time {seconds / 60:.1f} min.
 
-Command: `hybridgrasp reproduce --scale {cfg.scale} --objects {cfg.objects} --out {cfg.out}`
+Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --objects {cfg.objects} --out {cfg.out}`
 
 ## Table 1: single-object grasp success (%), mean ± std over {s.seeds} seeds
 
@@ -184,24 +229,42 @@ random and oracle bound what a planner can do here. The numbers are the evaluate
 {stage_times}
 
 Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']} successes used), GGCNN
-{s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations of {s.pg_batch} grasps.
+{s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations of {s.pg_batch} grasps,
+{_recipe_line(cfg, s)}
 """
+
+
+def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
+    recipe = RECIPES[cfg.recipe]
+    if cfg.recipe == "paper":
+        return "the paper's recipe (sections 3-4: online from scratch, switch at 10 %)."
+    first = round(recipe.train.get("switch_fraction", 0.1) * s.pg_iterations)
+    settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.train.items())
+    return (f"our recipe (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
+            f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if recipe.branch else ''}; {settings}.")
 
 
 def reproduce(cfg: ReproduceConfig) -> dict:
     start = time.perf_counter()
+    saved = cfg.out / "reproduce_config.json"
+    if saved.is_file():  # a rerun: its finished stages are reused, so they must be this configuration's
+        from hybridgrasp.train.common import check_same_settings
+
+        check_same_settings(cfg, json.loads(saved.read_text()), ("out", "workers", "progress", "json"),
+                            f"rerun the reproduction in {cfg.out}")
     cfg.out.mkdir(parents=True, exist_ok=True)
-    write_config(cfg, cfg.out / "reproduce_config.json")
+    write_config(cfg, saved)
     results = _stages(cfg)
     figures = _figures(cfg)
     seconds = time.perf_counter() - start
     (cfg.out / "REPORT.md").write_text(_report(cfg, results, seconds))
     table = {f"{c['method']} n={c['n']}": {"mean": c["mean"], "std": c["std"]} for c in results["evaluate"]["cells"]}
-    return {"out": str(cfg.out), "scale": cfg.scale, "seconds": seconds, "table": table, "figures": figures,
-            "config": to_jsonable(cfg)}
+    return {"out": str(cfg.out), "scale": cfg.scale, "recipe": cfg.recipe, "seconds": seconds, "table": table,
+            "figures": figures, "config": to_jsonable(cfg)}
 
 
 def run(cfg: ReproduceConfig) -> tuple[dict, str]:
     result = reproduce(cfg)
     rows = "\n".join(f"  {k:<16} {100 * v['mean']:6.2f} ± {100 * v['std']:5.2f}" for k, v in result["table"].items())
-    return result, f"reproduce ({cfg.scale}): {cfg.out / 'REPORT.md'} in {result['seconds'] / 60:.1f} min\n{rows}"
+    minutes = result["seconds"] / 60
+    return result, f"reproduce ({cfg.scale}, {cfg.recipe} recipe): {cfg.out / 'REPORT.md'} in {minutes:.1f} min\n{rows}"
