@@ -126,16 +126,23 @@ def angle_mean(raw: torch.Tensor, kind: str) -> torch.Tensor:
     return wrap(raw[:, 0]) if kind == "wrap" else (math.pi / 2) * torch.tanh(raw[:, 0])
 
 
+def normal_log_density(d: torch.Tensor, sigma: float) -> torch.Tensor:
+    """log N(d; 0, sigma): the angle density at (wrapped) differences d from the mean."""
+    return -0.5 * (d / sigma) ** 2 - math.log(sigma) - LOG_SQRT_2PI
+
+
+def position_log_prob(logits: torch.Tensor, pixel: torch.Tensor) -> torch.Tensor:
+    """log pi(p|s) of pixels p under softmax(M_p) over all H*W pixels."""
+    return torch.log_softmax(logits, dim=-1).gather(1, pixel[:, None])[:, 0]
+
+
 def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tensor, angle: torch.Tensor,
                     sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
     """log pi(p|s) and log pi(phi|s, p) (Eq. 1b) of actions (pixel, angle); the angle term uses the Normal
     density of the wrapped difference phi - M_phi[p], exact up to the (negligible for sigma <= 0.5) mass of
     the other windings."""
-    log_p = torch.log_softmax(logits, dim=-1).gather(1, pixel[:, None])[:, 0]
     mu = mean.gather(1, pixel[:, None])[:, 0]
-    d = wrap(angle - mu)
-    log_phi = -0.5 * (d / sigma) ** 2 - math.log(sigma) - LOG_SQRT_2PI
-    return log_p, log_phi
+    return position_log_prob(logits, pixel), normal_log_density(wrap(angle - mu), sigma)
 
 
 def load_actor(run: Path) -> tuple[HybridActor, dict]:

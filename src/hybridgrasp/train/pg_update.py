@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from hybridgrasp.policies.hpg import LOG_SQRT_2PI, HybridActor, hybrid_log_prob, wrap
+from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, normal_log_density, position_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.policies.returns import centred, reward_to_go
 from hybridgrasp.sim.grasp import wrap_angle
@@ -104,8 +104,7 @@ def footprint_log_prob(mean: torch.Tensor, weights: torch.Tensor, angle: torch.T
     """sum_k w_k log N(phi; M_phi[k], sigma) over each grasp's footprint pixels k: the angle term of Eq. 4
     read at every pixel the jaws cover rather than at the one sampled (our deviation, GGCNN-style dense
     angle supervision; with weights one-hot at the pixel it is log pi(phi|s, p) exactly)."""
-    d = wrap(angle[:, None] - mean)
-    return (weights * (-0.5 * (d / sigma) ** 2)).sum(-1) - math.log(sigma) - LOG_SQRT_2PI
+    return (weights * normal_log_density(wrap(angle[:, None] - mean), sigma)).sum(-1)
 
 
 @dataclass(frozen=True)
@@ -150,10 +149,12 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     logits, mean = model(preprocess(batch.depth[keep]))
     pixel = torch.as_tensor(batch.pixel[keep], dtype=torch.long)
     phi = torch.as_tensor(batch.angle[keep], dtype=torch.float32)
-    log_p, log_phi = hybrid_log_prob(logits, mean, pixel, phi, sigma)
-    if angle.footprint is not None:
+    if angle.footprint is None:
+        log_p, log_phi = hybrid_log_prob(logits, mean, pixel, phi, sigma)
+    else:
         weights = angle.footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep])
-        log_phi = footprint_log_prob(mean, torch.from_numpy(weights), phi, sigma)
+        log_p, log_phi = position_log_prob(logits, pixel), footprint_log_prob(mean, torch.from_numpy(weights),
+                                                                               phi, sigma)
     loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
