@@ -13,7 +13,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerContext, make_planner
 from hybridgrasp.policies.ggcnn import GGCNN, angle_from_maps
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
-from hybridgrasp.train.ggcnn import TrainGGCNNConfig, augment, train_ggcnn
+from hybridgrasp.train.ggcnn import HEADS, SparseTargets, TrainGGCNNConfig, augment, load_split, train_ggcnn
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 
@@ -103,3 +103,32 @@ def test_bad_checkpoints_are_one_line_errors(data, tmp_path):
             make_planner("ggcnn", ctx(tmp_path / "run"))
     finally:
         env_camera.close()
+
+
+def test_sparse_targets_give_back_the_dense_maps_exactly():
+    rng = np.random.default_rng(0)
+    dense = np.zeros((5, 4, 6, 7), np.float32)
+    for i in (0, 1, 3, 4):  # row 2 has no footprint at all
+        v, u = rng.integers(0, 5), rng.integers(0, 6)
+        dense[i, :, v:v + 2, u:u + 2] = rng.normal(size=(4, 2, 2))
+    dense[4, 1, 5, 6] = -3.0  # a pixel where one map only is non-zero
+    whole = SparseTargets.from_dense(dense)
+    assert len(whole) == 5 and len(whole.pixels) == np.count_nonzero((dense != 0).any(axis=1))
+    np.testing.assert_array_equal(whole[np.arange(5)], dense)
+    np.testing.assert_array_equal(whole[np.array([4, 2, 0, 4])], dense[[4, 2, 0, 4]])
+    np.testing.assert_array_equal(whole[np.array([], int)], dense[:0])
+    joined = SparseTargets.concatenate([SparseTargets.from_dense(dense[:2]), SparseTargets.from_dense(dense[2:])])
+    np.testing.assert_array_equal(joined[np.arange(5)], dense)
+
+
+def test_a_dataset_loads_sparse_and_matches_its_parquet(data):
+    import pyarrow.parquet as pq
+
+    depth, targets = load_split(data, "train")
+    files = sorted(data.glob("train-*.parquet"))
+    table = pq.read_table(files[0])
+    h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
+    dense = np.stack([table.column(k).combine_chunks().flatten().to_numpy().reshape(-1, h, w) for k in HEADS], 1)
+    n = len(dense)
+    np.testing.assert_array_equal(targets[np.arange(n)], dense)
+    assert len(depth) == len(targets) and targets.values.nbytes + targets.pixels.nbytes < dense.nbytes / 20
