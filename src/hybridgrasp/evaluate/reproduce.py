@@ -58,11 +58,11 @@ RECIPES = {
     # Sections 3 and 4: both methods trained online from scratch, 10 % first phase, Eq. 4's angle term.
     "paper": Recipe(),
     # docs/hpg.md "The recipe we recommend" (Table 1's first row in docs/results.md): the vector angle head read
-    # over the jaw footprint, the natural angle step, a first phase of 30 % run offline on 28 000 logged
-    # heuristic grasps, then 70 % online with the encoder frozen.
+    # over the jaw footprint, the natural angle step, a first phase of 60 % run offline on 28 000 logged
+    # heuristic grasps, then 40 % online with the encoder frozen.
     "ours": Recipe(
         train={"angle": "vector", "angle_target": "footprint", "angle_step": "natural", "upsample": "resize",
-               "frozen_lr": 3e-5, "switch_fraction": 0.3},
+               "frozen_lr": 3e-5, "switch_fraction": 0.6},
         pretrain=True, branch=True,
         sizes={"paper": {"collect_episodes": 28000, "pg_iterations": 1000, "eval_every": 100, "eval_episodes": 32}}),
 }
