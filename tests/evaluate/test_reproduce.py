@@ -51,7 +51,7 @@ def test_our_recipe_pretrains_on_the_log_and_branches_vanilla_pg(tmp_path, monke
     assert hpg["pretrain_batches"] == str(out / "pg-data") and hpg["pretrain_batch"] == 4
     vpg = json.loads((out / "vpg" / "train_config.json").read_text())
     assert vpg["branch_from"] == str(out / "hpg")
-    # Iteration 0 (the first phase: round(0.3 * 2) = 1 iteration, offline) is shared; then they part.
+    # Iteration 0 (the first phase: round(0.6 * 2) = 1 iteration, offline) is shared; then they part.
     h, v = read_metrics(out / "hpg"), read_metrics(out / "vpg")
     assert len(h) == len(v) == 2 and h[0] == v[0] and h[1]["phase"] != v[1]["phase"]
     report = (out / "REPORT.md").read_text()

@@ -59,7 +59,7 @@ class TrainGGCNNConfig(Validated):
 @dataclass(frozen=True)
 class SparseTargets:
     """GGCNN's four target maps of N rows, kept as the pixels where any map is non-zero (one grasp's jaw
-    footprint, ~40 of the 16 384 pixels at 128 px): about 1/300 of the dense maps' memory. Indexing gives the
+    footprint, ~60 of the 16 384 pixels at 128 px): about 1/200 of the dense maps' memory. Indexing gives the
     rows back dense, value for value."""
 
     shape: tuple[int, int]
