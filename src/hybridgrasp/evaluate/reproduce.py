@@ -236,9 +236,9 @@ Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']
 
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     recipe = RECIPES[cfg.recipe]
-    if cfg.recipe == "paper":
-        return "the paper's recipe (sections 3-4: online from scratch, switch at 10 %)."
     first = round(recipe.train.get("switch_fraction", 0.1) * s.pg_iterations)
+    if recipe == Recipe():  # no deviation from sections 3-4
+        return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
     settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.train.items())
     return (f"our recipe (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
             f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if recipe.branch else ''}; {settings}.")
