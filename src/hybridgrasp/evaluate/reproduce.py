@@ -235,8 +235,10 @@ Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']
 
 
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
+    from hybridgrasp.train.pg import TrainPGConfig, switch_iteration
+
     recipe = RECIPES[cfg.recipe]
-    first = round(recipe.train.get("switch_fraction", 0.1) * s.pg_iterations)
+    first = switch_iteration(TrainPGConfig(iterations=s.pg_iterations, **recipe.train))
     if recipe == Recipe():  # no deviation from sections 3-4
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
     settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.train.items())
