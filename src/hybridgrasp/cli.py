@@ -27,6 +27,8 @@ class Command:
     runner: str
     """module:function taking the config and returning (result dict, human-readable text)."""
     summary: str
+    presets: str | None = None
+    """module:function(config class, name) giving the defaults of ``--recipe name``."""
 
 
 COMMANDS: tuple[Command, ...] = (
@@ -38,10 +40,11 @@ COMMANDS: tuple[Command, ...] = (
             "H-PG batches (Parquet) from MCAP logs, for offline policy-gradient training"),
     Command(("train", "ggcnn"), "hybridgrasp.train.ggcnn:TrainGGCNNConfig", "hybridgrasp.train.ggcnn:run",
             "train GGCNN on a GGCNN dataset (model.safetensors + config.json)"),
-    Command(("train", "hpg"), "hybridgrasp.train.pg:TrainPGConfig", "hybridgrasp.train.pg_run:run_hpg",
-            "train the hybrid policy with H-PG (Eq. 6, then frozen encoder and Eq. 7)"),
-    Command(("train", "vpg"), "hybridgrasp.train.pg:TrainPGConfig", "hybridgrasp.train.pg_run:run_vpg",
-            "train the hybrid policy with Vanilla-PG (Eq. 6 throughout)"),
+    Command(("train", "hpg"), "hybridgrasp.train.recipes:TrainHPGConfig", "hybridgrasp.train.hpg:run_hpg",
+            "train the hybrid policy with H-PG (Eq. 6, then frozen encoder and Eq. 7)",
+            "hybridgrasp.train.recipes:preset"),
+    Command(("train", "vpg"), "hybridgrasp.train.recipes:TrainVPGConfig", "hybridgrasp.train.hpg:run_vpg",
+            "train the hybrid policy with Vanilla-PG (Eq. 6 throughout)", "hybridgrasp.train.recipes:preset"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("train", "agreement"), "hybridgrasp.train.agreement:AgreementConfig", "hybridgrasp.train.agreement:run",
@@ -62,7 +65,7 @@ COMMANDS: tuple[Command, ...] = (
             "what an object set holds: name, mass, size"),
     Command(("objects", "show"), "hybridgrasp.sim.objects_cli:ShowConfig", "hybridgrasp.sim.objects_cli:run_show",
             "one object dropped in the bin, as a depth PNG"),
-    Command(("logs", "info"), "hybridgrasp.datasets.info:LogsInfoConfig", "hybridgrasp.datasets.info:run",
+    Command(("logs", "info"), "hybridgrasp.logs.info:LogsInfoConfig", "hybridgrasp.logs.info:run",
             "episodes, planners, success per object, size and clean finish of MCAP logs"),
     Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",
             "complete grasp trials per second and success rate"),
@@ -86,6 +89,25 @@ def _usage(prefix: tuple[str, ...]) -> str:
     lines += [f"  {' '.join(c.words):<{width}}  {c.summary}" for c in rows]
     lines += ["", "Run 'hybridgrasp COMMAND --help' for a command's options."]
     return "\n".join(lines)
+
+
+def _flag(argv: list[str], name: str) -> str | None:
+    """The value given to ``--name`` (``--name V`` or ``--name=V``), the last one if repeated."""
+    value = None
+    for i, word in enumerate(argv):
+        if word == name and i + 1 < len(argv):
+            value = argv[i + 1]
+        elif word.startswith(name + "="):
+            value = word.split("=", 1)[1]
+    return value
+
+
+def _config(command: Command, args: list[str]):
+    """The command's config from its arguments; a named recipe's settings are the defaults they override."""
+    cls = _load(command.config)
+    name = _flag(args, "--recipe") if command.presets else None
+    default = _load(command.presets)(cls, name) if name is not None else None
+    return tyro.cli(cls, args=args, default=default, prog="hybridgrasp " + " ".join(command.words))
 
 
 def _match(argv: list[str]) -> Command | None:
@@ -112,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     rest = argv[len(command.words):]
     try:
         with deferred_validation():
-            config = tyro.cli(_load(command.config), args=rest, prog="hybridgrasp " + " ".join(command.words))
+            config = _config(command, rest)
         validate_tree(config)
         result, text = _load(command.runner)(config)
     except (UserError, ValueError, OSError) as exc:

@@ -7,7 +7,7 @@ import pytest
 from hybridgrasp.cli import main
 from hybridgrasp.collect import logformat as lf
 from hybridgrasp.collect.stage import CollectConfig, collect
-from hybridgrasp.datasets.logs import LogScan, read_episodes, scan_log
+from hybridgrasp.logs.reader import LogScan, read_episodes, scan_log
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim import SceneConfig, SimConfig
 

@@ -111,7 +111,7 @@ def test_an_unreachable_grasp_fails_cleanly_with_its_reason():
 
 @needs_arm
 def test_an_unreachable_grasp_is_logged_with_its_reason(tmp_path):
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
 
     out = tmp_path / "far.mcap"
     code = main(["collect", "--policy", "oracle", "--episodes", "2", "--robot", "lrmate200id", "--robot-dir",
@@ -123,7 +123,7 @@ def test_an_unreachable_grasp_is_logged_with_its_reason(tmp_path):
 
 @needs_arm
 def test_oracle_grasps_with_the_arm_and_same_seed_same_outcome(tmp_path):
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
 
     outs = []
     for name in ("a", "b"):

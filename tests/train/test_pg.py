@@ -312,7 +312,7 @@ def test_resume_refuses_settings_that_would_splice_two_runs(tmp_path):
 def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     """--branch-from: Vanilla-PG started from an H-PG run's first phase ends with the weights, metrics and
     first-phase logs of a Vanilla-PG run trained from scratch; other settings or no first phase are refused."""
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.errors import UserError
 
     train_pg(tiny(tmp_path / "h"), "hpg")  # the switch is at iteration 2
@@ -354,7 +354,7 @@ def test_vpg_keeps_training_the_encoder(tmp_path):
 
 
 def test_training_logs_record_exploration_and_policy(tmp_path):
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
 
     train_pg(tiny(tmp_path / "l", iterations=2, explore_fraction=1.0, epsilon_end=0.5), "hpg")
     sources = {s.source for e in read_episodes(sorted((tmp_path / "l").glob("rollouts-*.mcap"))) for s in e.steps}
@@ -418,7 +418,7 @@ def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
 def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
     """--pretrain-batches: the iterations before the switch read logged grasps, the later ones collect."""
     from hybridgrasp.collect.stage import CollectConfig, collect
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
     from hybridgrasp.errors import UserError
 

@@ -7,18 +7,21 @@ depend on how many workers share the work or in which order they finish.
 from __future__ import annotations
 
 import multiprocessing as mp
+import shutil
 import sys
+import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.policies.base import Planner, PlannerContext, make_planner
+from hybridgrasp.config import to_jsonable
+from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
+from hybridgrasp.policies.base import Planner, PlannerContext, PlannerSettings, Weights, make_planner
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.env import GraspEnv
-from hybridgrasp.sim.grasp import Grasp
 
 
 @dataclass(frozen=True)
@@ -36,40 +39,6 @@ class RolloutSpec:
     """Learned planners sample from their probability map instead of taking its best pixel."""
 
 
-@dataclass(frozen=True)
-class StepRecord:
-    """One grasp attempt: what the planner saw and chose, and what happened."""
-
-    step: int
-    grasp: Grasp
-    source: str
-    reward: float
-    success: bool
-    failure: str | None
-    object_name: str | None
-    objects: tuple[str, ...]
-    """Objects in the bin when the grasp was planned."""
-    grasp_world: dict[str, float]
-    sim_time: float
-    depth: np.ndarray | None
-    position_probability: np.ndarray | None
-    angle_map: np.ndarray | None
-
-
-@dataclass(frozen=True)
-class EpisodeRecord:
-    """A whole episode: its index and seed, the objects dropped, and its steps."""
-
-    episode: int
-    seed: int
-    objects: tuple[str, ...]
-    steps: tuple[StepRecord, ...]
-
-    @property
-    def successes(self) -> int:
-        return sum(s.success for s in self.steps)
-
-
 def episode_seed(seed: int, episode: int) -> int:
     """The environment seed of episode ``episode`` in a run seeded ``seed``."""
     return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint64)[0])
@@ -83,15 +52,17 @@ class Roller:
         self.env = GraspEnv(spec.objects, spec.config)
         context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint, sample=spec.sample)
         self.planner: Planner = make_planner(spec.policy, context)
+        self._env = to_jsonable(spec.config)
+        self._checkpoint = str(spec.checkpoint) if spec.checkpoint is not None else None
 
-    def run(self, episode: int, settings: dict | None = None) -> EpisodeRecord:
-        """One episode; ``settings`` (epsilon, weights version, ...) go to planners that take them."""
-        if settings is not None and hasattr(self.planner, "configure"):
+    def run(self, episode: int, settings: PlannerSettings | None = None, seed: int | None = None) -> Episode:
+        """One episode of the scenes of base seed ``seed`` (default: the spec's); ``settings`` go to the planner."""
+        if settings is not None:
             self.planner.configure(settings)
         spec, env = self.spec, self.env
-        base = spec.seed if settings is None else int(settings.get("seed", spec.seed))
-        seed = episode_seed(base, episode)
-        depth, info = env.reset(seed=seed)
+        base = spec.seed if seed is None else seed
+        scene = episode_seed(base, episode)
+        depth, info = env.reset(seed=scene)
         rng = np.random.default_rng([base, episode, 1])
         steps, done, t = [], False, 0
         while not done:
@@ -101,14 +72,15 @@ class Roller:
             keep = spec.keep_images
             seen, in_bin = depth, info["objects"]
             depth, reward, terminated, truncated, info = env.step(action)
-            steps.append(StepRecord(
+            steps.append(Step(
                 step=t, grasp=plan.grasp, source=plan.source, reward=reward,
                 success=info["success"], failure=info["failure"], object_name=info["object"], objects=in_bin,
-                grasp_world=info["grasp_world"], sim_time=env.world.sim_time,
+                world=tuple(info["grasp_world"][k] for k in WORLD_KEYS), sim_time=env.world.sim_time,
                 depth=seen if keep else None, position_probability=plan.position_probability if keep else None,
-                angle_map=plan.angle if keep else None))
+                angle=plan.angle if keep else None))
             done, t = terminated or truncated, t + 1
-        return EpisodeRecord(episode, seed, env.episode_objects, tuple(steps))
+        return Episode(episode, scene, env.episode_objects, tuple(steps), planner=spec.policy,
+                       object_set=env.object_set.source, checkpoint=self._checkpoint, env=self._env)
 
     def close(self) -> None:
         self.env.close()
@@ -128,7 +100,7 @@ def _ready(_: int) -> bool:
     return _ROLLER is not None
 
 
-def _run_one(task: tuple[int, dict | None]) -> EpisodeRecord:
+def _run_one(task: tuple[int, PlannerSettings | None, int | None]) -> Episode:
     assert _ROLLER is not None
     return _ROLLER.run(*task)
 
@@ -142,6 +114,7 @@ class EpisodeRunner:
         self.workers = workers
         self._roller = Roller(spec) if workers == 1 else None
         self._pool = None
+        self._weights_dir: Path | None = None
         if workers > 1:
             # Build one worker's environment and planner here first: an error in a pool's initialiser (a bad
             # robot folder, corrupt weights) would otherwise make multiprocessing respawn workers forever.
@@ -149,13 +122,31 @@ class EpisodeRunner:
             self._pool = mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(spec,))
             self._pool.map(_ready, range(workers), chunksize=1)
 
-    def run(self, episodes: list[int], settings: dict | None = None) -> Iterator[EpisodeRecord]:
-        """Records of the given episode indices, in index order."""
+    @property
+    def in_process(self) -> bool:
+        """Episodes run in this process (one worker), not in a pool."""
+        return self._roller is not None
+
+    def publish(self, state: Mapping, version: int) -> Weights:
+        """Weights for ``PlannerSettings``: the state itself for an in-process planner; for a pool, written
+        once to a private directory (removed on close) that the workers load from."""
+        if self.in_process:
+            return Weights(version, state=state)
+        from hybridgrasp.policies.checkpoint import save_weights
+
+        if self._weights_dir is None:
+            self._weights_dir = Path(tempfile.mkdtemp(prefix="hybridgrasp-weights-"))
+        save_weights(self._weights_dir, dict(state), {"version": version})
+        return Weights(version, run=self._weights_dir)
+
+    def run(self, episodes: list[int], settings: PlannerSettings | None = None,
+            seed: int | None = None) -> Iterator[Episode]:
+        """Episodes of the given indices, in index order (of base seed ``seed``, default the spec's)."""
         if self._roller is not None:
             for episode in episodes:
-                yield self._roller.run(episode, settings)
+                yield self._roller.run(episode, settings, seed)
         else:
-            yield from self._pool.imap(_run_one, [(e, settings) for e in episodes], chunksize=1)
+            yield from self._pool.imap(_run_one, [(e, settings, seed) for e in episodes], chunksize=1)
 
     def close(self) -> None:
         if self._roller is not None:
@@ -163,6 +154,8 @@ class EpisodeRunner:
         if self._pool is not None:
             self._pool.terminate()
             self._pool.join()
+        if self._weights_dir is not None:
+            shutil.rmtree(self._weights_dir, ignore_errors=True)
 
     def __enter__(self) -> EpisodeRunner:
         return self
@@ -171,7 +164,7 @@ class EpisodeRunner:
         self.close()
 
 
-def run_episodes(spec: RolloutSpec, episodes: list[int], workers: int = 1) -> Iterator[EpisodeRecord]:
+def run_episodes(spec: RolloutSpec, episodes: list[int], workers: int = 1) -> Iterator[Episode]:
     """Yield the records of the given episode indices, in index order, computed by ``workers`` processes."""
     with EpisodeRunner(spec, workers) as runner:
         yield from runner.run(episodes)
@@ -189,7 +182,7 @@ class Throughput:
         return self.trials / self.seconds if self.seconds > 0 else float("nan")
 
 
-def timed(records: Iterator[EpisodeRecord]) -> tuple[list[EpisodeRecord], Throughput]:
+def timed(records: Iterator[Episode]) -> tuple[list[Episode], Throughput]:
     start = time.perf_counter()
     out = list(records)
     return out, Throughput(sum(len(r.steps) for r in out), time.perf_counter() - start)

@@ -6,12 +6,12 @@ import json
 import os
 import time
 import warnings
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
+from hybridgrasp.logs.records import per_object_lines, summarize
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -56,21 +56,9 @@ class CollectConfig(Validated):
             raise ValueError(f"out must be a .mcap file, got {self.out}")
 
 
-def summarize(outcomes: list[tuple[str, bool]]) -> dict:
-    """Success rate overall and per object from (object, success) pairs."""
-    per: dict[str, list[bool]] = defaultdict(list)
-    for name, ok in outcomes:
-        per[name].append(ok)
-    return {
-        "trials": len(outcomes),
-        "success_rate": sum(ok for _, ok in outcomes) / len(outcomes) if outcomes else float("nan"),
-        "per_object": {n: {"trials": len(v), "success_rate": sum(v) / len(v)} for n, v in sorted(per.items())},
-    }
-
-
 def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
     """Copy the complete episodes of an interrupted log into ``writer``; their indices."""
-    from hybridgrasp.datasets.logs import LogScan, TruncatedLogWarning, scan_log
+    from hybridgrasp.logs.reader import LogScan, TruncatedLogWarning, scan_log
 
     raw: list = []
     scan = LogScan(path)
@@ -112,17 +100,11 @@ def collect(cfg: CollectConfig) -> dict:
 def _collect(cfg: CollectConfig, object_set, runner) -> dict:
     from tqdm import tqdm
 
-    from hybridgrasp.collect.writer import LogWriter, RunInfo
-    from hybridgrasp.sim.world import make_camera
+    from hybridgrasp.logs.writer import LogWriter
 
-    camera = make_camera(cfg.sim)
-    mpp = camera.metres_per_pixel(camera.position[2])
-    run = RunInfo(object_set.source, cfg.policy, str(cfg.checkpoint) if cfg.checkpoint else None,
-                  to_jsonable(cfg.sim))
     metadata = {"config": json.dumps(to_jsonable(cfg), sort_keys=True), "command": "collect"}
     tmp = cfg.out.with_suffix(".mcap.resume") if cfg.resume and cfg.out.exists() else cfg.out
-    writer = LogWriter(tmp, camera, cfg.sim.gripper.max_opening / 2 / mpp, cfg.sim.gripper.finger_width / 2 / mpp,
-                       metadata, flush_seconds=cfg.flush_seconds)
+    writer = LogWriter(tmp, cfg.sim, metadata, flush_seconds=cfg.flush_seconds)
     done = _resume_from(cfg.out, writer, cfg) if tmp != cfg.out else set()
     if tmp != cfg.out:
         os.replace(tmp, cfg.out)  # the copy now holds every finished episode; keep writing into it
@@ -134,8 +116,8 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
                mininterval=0.5)
     try:
         for record in runner.run(todo):
-            writer.write(record, run)
-            outcomes += [(s.object_name or record.objects[0], s.success) for s in record.steps]
+            writer.write(record)
+            outcomes += record.outcomes()
             elapsed = time.perf_counter() - start
             bar.set_postfix(trials_s=f"{len(outcomes) / elapsed:.1f}",
                             success=f"{sum(o for _, o in outcomes) / len(outcomes):.1%}")
@@ -144,7 +126,7 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
         bar.close()
         writer.close()
     elapsed = time.perf_counter() - start
-    summary = summarize([(s, ok) for s, ok in outcomes])
+    summary = summarize(outcomes)
     size = cfg.out.stat().st_size
     return {**summary, "out": str(cfg.out), "policy": cfg.policy, "objects": object_set.source,
             "episodes": cfg.episodes, "resumed_episodes": len(done), "workers": cfg.workers,
@@ -159,11 +141,6 @@ def format_summary(result: dict) -> str:
              f"{result['workers']} worker(s); recording {result['recording_fraction']:.1%} of the time; "
              f"{result['bytes_per_episode'] / 1000:.1f} kB/episode"]
     return "\n".join(lines + per_object_lines(result["per_object"]))
-
-
-def per_object_lines(per_object: dict) -> list[str]:
-    """The per-object rows of a summary, as collect and logs info print them."""
-    return [f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)" for name, row in per_object.items()]
 
 
 def run(cfg: CollectConfig) -> tuple[dict, str]:

@@ -9,55 +9,24 @@ from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int, to_jsonable
 from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
+from hybridgrasp.sim.jaws import Footprint
 
 SCHEMA_VERSION = 1
 MAPS = ("quality", "cos2", "sin2", "gripper_width")
 COLUMNS = ["source", "episode", "step", "object", "u", "v", "angle", "image_height", "image_width", "depth", *MAPS]
 
 
-@dataclass(frozen=True)
-class Footprint:
-    """Size of the target footprint drawn for a grasp, in pixels."""
-
-    length: float
-    """Along the jaws' closing line: the centre part of the jaw span (a third by default, as in Morrison et
-    al.'s code, which draws the centre third of each grasp rectangle)."""
-    width: float
-    """Across it: the pad width."""
-
-    @classmethod
-    def of_jaws(cls, camera, gripper, depth: float, fraction: float = 1 / 3) -> Footprint:
-        """The footprint of the gripper's jaws seen at `depth` metres: `fraction` of the full jaw span long
-        (Morrison et al.: the centre third), the pad width across."""
-        mpp = camera.metres_per_pixel(depth)
-        return cls(gripper.max_opening * fraction / mpp, gripper.finger_width / mpp)
-
-
-def footprint_mask(shape: tuple[int, int], u: int, v: int, angle: float, footprint: Footprint) -> np.ndarray:
-    """The jaw footprint of a grasp as a 0/1 uint8 image: a rectangle centred on (u, v), its length along the
-    closing line phi; the grasp pixel itself always on."""
-    c, s = math.cos(angle), math.sin(angle)
-    half_l, half_w = footprint.length / 2, footprint.width / 2
-    corners = np.array([[u + dx * c - dy * s, v + dx * s + dy * c]
-                        for dx, dy in ((-half_l, -half_w), (half_l, -half_w), (half_l, half_w), (-half_l, half_w))])
-    mask = np.zeros(shape, np.uint8)
-    cv2.fillPoly(mask, [np.round(corners * 16).astype(np.int32)], 1, lineType=cv2.LINE_8, shift=4)
-    mask[v, u] = 1
-    return mask
-
-
 def footprint_maps(shape: tuple[int, int], u: int, v: int, angle: float, footprint: Footprint,
                    width_value: float = 1.0) -> dict[str, np.ndarray]:
     """GGCNN target maps for one grasp: quality 1 on the jaw footprint (a rectangle oriented by phi), and
     cos 2phi, sin 2phi and the (normalised) gripper width on it; zero elsewhere."""
-    on = footprint_mask(shape, u, v, angle, footprint).astype(np.float32)
+    on = footprint.mask(shape, u, v, angle).astype(np.float32)
     return {"quality": on, "cos2": on * math.cos(2 * angle), "sin2": on * math.sin(2 * angle),
             "gripper_width": on * width_value}
 

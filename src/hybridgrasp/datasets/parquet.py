@@ -73,8 +73,8 @@ def logged_episodes(sources: list[dict], progress: bool, desc: str):
     (episodes read and per second) on stderr."""
     from tqdm import tqdm
 
-    from hybridgrasp.collect.logformat import DEPTH
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.format import DEPTH
+    from hybridgrasp.logs.reader import read_episodes
 
     with tqdm(desc=desc, unit="episode", disable=not progress, mininterval=1.0) as bar:
         for source in sources:

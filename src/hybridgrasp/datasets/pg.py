@@ -11,6 +11,7 @@ from tyro.conf import Positional
 from hybridgrasp.config import Validated, require_int, to_jsonable
 from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
+from hybridgrasp.logs.records import reward_to_go
 
 SCHEMA_VERSION = 1
 COLUMNS = ["source", "episode", "step", "iteration", "object", "image_height", "image_width", "depth", "pixel", "angle",
@@ -39,8 +40,6 @@ class PGDatasetConfig(Validated):
 
 
 def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
-    from hybridgrasp.policies.returns import reward_to_go
-
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources = sources_of(cfg.logs)

@@ -46,7 +46,7 @@ class Outcomes:
 
 def read_outcomes(spec: str, n: int) -> Outcomes:
     """Every grasp of one method's n-trial column, keyed by the scene it was made in."""
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
 
     directory, _, label = spec.partition(":")
     logs = Path(directory) / "logs"

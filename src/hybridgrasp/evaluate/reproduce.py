@@ -41,11 +41,10 @@ SCALES = {
 
 
 @dataclass(frozen=True)
-class Recipe:
-    """How a reproduction trains H-PG and Vanilla-PG."""
+class Pipeline:
+    """What a recipe changes in the pipeline around training (its training settings are
+    ``train.recipes.RECIPES``, the same objects ``train hpg|vpg --recipe`` uses)."""
 
-    train: dict = field(default_factory=dict)
-    """TrainPGConfig settings that differ from the paper's defaults."""
     pretrain: bool = False
     """H-PG's first phase runs offline on every grasp of the heuristic log (a `dataset pg` set)."""
     branch: bool = False
@@ -54,17 +53,10 @@ class Recipe:
     """Per scale name, the Scale fields that differ under this recipe."""
 
 
-RECIPES = {
-    # Sections 3 and 4: both methods trained online from scratch, 10 % first phase, Eq. 4's angle term.
-    "paper": Recipe(),
-    # docs/hpg.md "The recipe we recommend" (Table 1's first row in docs/results.md): the vector angle head read
-    # over the jaw footprint, the natural angle step, a first phase of 60 % run offline on 28 000 logged
-    # heuristic grasps, then 40 % online with the encoder frozen.
-    "ours": Recipe(
-        train={"angle": "vector", "angle_target": "footprint", "angle_step": "natural", "upsample": "resize",
-               "frozen_lr": 3e-5, "switch_fraction": 0.6},
-        pretrain=True, branch=True,
-        sizes={"paper": {"collect_episodes": 28000, "pg_iterations": 1000, "eval_every": 100, "eval_episodes": 32}}),
+PIPELINES = {
+    "paper": Pipeline(),
+    "ours": Pipeline(pretrain=True, branch=True, sizes={
+        "paper": {"collect_episodes": 28000, "pg_iterations": 1000, "eval_every": 100, "eval_episodes": 32}}),
 }
 
 
@@ -95,10 +87,10 @@ class ReproduceConfig(Validated):
 
     def validate(self) -> None:
         require_choice("scale", self.scale, SCALES)
-        require_choice("recipe", self.recipe, RECIPES)
+        require_choice("recipe", self.recipe, PIPELINES)
 
     def sizes(self) -> Scale:
-        return replace(SCALES[self.scale], **RECIPES[self.recipe].sizes.get(self.scale, {}))
+        return replace(SCALES[self.scale], **PIPELINES[self.recipe].sizes.get(self.scale, {}))
 
     def resolved_sim(self) -> SimConfig:
         return replace(self.sim, scene=replace(self.sim.scene, image_size=self.sizes().image_size))
@@ -122,10 +114,10 @@ def _stages(cfg: ReproduceConfig) -> dict:
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
     from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
     from hybridgrasp.train.ggcnn import TrainGGCNNConfig, train_ggcnn
-    from hybridgrasp.train.pg import TrainPGConfig
-    from hybridgrasp.train.pg_run import train_pg
+    from hybridgrasp.train.hpg import train_pg
+    from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig, TrainVPGConfig
 
-    s, out, sim, recipe = cfg.sizes(), cfg.out, cfg.resolved_sim(), RECIPES[cfg.recipe]
+    s, out, sim, recipe = cfg.sizes(), cfg.out, cfg.resolved_sim(), PIPELINES[cfg.recipe]
     log = out / "heuristic.mcap"
     results = {"collect": _stage(out, "collect", lambda: collect(CollectConfig(
         out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
@@ -143,10 +135,12 @@ def _stages(cfg: ReproduceConfig) -> dict:
     for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
         run = out / algo
         branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}
-        results[algo] = _stage(out, algo, lambda algo=algo, run=run, branch=branch: train_pg(TrainPGConfig(
-            out=run, iterations=s.pg_iterations, batch=s.pg_batch, objects=cfg.objects, workers=cfg.workers,
-            seed=cfg.seed + 1, eval_every=s.eval_every, eval_episodes=s.eval_episodes, resume=run.exists(),
-            progress=cfg.progress, sim=sim, **recipe.train, **pretrain, **branch), algo))
+        settings = {"out": run, "iterations": s.pg_iterations, "batch": s.pg_batch, "objects": cfg.objects,
+                    "workers": cfg.workers, "seed": cfg.seed + 1, "eval_every": s.eval_every,
+                    "eval_episodes": s.eval_episodes, "resume": run.exists(), "progress": cfg.progress, "sim": sim,
+                    **(pretrain if algo == "hpg" else {}), **branch}
+        config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
+        results[algo] = _stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
     methods = ("random", "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
     results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, out=out / "evaluate",
@@ -155,10 +149,10 @@ def _stages(cfg: ReproduceConfig) -> dict:
 
 
 def _figures(cfg: ReproduceConfig) -> dict:
-    from hybridgrasp.datasets.logs import read_episodes
-    from hybridgrasp.train.common import read_metrics
+    from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.train.curves import plot_runs
     from hybridgrasp.train.ggcnn import plot_losses
+    from hybridgrasp.train.run import read_metrics
     from hybridgrasp.viz.png import figure5
 
     out, s = cfg.out, cfg.sizes()
@@ -235,22 +229,25 @@ Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']
 
 
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
-    from hybridgrasp.train.pg import TrainPGConfig, switch_iteration
+    from hybridgrasp.train.hpg import switch_iteration
+    from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig
 
-    recipe = RECIPES[cfg.recipe]
-    first = switch_iteration(TrainPGConfig(iterations=s.pg_iterations, **recipe.train))
-    if recipe == Recipe():  # no deviation from sections 3-4
+    recipe, pipeline = RECIPES[cfg.recipe], PIPELINES[cfg.recipe]
+    first = switch_iteration(recipe.applied(TrainHPGConfig, iterations=s.pg_iterations, pretrain_batches=cfg.out))
+    if not recipe.settings and pipeline == Pipeline():  # no deviation from sections 3-4
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
-    settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.train.items())
+    settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings
+                         if k not in ("iterations", "eval_every", "eval_episodes", "pretrain_batch"))
     return (f"our recipe (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
-            f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if recipe.branch else ''}; {settings}.")
+            f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if pipeline.branch else ''}; "
+            f"{settings}.")
 
 
 def reproduce(cfg: ReproduceConfig) -> dict:
     start = time.perf_counter()
     saved = cfg.out / "reproduce_config.json"
     if saved.is_file():  # a rerun: its finished stages are reused, so they must be this configuration's
-        from hybridgrasp.train.common import check_same_settings
+        from hybridgrasp.train.run import check_same_settings
 
         check_same_settings(cfg, json.loads(saved.read_text()), ("out", "workers", "progress", "json"),
                             f"rerun the reproduction in {cfg.out}")

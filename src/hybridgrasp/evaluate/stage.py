@@ -101,7 +101,7 @@ def training_seeds(method: Method) -> set[int]:
 
 
 def _log_seeds(path: Path) -> set[int]:
-    from hybridgrasp.datasets.logs import LogScan, scan_log
+    from hybridgrasp.logs.reader import LogScan, scan_log
 
     if not path.is_file():
         return set()
@@ -154,13 +154,13 @@ def evaluate(cfg: EvaluateConfig) -> dict:
 
 def log_outcomes(log: Path) -> list[tuple[str, bool]]:
     """(object, success) of every grasp in an evaluation log: the numbers the report is made of."""
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
 
-    return [(s.object_name or e.objects[0], s.success) for e in read_episodes(log, images=False) for s in e.steps]
+    return [o for e in read_episodes(log, images=False) for o in e.outcomes()]
 
 
 def _finished(log: Path, episodes: int) -> bool:
-    from hybridgrasp.datasets.logs import LogScan, scan_log
+    from hybridgrasp.logs.reader import LogScan, scan_log
 
     if not log.is_file():
         return False

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -29,14 +29,46 @@ class GraspPlan:
     """Who chose the grasp: the policy, or the exploration planner during epsilon-greedy training."""
 
 
+@dataclass(frozen=True)
+class Weights:
+    """A learned planner's weights for the next episodes: in memory for a planner in this process, or a run
+    directory (``model.safetensors``) that planners in worker processes load from."""
+
+    version: int
+    """Planners reload only when the version changes."""
+    state: Mapping[str, Any] | None = None
+    """The network's state dict (in-process rollouts)."""
+    run: Path | None = None
+    """A directory holding them (worker processes)."""
+
+
+@dataclass(frozen=True)
+class PlannerSettings:
+    """What a rollout tells its planner before a batch of episodes; a planner ignores what does not apply."""
+
+    epsilon: float = 0.0
+    """Probability that the exploration planner (the heuristic) chooses the grasp instead (section 3)."""
+    sigma: float | None = None
+    """Standard deviation of a hybrid policy's sampled angle (None: unchanged)."""
+    greedy: bool = False
+    """Take the best pixel and the mean angle instead of sampling (evaluation)."""
+    weights: Weights | None = None
+    """New weights for a learned planner (None: unchanged)."""
+
+
 @runtime_checkable
 class Planner(Protocol):
-    """``plan(depth, rng) -> GraspPlan``; privileged planners also read the segmentation mask."""
+    """``plan(depth, rng) -> GraspPlan``; privileged planners also read the segmentation mask. Planners that
+    act differently while training (exploration, new weights) read ``configure``'s settings; subclassing
+    ``Planner`` gives the others a ``configure`` that ignores them."""
 
     name: str
 
     def plan(self, depth: np.ndarray, rng: np.random.Generator, *,
              segmentation: np.ndarray | None = None) -> GraspPlan: ...
+
+    def configure(self, settings: PlannerSettings) -> None:
+        """Settings for the episodes to come (a planner without training-time behaviour ignores them)."""
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, normalise, register
+from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, normalise, register
 from hybridgrasp.policies.nets import load_model, preprocess
 from hybridgrasp.sim.grasp import Grasp, wrap_angle
 
@@ -65,7 +65,7 @@ def angle_from_maps(cos2: np.ndarray, sin2: np.ndarray) -> np.ndarray:
     return wrap_angle(0.5 * np.arctan2(sin2, cos2)).astype(np.float32)
 
 
-class GGCNNPlanner:
+class GGCNNPlanner(Planner):
     """Best (or sampled) pixel of the quality map, angle from the cos/sin maps there."""
 
     name = "ggcnn"

@@ -11,7 +11,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, normalise, register
+from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, normalise, register
 from hybridgrasp.sim.grasp import Grasp, wrap_angle
 
 NUM_ROTATIONS = 16
@@ -53,7 +53,7 @@ def heuristic_maps(height: np.ndarray, shift: int, blur: int) -> tuple[np.ndarra
     return scores.max(axis=0), angles
 
 
-class HeuristicPlanner:
+class HeuristicPlanner(Planner):
     """Deterministic: the best ridge pixel over 16 rotations (rng is unused)."""
 
     name = "heuristic"

@@ -17,7 +17,7 @@ from torch import nn
 
 from hybridgrasp.config import require_choice
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, register
+from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, PlannerSettings, check_depth, register
 from hybridgrasp.policies.checkpoint import load_weights
 from hybridgrasp.policies.nets import load_model, preprocess
 from hybridgrasp.sim.grasp import Grasp
@@ -38,7 +38,7 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
 
 
 UPSAMPLING = ("transposed", "resize")
-ANGLE_CHANNELS = {"tanh": 1, "wrap": 1, "vector": 2}
+ANGLE_CHANNELS = {"tanh": 1, "vector": 2}
 """The angle means (`--angle`) and how many channels the angle head gives each."""
 ANGLE_MEANS = tuple(ANGLE_CHANNELS)
 
@@ -114,16 +114,15 @@ def wrap(angle: torch.Tensor) -> torch.Tensor:
 
 
 def angle_mean(raw: torch.Tensor, kind: str) -> torch.Tensor:
-    """M_phi (N, HW) from the angle head's output (N, C, HW). "tanh" (the default): (pi/2) tanh of the one
-    channel, bounded in (-pi/2, pi/2). "wrap": the one channel read as an angle on the circle of jaw lines,
-    so the gradient of the wrapped difference always turns it the short way, also across the +-pi/2 seam
-    where tanh stalls at its bound; measured, it learns worse (its unbounded output winds up, docs/hpg.md).
-    "vector" (our deviation, two channels): the head gives (cos 2phi, sin 2phi) unnormalised and
-    M_phi = atan2(s, c) / 2, so the mean map is continuous where the jaw line turns through +-pi/2: a scalar
-    map cannot be, round an object whose grasp line turns a full half-turn (GG-CNN's encoding)."""
+    """M_phi (N, HW) from the angle head's output (N, C, HW). "tanh" (the paper's): (pi/2) tanh of the one
+    channel, bounded in (-pi/2, pi/2). "vector" (our deviation, two channels): the head gives
+    (cos 2phi, sin 2phi) unnormalised and M_phi = atan2(s, c) / 2, so the mean map is continuous where the jaw
+    line turns through +-pi/2: a scalar map cannot be, round an object whose grasp line turns a full half-turn
+    (GG-CNN's encoding). A third mean, one channel read as an angle on the circle of jaw lines, learnt worse
+    (its unbounded output winds up) and was removed (docs/results.md)."""
     if kind == "vector":
         return 0.5 * torch.atan2(raw[:, 1], raw[:, 0])
-    return wrap(raw[:, 0]) if kind == "wrap" else (math.pi / 2) * torch.tanh(raw[:, 0])
+    return (math.pi / 2) * torch.tanh(raw[:, 0])
 
 
 def normal_log_density(d: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -152,7 +151,7 @@ def load_actor(run: Path) -> tuple[HybridActor, dict]:
                                                                  angle=str(c.get("angle", "tanh"))))
 
 
-class HybridPlanner:
+class HybridPlanner(Planner):
     """Samples (p, phi) from the hybrid policy, or takes the argmax pixel and mean angle (greedy)."""
 
     def __init__(self, context: PlannerContext, name: str, model: HybridActor | None = None,
@@ -196,9 +195,10 @@ def _vpg(context: PlannerContext) -> HybridPlanner:
     return HybridPlanner(context, "vpg")
 
 
-class EpsilonGreedyPlanner:
+class EpsilonGreedyPlanner(Planner):
     """Training-time behaviour (section 3): with probability epsilon the heuristic plans the grasp
-    (source "exploration"), otherwise the hybrid policy samples it. Reloads its weights when told."""
+    (source "exploration"), otherwise the hybrid policy samples it. Its checkpoint is the run being trained
+    (its architecture and first weights); ``configure`` hands it each iteration's weights."""
 
     name = "hpg-explore"
 
@@ -207,21 +207,25 @@ class EpsilonGreedyPlanner:
 
         if context.checkpoint is None:
             raise UserError("the hpg-explore policy needs a checkpoint (the run directory being trained)")
-        self.run = Path(context.checkpoint)
-        self.policy = HybridPlanner(PlannerContext(context.camera, context.gripper, self.run, sample=True), "hpg")
+        self.policy = HybridPlanner(PlannerContext(context.camera, context.gripper, context.checkpoint,
+                                                   sample=True), "hpg")
         self.explorer = HeuristicPlanner(context)
         self.epsilon = 1.0
         self.version = None
 
-    def configure(self, settings: dict) -> None:
-        """Per-iteration settings: epsilon, sigma, greedy, and the weights version to load."""
-        self.epsilon = float(settings.get("epsilon", self.epsilon))
-        self.policy.sigma = float(settings.get("sigma", self.policy.sigma))
-        self.policy.greedy = bool(settings.get("greedy", False))
-        version = settings.get("version")
-        if version is not None and version != self.version:
-            load_weights(self.run, self.policy.model)
-            self.version = version
+    def configure(self, settings: PlannerSettings) -> None:
+        """Per-iteration settings: epsilon, sigma, greedy, and new weights (loaded when their version changes)."""
+        self.epsilon = settings.epsilon
+        if settings.sigma is not None:
+            self.policy.sigma = settings.sigma
+        self.policy.greedy = settings.greedy
+        weights = settings.weights
+        if weights is not None and weights.version != self.version:
+            if weights.state is not None:
+                self.policy.model.load_state_dict(weights.state)
+            else:
+                load_weights(weights.run, self.policy.model)
+            self.version = weights.version
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         if not self.policy.greedy and rng.random() < self.epsilon:

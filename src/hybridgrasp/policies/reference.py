@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 
-from hybridgrasp.policies.base import GraspPlan, PlannerContext, check_depth, normalise, register
+from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, normalise, register
 from hybridgrasp.sim.grasp import ANGLE_HIGH, ANGLE_LOW, Grasp, wrap_angle
 
 
-class RandomPlanner:
+class RandomPlanner(Planner):
     """A uniform pixel over the whole image and a uniform angle."""
 
     name = "random"
@@ -35,7 +35,7 @@ def principal_angle(us: np.ndarray, vs: np.ndarray) -> float:
     return math.atan2(major[1], major[0])
 
 
-class OraclePlanner:
+class OraclePlanner(Planner):
     """Privileged: reads the segmentation mask, grasps the mask pixel nearest the centroid of the largest
     visible object, with the jaws closing across its principal axis."""
 

@@ -28,22 +28,18 @@ class CurvesConfig(Validated):
             raise ValueError("runs must name at least one run directory")
 
 
-def _rows(run: Path) -> tuple[str, list[dict], int | None]:
-    from hybridgrasp.train.common import read_metrics
-    from hybridgrasp.train.pg import switch_iteration
+def _rows(run: Path) -> tuple[str, list[dict], tuple[int, str] | None]:
+    from hybridgrasp.policies.checkpoint import read_config
+    from hybridgrasp.train.run import TRAIN_CONFIG, read_metrics
 
     if not (run / "metrics.jsonl").is_file():
         raise UserError(f"{run} is not a training run (no metrics.jsonl)")
-    state = json.loads((run / "train_config.json").read_text())
-    algo = json.loads((run / "live" / "config.json").read_text()).get("algo", run.name)
-    from hybridgrasp.train.pg import TrainPGConfig
-
-    switch = switch_iteration(TrainPGConfig(iterations=state["iterations"], switch_fraction=state["switch_fraction"]))
-    if algo == "hpg":
+    state = json.loads((run / TRAIN_CONFIG).read_text())
+    algo = read_config(run).get("algo", run.name)
+    if "switch_fraction" in state:  # H-PG: the switch; with --pretrain-batches the first phase was offline
         mark = "switch" + (", offline before" if state.get("pretrain_batches") else "")
-    else:  # Vanilla-PG has no switch; with --pretrain-batches its first iterations are offline all the same
-        mark = "online from here" if state.get("pretrain_batches") else None
-    return algo, read_metrics(run, key="iteration"), (switch, mark) if mark else None
+        return algo, read_metrics(run, key="iteration"), (round(state["switch_fraction"] * state["iterations"]), mark)
+    return algo, read_metrics(run, key="iteration"), None
 
 
 def plot_runs(runs: list[Path], path: Path) -> dict:

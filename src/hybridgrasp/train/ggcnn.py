@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.config import Validated, require_int, require_positive, to_jsonable, write_config
+from hybridgrasp.config import Validated, require_int, require_positive
 from hybridgrasp.errors import UserError
 
 HEADS = ("quality", "cos2", "sin2", "gripper_width")
@@ -224,26 +224,24 @@ RESUME_MAY_CHANGE = ("out", "resume", "epochs", "rerun", "progress", "json")
 epochs continue the same run)."""
 
 
+def _dataset(data: Path) -> dict:
+    """The card of a `dataset ggcnn` directory; one-line errors for anything else."""
+    if not (data / "dataset.json").is_file():
+        raise UserError(f"{data} is not a GGCNN dataset (no dataset.json; build one with `dataset ggcnn`)")
+    card = json.loads((data / "dataset.json").read_text())
+    if card.get("kind") != "ggcnn":
+        raise UserError(f"{data} is a {card.get('kind')!r} dataset, not a GGCNN one")
+    return card
+
+
 def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     import torch
     from tqdm import tqdm
 
-    from hybridgrasp.policies.checkpoint import load_weights, save_weights
     from hybridgrasp.policies.ggcnn import ARCHITECTURE, GGCNN
-    from hybridgrasp.train.common import (
-        append_metrics,
-        check_same_settings,
-        load_training_state,
-        read_metrics,
-        rewrite_metrics,
-        save_training_state,
-    )
+    from hybridgrasp.train.run import RunDir, training_stream
 
-    if not (cfg.data / "dataset.json").is_file():
-        raise UserError(f"{cfg.data} is not a GGCNN dataset (no dataset.json; build one with `dataset ggcnn`)")
-    card = json.loads((cfg.data / "dataset.json").read_text())
-    if card.get("kind") != "ggcnn":
-        raise UserError(f"{cfg.data} is a {card.get('kind')!r} dataset, not a GGCNN one")
+    card = _dataset(cfg.data)
     train_x, train_y = load_split(cfg.data, "train")
     val_x, val_y = load_split(cfg.data, "val")
     if not len(train_x):
@@ -251,40 +249,25 @@ def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     torch.manual_seed(cfg.seed)
     model = GGCNN(cfg.channels)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start = 0
-    if cfg.resume and (cfg.out / "state.json").is_file():
-        state = load_training_state(cfg.out, optimizer)
-        check_same_settings(cfg, state.get("config", {}), RESUME_MAY_CHANGE, f"resume {cfg.out}")
-        load_weights(cfg.out, model)
-        start = state["epoch"]
-        rewrite_metrics(cfg.out, read_metrics(cfg.out, upto=start))
-    elif cfg.out.exists() and any(cfg.out.iterdir()) and not cfg.resume:
-        raise UserError(f"{cfg.out} is not empty: pass --resume to continue it, or choose another --out")
-    cfg.out.mkdir(parents=True, exist_ok=True)
-    write_config(cfg, cfg.out / "train_config.json")
+    run = RunDir(cfg, "ggcnn", "epoch", RESUME_MAY_CHANGE)
+    start = run.start(model, optimizer) or 0
+    run.prepare()
     meta = {"architecture": ARCHITECTURE, "channels": cfg.channels, "image_size": card["image_size"],
             "dataset": str(cfg.data), "successes": card["successes"]}
-    t0 = time.perf_counter()
-    stream = None
-    if cfg.rerun:
-        from hybridgrasp.viz.training import TrainingStream
-
-        stream = TrainingStream("ggcnn", cfg.out / "training.rrd", "epoch")
+    t0, stream = time.perf_counter(), training_stream(cfg.rerun, "ggcnn", cfg.out, "epoch")
     sample = val_x[0] if len(val_x) else train_x[0]
     for epoch in tqdm(range(start, cfg.epochs), desc="train ggcnn", unit="epoch", disable=not cfg.progress,
                       initial=start, total=cfg.epochs):
         tr = _epoch(model, optimizer, train_x, train_y, cfg, epoch, train=True)
         va = _epoch(model, optimizer, val_x, val_y, cfg, epoch, train=False) if len(val_x) else {}
         row = {"epoch": epoch, **{f"train_{k}": v for k, v in tr.items()}, **{f"val_{k}": v for k, v in va.items()}}
-        save_weights(cfg.out, model.state_dict(), {**meta, "epoch": epoch + 1})
-        save_training_state(cfg.out, optimizer, {"epoch": epoch + 1, "config": to_jsonable(cfg)})
-        append_metrics(cfg.out, row)
-        if stream is not None:
-            stream.scalars(epoch, row)
+        run.checkpoint(model, optimizer, epoch + 1, meta)
+        run.append(row)
+        stream.scalars(epoch, row)
+        if cfg.rerun:
             stream.maps(epoch, sample, *_sample_maps(model, sample))
-    if stream is not None:
-        stream.close()
-    rows = read_metrics(cfg.out)
+    stream.close()
+    rows = run.metrics()
     plot_losses(rows, cfg.out / "losses.png")
     last = rows[-1] if rows else {}
     return {"out": str(cfg.out), "epochs": cfg.epochs, "train_rows": len(train_x), "val_rows": len(val_x),

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from hybridgrasp.collect.logformat import jaw_segments
 from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.jaws import jaw_pixels, jaw_segments
 
 
 def parse_selection(selection: str | None, available: list[int]) -> list[int]:
@@ -52,9 +52,7 @@ def jaw_sizes(env: dict) -> tuple[float, float]:
     from hybridgrasp.sim.world import make_camera
 
     config = sim_config_from_dict(env)
-    camera = make_camera(config)
-    mpp = camera.metres_per_pixel(camera.position[2])
-    return config.gripper.max_opening / 2 / mpp, config.gripper.finger_width / 2 / mpp
+    return jaw_pixels(make_camera(config), config.gripper)
 
 
 def angle_colors(angle: np.ndarray) -> np.ndarray:

@@ -41,7 +41,7 @@ class VizConfig(Validated):
 
 def load(logs: tuple[Path, ...], selection: str | None):
     """The selected complete episodes of the logs, in file order."""
-    from hybridgrasp.datasets.logs import read_episodes
+    from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.viz.figures import parse_selection
 
     episodes = list(read_episodes(logs))

@@ -4,41 +4,31 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from hybridgrasp import __version__
-from hybridgrasp.collect import logformat as lf
-from hybridgrasp.collect.rollout import EpisodeRecord, StepRecord
-from hybridgrasp.sim.camera import Camera
+from hybridgrasp.logs import format as lf
+from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
+from hybridgrasp.sim.config import SimConfig
+from hybridgrasp.sim.jaws import jaw_pixels
+from hybridgrasp.sim.world import make_camera
 
 CHUNK_BYTES = 1 << 20
 EPISODE_GAP_NS = 1_000_000
 EPISODE_AFTER_NS = 1_000  # /episode follows the episode's last step by 1 us
 
 
-@dataclass(frozen=True)
-class RunInfo:
-    """What every ``/episode`` message of a file repeats: where the episodes came from."""
-
-    object_set: str
-    planner: str
-    checkpoint: str | None
-    env: dict
-
-
 class LogWriter:
     """Episode-by-episode MCAP writer; whatever it finished survives a kill -9 of the process."""
 
-    def __init__(self, path: Path, camera: Camera, half_open_px: float, pad_px: float, metadata: dict,
-                 flush_seconds: float = 1.0) -> None:
+    def __init__(self, path: Path, sim: SimConfig, metadata: dict, flush_seconds: float = 1.0) -> None:
+        """``sim``: the simulator config whose camera took the images (the calibration, the jaw outline)."""
         self.path = Path(path)
-        self.camera = camera
-        self.half_open_px = half_open_px
-        self.pad_px = pad_px
+        self.camera = make_camera(sim)
+        self.half_open_px, self.pad_px = jaw_pixels(self.camera, sim.gripper)
         self.flush_seconds = flush_seconds
         self._file = open(self.path, "wb")
         self._writer = Writer(self._file, chunk_size=CHUNK_BYTES, compression=CompressionType.ZSTD)
@@ -61,23 +51,23 @@ class LogWriter:
     def _add(self, topic: str, ns: int, data: bytes) -> None:
         self._writer.add_message(self._channels[topic], log_time=ns, data=data, publish_time=ns)
 
-    def _write_step(self, record: EpisodeRecord, step: StepRecord, ns: int) -> None:
+    def _write_step(self, record: Episode, step: Step, ns: int) -> None:
         if step.depth is not None:
             self._add(lf.DEPTH, ns, lf.raw_image(step.depth, ns).SerializeToString())
         self._add(lf.ANNOTATION, ns, lf.annotation(step.grasp, self.half_open_px, self.pad_px, step.success, ns)
                   .SerializeToString())
         if step.position_probability is not None:
             self._add(lf.POSITION_PROBABILITY, ns, lf.raw_image(step.position_probability, ns).SerializeToString())
-        if step.angle_map is not None:
-            self._add(lf.ANGLE, ns, lf.raw_image(step.angle_map, ns).SerializeToString())
+        if step.angle is not None:
+            self._add(lf.ANGLE, ns, lf.raw_image(step.angle, ns).SerializeToString())
         g = step.grasp
         self._add(lf.GRASP, ns, lf.json_bytes({
             "episode": record.episode, "step": step.step, "u": g.u, "v": g.v, "index": g.index(self.camera.shape[1]),
-            "angle": g.angle, **step.grasp_world, "source": step.source, "reward": step.reward,
-            "success": step.success, "failure": step.failure, "object": step.object_name,
+            "angle": g.angle, **dict(zip(WORLD_KEYS, step.world, strict=True)), "source": step.source,
+            "reward": step.reward, "success": step.success, "failure": step.failure, "object": step.object_name,
             "objects": list(step.objects), "sim_time": step.sim_time}))
 
-    def write(self, record: EpisodeRecord, run: RunInfo, iteration: int | None = None) -> None:
+    def write(self, record: Episode) -> None:
         """Append one finished episode; flushes a chunk to disk once ``flush_seconds`` have passed."""
         start = time.perf_counter()
         base = self.clock_ns
@@ -87,9 +77,10 @@ class LogWriter:
             end = base + round(step.sim_time * 1e9)
             self._write_step(record, step, end)
         self._add(lf.EPISODE, end + EPISODE_AFTER_NS, lf.json_bytes({
-            "episode": record.episode, "seed": record.seed, "object_set": run.object_set,
-            "objects": list(record.objects), "planner": run.planner, "checkpoint": run.checkpoint,
-            "steps": len(record.steps), "successes": record.successes, "iteration": iteration, "env": run.env}))
+            "episode": record.episode, "seed": record.seed, "object_set": record.object_set,
+            "objects": list(record.objects), "planner": record.planner, "checkpoint": record.checkpoint,
+            "steps": len(record.steps), "successes": record.successes, "iteration": record.iteration,
+            "env": record.env}))
         self.clock_ns = end + EPISODE_GAP_NS
         self.episodes += 1
         if time.monotonic() - self._last_flush >= self.flush_seconds:

@@ -9,7 +9,6 @@ knows an episode is complete once its ``/episode`` message has arrived.
 from __future__ import annotations
 
 import json
-import math
 
 import numpy as np
 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
@@ -23,6 +22,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.jaws import jaw_segments
 
 FORMAT_VERSION = "1"
 PROFILE = "hybridgrasp"
@@ -101,16 +101,6 @@ def calibration(camera: Camera, ns: int) -> CameraCalibration:
         timestamp=timestamp(ns), frame_id=FRAME_ID, width=k.width, height=k.height, distortion_model="plumb_bob",
         D=[0.0] * 5, K=[k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0], R=[1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0],
         P=[k.fx, 0.0, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
-
-
-def jaw_segments(grasp: Grasp, half_open_px: float, pad_px: float) -> list[tuple[float, float]]:
-    """End points (u, v) of the two jaw pads, each drawn across the closing line at +-half_open_px."""
-    c, s = math.cos(grasp.angle), math.sin(grasp.angle)
-    points = []
-    for side in (-1.0, 1.0):
-        cu, cv = grasp.u + side * half_open_px * c, grasp.v + side * half_open_px * s
-        points += [(cu - pad_px * s, cv + pad_px * c), (cu + pad_px * s, cv - pad_px * c)]
-    return points
 
 
 def annotation(grasp: Grasp, half_open_px: float, pad_px: float, success: bool, ns: int) -> ImageAnnotations:

@@ -9,11 +9,9 @@ import pytest
 from mcap.writer import Writer
 
 from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
-from hybridgrasp.collect.writer import LogWriter, RunInfo
-from hybridgrasp.datasets.logs import TruncatedLogWarning, read_episodes
 from hybridgrasp.errors import UserError
+from hybridgrasp.logs import LogWriter, TruncatedLogWarning, read_episodes
 from hybridgrasp.sim import SceneConfig, SimConfig
-from hybridgrasp.sim.world import make_camera
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 
@@ -25,9 +23,9 @@ def chunked_log(tmp_path_factory):
     spec = RolloutSpec("heuristic", "builtin", SMALL, seed=9)
     records = list(run_episodes(spec, list(range(8))))
     ends = []
-    writer = LogWriter(path, make_camera(SMALL), 10.0, 2.0, {"config": "{}"}, flush_seconds=0.0)
+    writer = LogWriter(path, SMALL, {"config": "{}"}, flush_seconds=0.0)
     for record in records:
-        writer.write(record, RunInfo("builtin", "heuristic", None, {}))
+        writer.write(record)
         ends.append(writer._file.tell())
     writer.close()
     return path, records, ends
@@ -39,11 +37,13 @@ def test_read_back_matches_what_was_recorded(chunked_log):
     assert len(episodes) == len(records)
     for logged, record in zip(episodes, records, strict=True):
         assert logged.seed == record.seed and logged.objects == record.objects
+        assert (logged.planner, logged.object_set, logged.env) == (record.planner, record.object_set, record.env)
         for a, b in zip(logged.steps, record.steps, strict=True):
             assert a.grasp == b.grasp and a.success == b.success and a.failure == b.failure
             assert np.array_equal(a.depth, b.depth)
             assert np.array_equal(a.position_probability, b.position_probability)
-            assert np.array_equal(a.angle, b.angle_map)
+            assert np.array_equal(a.angle, b.angle)
+            assert a.world == b.world and a.objects == b.objects and a.sim_time == b.sim_time
 
 
 def test_truncated_at_random_offsets_reads_every_episode_completed_before(chunked_log, tmp_path):
@@ -105,7 +105,7 @@ def test_rerun_imports_our_log_and_shows_depth_as_an_image(chunked_log, tmp_path
 
 
 def test_logs_info_counts_episodes_successes_and_jaw_angles(chunked_log):
-    from hybridgrasp.datasets.info import LogsInfoConfig, format_info, logs_info
+    from hybridgrasp.logs.info import LogsInfoConfig, format_info, logs_info
 
     path, records, _ = chunked_log
     result = logs_info(LogsInfoConfig(paths=(path,)))

@@ -13,8 +13,9 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from hybridgrasp.collect import logformat as lf
 from hybridgrasp.errors import UserError
+from hybridgrasp.logs import format as lf
+from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
 from hybridgrasp.sim.grasp import Grasp
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -23,48 +24,6 @@ IMAGE_TOPICS = (lf.DEPTH, lf.POSITION_PROBABILITY, lf.ANGLE)
 
 class TruncatedLogWarning(UserWarning):
     """A log ended mid-record (its writer was killed): the complete episodes were still read."""
-
-
-@dataclass(frozen=True)
-class LoggedStep:
-    """One grasp step as logged: what the planner saw and chose, and what happened."""
-
-    episode: int
-    step: int
-    grasp: Grasp
-    source: str
-    reward: float
-    success: bool
-    failure: str | None
-    object_name: str | None
-    objects: tuple[str, ...]
-    world: tuple[float, float, float, float]
-    """Tool centre point x, y, z and yaw in the world frame."""
-    sim_time: float
-    log_time: int
-    depth: np.ndarray | None
-    position_probability: np.ndarray | None
-    angle: np.ndarray | None
-
-
-@dataclass(frozen=True)
-class LoggedEpisode:
-    """A complete episode read from a log."""
-
-    episode: int
-    seed: int
-    object_set: str
-    objects: tuple[str, ...]
-    planner: str
-    checkpoint: str | None
-    iteration: int | None
-    env: dict
-    steps: tuple[LoggedStep, ...]
-    path: Path
-
-    @property
-    def successes(self) -> int:
-        return sum(s.success for s in self.steps)
 
 
 @dataclass
@@ -87,15 +46,15 @@ def _decode_image(data: bytes) -> np.ndarray:
     return np.frombuffer(msg.data, dtype="<f4").reshape(msg.height, msg.width).astype(np.float32)
 
 
-def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: frozenset[str]) -> LoggedStep:
+def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: frozenset[str]) -> tuple[int, Step]:
     def image(topic: str) -> np.ndarray | None:
         return _decode_image(images[topic]) if topic in decode and topic in images else None
 
-    return LoggedStep(
-        episode=payload["episode"], step=payload["step"], grasp=Grasp(payload["u"], payload["v"], payload["angle"]),
+    return payload["episode"], Step(
+        step=payload["step"], grasp=Grasp(payload["u"], payload["v"], payload["angle"]),
         source=payload["source"], reward=float(payload["reward"]), success=bool(payload["success"]),
         failure=payload.get("failure"), object_name=payload.get("object"), objects=tuple(payload.get("objects", ())),
-        world=tuple(float(payload.get(k, float("nan"))) for k in ("x", "y", "z", "yaw")),
+        world=tuple(float(payload.get(k, float("nan"))) for k in WORLD_KEYS),
         sim_time=float(payload.get("sim_time", 0.0)), log_time=log_time,
         depth=image(lf.DEPTH), position_probability=image(lf.POSITION_PROBABILITY), angle=image(lf.ANGLE))
 
@@ -121,7 +80,7 @@ def _image_topics(images: bool | Iterable[str]) -> frozenset[str]:
 
 
 def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | None = None,
-             raw: list | None = None) -> Iterator[LoggedEpisode]:
+             raw: list | None = None) -> Iterator[Episode]:
     """Episodes of one log file, in file order; ``scan`` collects what else was found.
 
     ``images``: decode every image topic (True), none (False), or only the named ones.
@@ -134,7 +93,7 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
     topics: dict[int, str] = {}
     schemas: dict[int, str] = {}
     pending: dict[int, dict[str, bytes]] = {}
-    steps: list[LoggedStep] = []
+    steps: list[tuple[int, Step]] = []
     held: list[tuple[str, int, bytes]] = []
     saw_grasp_channel = False
     with open(path, "rb") as f:
@@ -168,14 +127,14 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
                     steps.append(_step(json.loads(record.data), record.log_time, images_at, decode))
                 elif topic == lf.EPISODE:
                     meta = json.loads(record.data)
-                    episode_steps = tuple(s for s in steps if s.episode == meta["episode"])
-                    steps = [s for s in steps if s.episode != meta["episode"]]
+                    episode_steps = tuple(s for e, s in steps if e == meta["episode"])
+                    steps = [(e, s) for e, s in steps if e != meta["episode"]]
                     pending.clear()
                     scan.episodes += 1
                     if raw is not None:
                         raw.extend(held)
                         held = []
-                    yield LoggedEpisode(
+                    yield Episode(
                         episode=meta["episode"], seed=meta["seed"], object_set=meta["object_set"],
                         objects=tuple(meta["objects"]), planner=meta["planner"], checkpoint=meta.get("checkpoint"),
                         iteration=meta.get("iteration"), env=meta.get("env", {}), steps=episode_steps, path=path)
@@ -190,7 +149,7 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
 
 
 def read_episodes(paths: Path | str | Iterable[Path | str],
-                  images: bool | Iterable[str] = True) -> Iterator[LoggedEpisode]:
+                  images: bool | Iterable[str] = True) -> Iterator[Episode]:
     """Every complete episode of the given log files, file by file; a truncated file warns how much was lost.
 
     ``images`` names the image topics to decode (all by default; False for none)."""

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 from tyro.conf import Positional
 
-from hybridgrasp.collect.stage import per_object_lines, summarize
 from hybridgrasp.config import Validated
+from hybridgrasp.logs.reader import LogScan, TruncatedLogWarning, scan_log
+from hybridgrasp.logs.records import per_object_lines, summarize
 
 
 @dataclass(frozen=True)
@@ -39,8 +40,6 @@ def angle_histogram(angles: list[float]) -> list[int]:
 
 def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
     """One file's figures, and its (object, success) outcomes."""
-    from hybridgrasp.datasets.logs import LogScan, TruncatedLogWarning, scan_log
-
     scan = LogScan(path)
     outcomes, planners, episodes, angles = [], set(), 0, []
     with warnings.catch_warnings():
@@ -48,7 +47,7 @@ def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
         for episode in scan_log(path, images=False, scan=scan):
             episodes += 1
             planners.add(episode.planner)
-            outcomes += [(s.object_name or episode.objects[0], s.success) for s in episode.steps]
+            outcomes += episode.outcomes()
             angles += [s.grasp.angle for s in episode.steps]
     size = path.stat().st_size
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),

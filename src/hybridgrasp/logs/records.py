@@ -1,0 +1,92 @@
+"""One grasp step and one episode: the type rollouts produce, the log stores and readers give back."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from hybridgrasp.sim.grasp import Grasp
+
+WORLD_KEYS = ("x", "y", "z", "yaw")
+
+
+@dataclass(frozen=True)
+class Step:
+    """One grasp attempt: what the planner saw and chose, and what happened."""
+
+    step: int
+    grasp: Grasp
+    source: str
+    """Who chose the grasp: "policy", or "exploration" (the heuristic during epsilon-greedy training)."""
+    reward: float
+    success: bool
+    failure: str | None
+    object_name: str | None
+    """The object lifted or touched."""
+    objects: tuple[str, ...]
+    """Objects in the bin when the grasp was planned."""
+    world: tuple[float, float, float, float]
+    """Tool centre point x, y, z and yaw in the world frame."""
+    sim_time: float
+    """Episode clock after the grasp, seconds."""
+    depth: np.ndarray | None = None
+    position_probability: np.ndarray | None = None
+    angle: np.ndarray | None = None
+    """The planner's jaw angle at each pixel, radians."""
+    log_time: int = 0
+    """Nanoseconds on the log's clock (0 before it is written)."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """A whole episode: its index and scene seed, the objects dropped, its steps, and where it came from."""
+
+    episode: int
+    seed: int
+    objects: tuple[str, ...]
+    steps: tuple[Step, ...]
+    planner: str = ""
+    object_set: str = ""
+    checkpoint: str | None = None
+    iteration: int | None = None
+    """The training iteration that collected it (None outside training)."""
+    env: dict = field(default_factory=dict)
+    """The resolved simulator config (SimConfig as JSON)."""
+    path: Path | None = None
+    """The log it was read from (None for a fresh rollout)."""
+
+    @property
+    def successes(self) -> int:
+        return sum(s.success for s in self.steps)
+
+    def outcomes(self) -> list[tuple[str, bool]]:
+        """(object, success) of each grasp."""
+        return [(s.object_name or self.objects[0], s.success) for s in self.steps]
+
+
+def reward_to_go(rewards: np.ndarray | list[float]) -> np.ndarray:
+    """The paper's return (Eq. 6): R_t = sum_{t' >= t} r_t' within one episode."""
+    r = np.asarray(rewards, dtype=np.float64)
+    return np.cumsum(r[::-1])[::-1].copy()
+
+
+def summarize(outcomes: Iterable[tuple[str, bool]]) -> dict:
+    """Success rate overall and per object from (object, success) pairs."""
+    per: dict[str, list[bool]] = defaultdict(list)
+    outcomes = list(outcomes)
+    for name, ok in outcomes:
+        per[name].append(ok)
+    return {
+        "trials": len(outcomes),
+        "success_rate": sum(ok for _, ok in outcomes) / len(outcomes) if outcomes else float("nan"),
+        "per_object": {n: {"trials": len(v), "success_rate": sum(v) / len(v)} for n, v in sorted(per.items())},
+    }
+
+
+def per_object_lines(per_object: dict) -> list[str]:
+    """The per-object rows of a summary, as collect and logs info print them."""
+    return [f"  {name:<14} {row['success_rate']:6.1%}  ({row['trials']} trials)" for name, row in per_object.items()]

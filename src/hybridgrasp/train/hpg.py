@@ -1,0 +1,375 @@
+"""Hybrid Policy Gradient (the paper's sections 3-4) and its Vanilla-PG baseline, top to bottom.
+
+1. Schedules (section 3): heuristic epsilon-greedy exploration decaying over the first 30 % of iterations,
+   the angle's sigma with it, and H-PG's switch.
+2. A batch of grasps and its advantages: reward-to-go (Eq. 6), then, after the switch, centred on the batch
+   mean (Eq. 7).
+3. The update (Eqs. 4-5): one REINFORCE step on log pi(p|s) + w log pi(phi|s, p), the angle term read at the
+   grasp's pixel (Eq. 4) or over its jaw footprint (our deviation, docs/hpg.md).
+4. The two phases (section 4.2): all weights learn, then the encoder freezes and only the heads learn.
+5. The loop: collect (or read the logged first phase), update, evaluate, checkpoint.
+
+The network and the sampling policy are ``policies.hpg``; the run machinery is ``train.run``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hybridgrasp.config import to_jsonable
+from hybridgrasp.errors import UserError
+from hybridgrasp.logs.records import reward_to_go
+from hybridgrasp.policies.base import PlannerSettings
+from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, normal_log_density, position_log_prob, wrap
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.sim.jaws import Footprint
+from hybridgrasp.train.recipes import PGConfig, TrainHPGConfig
+from hybridgrasp.train.run import STATE, RunDir, SegmentLogs, training_stream, write_eval_curve
+
+PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
+FIRST_PHASE = "first-phase"
+RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "progress", "json", "rerun", "recipe")
+"""Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr")
+"""A branch may also set --frozen-lr: it acts only after the switch, which the first phase never saw."""
+
+
+# 1. Schedules ----------------------------------------------------------------------------------------------
+
+def switch_iteration(cfg: PGConfig) -> int | None:
+    """First iteration of H-PG's second phase (frozen encoder, Eq. 7); None for Vanilla-PG, which has none."""
+    return round(cfg.switch_fraction * cfg.iterations) if isinstance(cfg, TrainHPGConfig) else None
+
+
+def phase_of(cfg: PGConfig, iteration: int) -> str:
+    switch = switch_iteration(cfg)
+    return FROZEN if switch is not None and iteration >= switch else PRETRAIN
+
+
+def epsilon(cfg: PGConfig, iteration: int) -> float:
+    """1 decaying linearly to epsilon_end over the first explore_fraction of iterations, then constant."""
+    span = cfg.explore_fraction * cfg.iterations
+    if span <= 0:
+        return cfg.epsilon_end
+    return max(cfg.epsilon_end, 1.0 - (1.0 - cfg.epsilon_end) * iteration / span)
+
+
+def sigma(cfg: PGConfig, iteration: int) -> float:
+    """Angle standard deviation, scheduled alongside epsilon."""
+    span = cfg.explore_fraction * cfg.iterations
+    frac = min(1.0, iteration / span) if span > 0 else 1.0
+    return cfg.sigma_start + (cfg.sigma_end - cfg.sigma_start) * frac
+
+
+# 2. Batches and advantages ---------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Batch:
+    """Grasps of one iteration: what the policy saw, what was done, what came of it."""
+
+    depth: np.ndarray
+    """(N, H, W) float32 metres."""
+    pixel: np.ndarray
+    """(N,) row-major pixel index."""
+    angle: np.ndarray
+    """(N,) jaw angle phi."""
+    reward: np.ndarray
+    """(N,) reward of each grasp."""
+    episode: np.ndarray
+    """(N,) episode of each grasp, in time order within an episode."""
+
+    @classmethod
+    def of(cls, episodes) -> Batch:
+        steps = [(e.episode, s) for e in episodes for s in e.steps]
+        return cls(depth=np.stack([s.depth for _, s in steps]),
+                   pixel=np.array([s.grasp.index(s.depth.shape[1]) for _, s in steps]),
+                   angle=np.array([s.grasp.angle for _, s in steps]), reward=np.array([s.reward for _, s in steps]),
+                   episode=np.array([e for e, _ in steps]))
+
+
+def centred(advantages: np.ndarray | list[float]) -> np.ndarray:
+    """Eq. 7: A(tau) = r(tau) - mean over the batch of r(tau) (the paper's "standardised" advantage)."""
+    a = np.asarray(advantages, dtype=np.float64)
+    return a - a.mean() if a.size else a
+
+
+def advantages(batch: Batch, phase: str) -> np.ndarray:
+    """Eq. 6 (reward-to-go within each episode); in the frozen phase, Eq. 7 (centred on the batch mean)."""
+    out = np.zeros(len(batch.reward))
+    for episode in np.unique(batch.episode):
+        idx = np.nonzero(batch.episode == episode)[0]
+        out[idx] = reward_to_go(batch.reward[idx])
+    return centred(out) if phase == FROZEN else out
+
+
+# 3. The update ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class JawFootprint:
+    """The pixels an angle label covers under ``--angle-target footprint``: each grasp's jaw footprint
+    (``sim.jaws.Footprint``, scaled by the depth at its pixel), ~7 x 6 px at 128 px."""
+
+    camera: object
+    gripper: object
+
+    def weights(self, depth: np.ndarray, pixel: np.ndarray, angle: np.ndarray) -> np.ndarray:
+        """(N, H*W) float32: each grasp's footprint, normalised to sum to one."""
+        n, h, w = depth.shape
+        out = np.zeros((n, h * w), np.float32)
+        for i, (index, phi) in enumerate(zip(pixel, angle, strict=True)):
+            v, u = divmod(int(index), w)
+            mask = Footprint.of_jaws(self.camera, self.gripper, float(depth[i, v, u])).mask((h, w), u, v, float(phi))
+            out[i] = mask.reshape(-1) / mask.sum()
+        return out
+
+
+def footprint_log_prob(mean: torch.Tensor, weights: torch.Tensor, angle: torch.Tensor, sigma: float) -> torch.Tensor:
+    """sum_k w_k log N(phi; M_phi[k], sigma) over each grasp's footprint pixels k: Eq. 4's angle term read at
+    every pixel the jaws cover (with weights one-hot at the pixel it is log pi(phi|s, p) exactly)."""
+    return (weights * normal_log_density(wrap(angle[:, None] - mean), sigma)).sum(-1)
+
+
+@dataclass(frozen=True)
+class AngleTerm:
+    """How the update weighs and reads Eq. 4's angle term; the default is Eq. 4 as written."""
+
+    step: str = "score"
+    """'score' (w = 1) or 'natural' (w = sigma^2: the natural gradient of the Normal mean, an angle error in
+    radians; with w = 1 the angle term outweighs the position term by 1/sigma^2 in the encoder's gradient)."""
+    footprint: JawFootprint | None = None
+    """Read M_phi over each grasp's jaw footprint (None: at its pixel)."""
+
+    def factor(self, sigma: float) -> float:
+        return sigma ** 2 if self.step == "natural" else 1.0
+
+    def log_probs(self, logits, mean, batch: Batch, keep: np.ndarray, sigma: float):
+        """log pi(p|s) and the angle term of the kept grasps."""
+        pixel = torch.as_tensor(batch.pixel[keep], dtype=torch.long)
+        phi = torch.as_tensor(batch.angle[keep], dtype=torch.float32)
+        if self.footprint is None:
+            return hybrid_log_prob(logits, mean, pixel, phi, sigma)
+        weights = torch.from_numpy(self.footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep]))
+        return position_log_prob(logits, pixel), footprint_log_prob(mean, weights, phi, sigma)
+
+
+def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
+            sigma: float, angle: AngleTerm = AngleTerm()) -> dict:
+    """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
+    adv_all = advantages(batch, phase)
+    # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
+    # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
+    keep = np.flatnonzero(adv_all != 0)
+    if keep.size == 0:
+        return _step_without_signal(model, optimizer, adv_all)
+    adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
+    model.train()
+    logits, mean = model(preprocess(batch.depth[keep]))
+    log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
+    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), **_diagnostics(logits, mean, batch, keep,
+                                                                                        adv, log_p)}
+
+
+def _step_without_signal(model: HybridActor, optimizer: torch.optim.Optimizer, adv_all: np.ndarray) -> dict:
+    """No grasp carries signal; Adam still steps on its momentum, as a zero loss would make it."""
+    optimizer.zero_grad(set_to_none=True)
+    for p in model.parameters():
+        if p.requires_grad:
+            p.grad = torch.zeros_like(p)
+    optimizer.step()
+    return {"loss": 0.0, "mean_advantage": float(adv_all.mean()), "position_entropy": None, "mean_log_p": None,
+            "active": 0, "angle_error": None}
+
+
+@torch.no_grad()
+def _diagnostics(logits, mean, batch: Batch, keep: np.ndarray, adv: torch.Tensor, log_p: torch.Tensor) -> dict:
+    """The position map's entropy, and how far the angle map is, at the grasps' pixels, from the angles the
+    update pulls it towards."""
+    entropy = -(torch.softmax(logits, -1) * torch.log_softmax(logits, -1)).sum(-1).mean()
+    pixel = torch.as_tensor(batch.pixel[keep], dtype=torch.long)
+    phi = torch.as_tensor(batch.angle[keep], dtype=torch.float32)
+    off = wrap(phi - mean.gather(1, pixel[:, None])[:, 0]).abs()[adv > 0]
+    return {"position_entropy": entropy.item(), "mean_log_p": log_p.mean().item(), "active": int(keep.size),
+            "angle_error": off.mean().item() if off.numel() else None}
+
+
+# 4. The two phases -----------------------------------------------------------------------------------------
+
+def freeze_encoder(model: HybridActor) -> None:
+    """Section 4.2: after the switch only the two actor heads learn."""
+    for p in model.encoder.parameters():
+        p.requires_grad_(False)
+        p.grad = None  # a stale gradient would let Adam keep moving it
+
+
+def second_phase(cfg: TrainHPGConfig, model: HybridActor, optimizer: torch.optim.Optimizer) -> None:
+    """H-PG from the switch on (also when resuming past it): the encoder frozen, the heads at --frozen-lr."""
+    freeze_encoder(model)
+    for group in optimizer.param_groups:
+        group["lr"] = cfg.lr if cfg.frozen_lr is None else cfg.frozen_lr
+
+
+def offline_batches(cfg: TrainHPGConfig, directory: Path):
+    """The logged first phase: `dataset pg` rows, --pretrain-batch at a time, each pass over them in its own
+    seeded order, so that a batch is a function of the iteration alone (resumable)."""
+    from hybridgrasp.datasets.pg import read_pg_rows
+
+    rows, size = read_pg_rows(directory), cfg.pretrain_batch or cfg.batch
+    h, w = rows["depth"].shape[1:]
+    image = cfg.sim.scene.image_size
+    if (h, w) != (image, image):
+        raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {image}x{image}")
+    n = len(rows["depth"])
+
+    def batch(iteration: int) -> Batch:
+        pos = np.arange(size) + iteration * size
+        orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
+        idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
+        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode")))
+
+    return batch
+
+
+# 5. The loop -----------------------------------------------------------------------------------------------
+
+class Trainer:
+    """One ``train hpg|vpg`` run: the network, its optimizer, the run directory and the rollouts."""
+
+    def __init__(self, cfg: PGConfig, algo: str) -> None:
+        from hybridgrasp.policies.hpg import ARCHITECTURE
+        from hybridgrasp.sim.world import check_robot, make_camera
+
+        check_robot(cfg.sim)
+        self.cfg, self.algo, self.switch = cfg, algo, switch_iteration(cfg)
+        source = getattr(cfg, "pretrain_batches", None)
+        self.offline = None if source is None else offline_batches(cfg, source)
+        torch.manual_seed(cfg.seed)
+        self.model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.run = RunDir(cfg, algo, "iteration", RESUME_MAY_CHANGE)
+        self.meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
+                     "upsample": cfg.upsample, "angle": cfg.angle}
+        footprint = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper) if cfg.angle_target == "footprint" else None
+        self.angle_term = AngleTerm(cfg.angle_step, footprint)
+        self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})
+        self.stream = None
+
+    def start(self) -> int:
+        """The first iteration to run: 0, the last checkpoint's when resuming, the switch when branching."""
+        start = self.run.start(self.model, self.optimizer)
+        if start is None and self.cfg.branch_from is not None:
+            source = self.cfg.branch_from / FIRST_PHASE
+            if not (source / STATE).is_file():
+                raise UserError(f"cannot branch from {self.cfg.branch_from}: it has no {FIRST_PHASE}/ checkpoint "
+                                "(a run keeps one when it reaches its switch)")
+            start = self.run.branch(source, self.model, self.optimizer, BRANCH_MAY_CHANGE)
+        start = start or 0
+        self.run.prepare()
+        if not self.run.checkpointed:  # a new or branched run: resumable before its first interval
+            self.run.checkpoint(self.model, self.optimizer, start, self.meta)
+        if self.switch is not None and start >= self.switch:
+            second_phase(self.cfg, self.model, self.optimizer)
+        self.stream = training_stream(self.cfg.rerun, self.algo, self.cfg.out, "iteration")
+        return start
+
+    def batch(self, runner, it: int) -> Batch:
+        """Iteration ``it``'s grasps: the logged first phase, or collected with the current policy (and logged)."""
+        if self.offline is not None and it < self.switch:
+            return self.offline(it)
+        weights = runner.publish(self.model.state_dict(), it)
+        settings = PlannerSettings(epsilon=epsilon(self.cfg, it), sigma=sigma(self.cfg, it), weights=weights)
+        episodes = list(runner.run(list(range(it * self.cfg.batch, (it + 1) * self.cfg.batch)), settings))
+        self.logs.write(episodes, planner=self.algo, checkpoint=str(self.cfg.out), iteration=it)
+        return Batch.of(episodes)
+
+    def evaluate(self, runner, it: int) -> float:
+        """Success of the greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too)."""
+        settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(self.model.state_dict(), it + 1))
+        episodes = list(runner.run(list(range(self.cfg.eval_episodes)), settings, seed=self.cfg.eval_seed))
+        self.logs.write(episodes, planner=f"{self.algo}-eval", checkpoint=str(self.cfg.out), iteration=it)
+        first = episodes[0].steps[0]
+        self.stream.maps(it, first.depth, first.position_probability, first.angle)
+        trials = [s for e in episodes for s in e.steps]
+        return sum(s.success for s in trials) / len(trials)
+
+    def iteration(self, runner, it: int) -> dict:
+        cfg = self.cfg
+        if it == self.switch:
+            second_phase(cfg, self.model, self.optimizer)
+        phase = phase_of(cfg, it)
+        batch = self.batch(runner, it)
+        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term)
+        row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
+               "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
+        if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
+            row["eval_success"] = self.evaluate(runner, it)
+        self.stream.scalars(it, row)
+        self.run.append(row)
+        return row
+
+    def checkpoint_after(self, it: int, end: int) -> None:
+        """Checkpoint every --checkpoint-every iterations, at the end and at the switch (kept for branches)."""
+        at_switch = self.switch is not None and it + 1 == self.switch < self.cfg.iterations
+        if (it + 1) % self.cfg.checkpoint_every == 0 or it + 1 == end or at_switch:
+            self.logs.close()
+            self.run.checkpoint(self.model, self.optimizer, it + 1, self.meta)
+            if at_switch:
+                self.run.keep(FIRST_PHASE)
+            if it + 1 < end:
+                self.logs.open(it + 1)
+
+
+def train_pg(cfg: PGConfig, algo: str) -> dict:
+    """Train H-PG (``algo`` "hpg", a TrainHPGConfig) or Vanilla-PG ("vpg"); the run's figures."""
+    from tqdm import tqdm
+
+    from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec
+    from hybridgrasp.sim.objects import load_object_set
+
+    load_object_set(cfg.objects)
+    trainer = Trainer(cfg, algo)
+    start, t0 = trainer.start(), time.perf_counter()
+    end = cfg.iterations if cfg.stop_after is None else min(cfg.iterations, cfg.stop_after)
+    spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
+    with EpisodeRunner(spec, cfg.workers) as runner:
+        trainer.logs.open(start)
+        try:
+            for it in tqdm(range(start, end), desc=f"train {algo}", unit="it", initial=start, total=cfg.iterations,
+                           disable=not cfg.progress, mininterval=1.0):
+                trainer.iteration(runner, it)
+                trainer.checkpoint_after(it, end)
+        finally:
+            trainer.logs.close()
+            trainer.stream.close()
+    rows = trainer.run.metrics()
+    write_eval_curve(cfg.out, rows)
+    evals = [r for r in rows if r["eval_success"] is not None]
+    return {"out": str(cfg.out), "algo": algo, "recipe": cfg.recipe, "iterations": cfg.iterations,
+            "seconds": time.perf_counter() - t0, "final_eval_success": evals[-1]["eval_success"] if evals else None,
+            "switch_iteration": trainer.switch, "eval_seed": cfg.eval_seed, "train_seed": cfg.seed}
+
+
+def _text(result: dict) -> str:
+    final = result["final_eval_success"]
+    return (f"train {result['algo']} ({result['recipe']} recipe): {result['iterations']} iterations -> "
+            f"{result['out']} in {result['seconds']:.0f} s; last evaluation success "
+            f"{'-' if final is None else f'{final:.1%}'}")
+
+
+def run_hpg(cfg: TrainHPGConfig) -> tuple[dict, str]:
+    result = train_pg(cfg, "hpg")
+    return result, _text(result)
+
+
+def run_vpg(cfg: PGConfig) -> tuple[dict, str]:
+    result = train_pg(cfg, "vpg")
+    return result, _text(result)

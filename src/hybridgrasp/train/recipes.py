@@ -1,0 +1,182 @@
+"""``train hpg|vpg`` settings, and recipes: named, frozen sets of them (``--recipe paper|ours``).
+
+A recipe sets the defaults; any option given on the command line overrides it, and the run's
+``train_config.json`` records both the recipe's name and every resolved setting. ``reproduce --recipe``
+trains with the same recipes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from hybridgrasp.config import Validated, require_choice, require_int, require_positive
+from hybridgrasp.errors import UserError
+from hybridgrasp.sim.config import SimConfig
+
+ANGLE_STEPS = ("score", "natural")
+ANGLE_TARGETS = ("pixel", "footprint")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """A named set of training settings; the fields it does not name keep their defaults."""
+
+    name: str
+    summary: str
+    settings: tuple[tuple[str, Any], ...] = ()
+
+    def applied(self, cls: type, **overrides) -> Any:
+        """A ``cls`` config with this recipe's settings (those ``cls`` has), then ``overrides``."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{**{k: v for k, v in self.settings if k in names}, "recipe": self.name, **overrides})
+
+
+RECIPES = {
+    "paper": Recipe("paper", "sections 3-4 as written: online from scratch, the paper's network and Eq. 4, "
+                             "switch after 10 % of 1500 iterations"),
+    "ours": Recipe(
+        "ours", "docs/hpg.md's recommended recipe: the first phase (60 % of 1000 iterations) offline on logged "
+                "heuristic grasps (--pretrain-batches), the vector angle head read over the jaw footprint, the "
+                "natural angle step, resize upsampling, the heads at 3e-5 after the switch",
+        (("angle", "vector"), ("angle_target", "footprint"), ("angle_step", "natural"), ("upsample", "resize"),
+         ("frozen_lr", 3e-5), ("switch_fraction", 0.6), ("iterations", 1000), ("eval_every", 100),
+         ("eval_episodes", 32), ("pretrain_batch", 64))),
+}
+
+
+def recipe(name: str) -> Recipe:
+    if name not in RECIPES:
+        raise UserError(f"unknown recipe {name!r} (known: {', '.join(RECIPES)})")
+    return RECIPES[name]
+
+
+def preset(cls: type, name: str) -> Any:
+    """The CLI's defaults for ``--recipe name``."""
+    return recipe(name).applied(cls)
+
+
+@dataclass(frozen=True)
+class PGConfig(Validated):
+    """What H-PG and Vanilla-PG share: the network, the update's angle term, exploration, the run."""
+
+    recipe: str = "paper"
+    """Named settings: paper (sections 3-4 as written) or ours (docs/hpg.md); the options below override them."""
+    out: Path = Path("runs/hpg")
+    """Run directory."""
+    iterations: int = 1500
+    """Policy-gradient iterations (paper: 1500)."""
+    batch: int = 16
+    """Grasps collected per iteration (the paper does not say; ours)."""
+    lr: float = 3e-4
+    """Adam learning rate (the paper does not say; ours)."""
+    objects: str = "builtin"
+    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    upsample: str = "transposed"
+    """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
+    (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
+    angle: str = "tanh"
+    """Angle mean M_phi: 'tanh' ((pi/2) tanh of one channel, the paper's bounded mean) or 'vector' (two
+    channels (cos 2phi, sin 2phi), our deviation; docs/hpg.md)."""
+    angle_step: str = "score"
+    """Weight of the angle term in the update: 'score' (Eq. 4 as written: log pi(phi|s, p), whose gradient
+    grows as 1/sigma^2) or 'natural' (that term times sigma^2: the natural gradient of the Normal mean)."""
+    angle_target: str = "pixel"
+    """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
+    (averaged over the grasp's jaw footprint, GGCNN's dense angle target; our deviation, docs/hpg.md)."""
+    workers: int = 1
+    """Worker processes collecting grasps (one: in this process, the weights handed over in memory)."""
+    seed: int = 0
+    """Seed of initialisation, training scenes and sampling."""
+    explore_fraction: float = 0.3
+    """Epsilon decays linearly from 1 to --epsilon-end over this fraction of iterations (paper: 30 %)."""
+    epsilon_end: float = 0.05
+    """Exploration rate after the decay (paper: 0.05)."""
+    sigma_start: float = 0.4
+    """Standard deviation of the angle (radians) at the start; scheduled, not learned."""
+    sigma_end: float = 0.1
+    """Standard deviation of the angle once exploration has decayed."""
+    eval_every: int = 10
+    """Evaluate the greedy policy every this many iterations."""
+    eval_episodes: int = 20
+    """Evaluation grasps each time, on fixed seeds disjoint from the training seeds."""
+    eval_seed: int = 1_000_003
+    """Base seed of the evaluation scenes (training scenes use --seed)."""
+    checkpoint_every: int = 10
+    """Checkpoint every this many iterations: a kill loses at most this many."""
+    branch_from: Path | None = None
+    """Start from an H-PG run's first phase (its checkpoint at the switch, kept in RUN/first-phase/) instead of
+    training it again: runs branched from one first phase differ only after the switch. RUN's settings must
+    be this run's."""
+    resume: bool = False
+    """Continue from the last checkpoint of --out."""
+    stop_after: int | None = None
+    """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
+    rerun: bool = False
+    """Also stream the curves and sample probability maps to <out>/training.rrd (open it with `rerun`)."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the final figures as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters."""
+
+    def validate(self) -> None:
+        from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
+
+        require_choice("recipe", self.recipe, tuple(RECIPES))
+        require_choice("angle", self.angle, ANGLE_MEANS)
+        require_choice("angle_step", self.angle_step, ANGLE_STEPS)
+        require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
+        require_choice("upsample", self.upsample, UPSAMPLING)
+        for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
+            require_int(name, getattr(self, name), 1)
+        require_int("workers", self.workers, 1, 64)
+        require_int("seed", self.seed, 0)
+        for name in ("lr", "sigma_start", "sigma_end"):
+            require_positive(name, getattr(self, name))
+        for name in ("explore_fraction", "epsilon_end"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.stop_after is not None:
+            require_int("stop_after", self.stop_after, 1)
+        if self.eval_seed == self.seed:
+            raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
+
+
+@dataclass(frozen=True)
+class TrainVPGConfig(PGConfig):
+    """Train the hybrid policy online with Vanilla-PG (Eq. 6 throughout); checkpoints, curves and MCAP logs
+    in --out."""
+
+
+@dataclass(frozen=True)
+class TrainHPGConfig(PGConfig):
+    """Train the hybrid policy with H-PG (Eq. 6, then the encoder frozen and Eq. 7); checkpoints, curves and
+    MCAP logs in --out."""
+
+    switch_fraction: float = 0.1
+    """After this fraction of iterations the encoder freezes and Eq. 7 replaces Eq. 6 (paper: 150/1500)."""
+    frozen_lr: float | None = None
+    """Learning rate of the heads after the switch (default: --lr). The second phase's centred advantages are
+    noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
+    pretrain_batches: Path | None = None
+    """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
+    directory of logged heuristic grasps instead of collecting it; the later iterations collect online."""
+    pretrain_batch: int | None = None
+    """Rows per offline iteration of --pretrain-batches (default: --batch)."""
+
+    def validate(self) -> None:
+        super().validate()
+        if not 0.0 <= self.switch_fraction <= 1.0:
+            raise ValueError(f"switch_fraction must be in [0, 1], got {self.switch_fraction}")
+        if self.frozen_lr is not None:
+            require_positive("frozen_lr", self.frozen_lr)
+        if self.pretrain_batch is not None:
+            require_int("pretrain_batch", self.pretrain_batch, 1)
+        if self.recipe == "ours" and self.pretrain_batches is None and self.branch_from is None:
+            raise ValueError("the ours recipe runs its first phase offline: give --pretrain-batches DIR (a "
+                             "`dataset pg` directory of heuristic grasps)")
+

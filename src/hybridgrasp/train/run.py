@@ -1,0 +1,243 @@
+"""What every training run shares: its directory (checkpoints, resume, branch), metrics, the MCAP segment
+logs of its rollouts, the evaluation curve and the Rerun stream. No pickles: tensors are safetensors, the
+rest JSON."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import shutil
+from pathlib import Path
+
+import torch
+
+from hybridgrasp.config import to_jsonable, write_config
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS, load_weights, save_weights
+
+OPTIMIZER = "optimizer.safetensors"
+STATE = "state.json"
+METRICS = "metrics.jsonl"
+TRAIN_CONFIG = "train_config.json"
+
+
+def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
+    """Split an optimizer's state dict into tensors (safetensors) and plain JSON (no pickle anywhere)."""
+    state = optimizer.state_dict()
+    tensors, scalars = {}, {}
+    for pid, slots in state["state"].items():
+        for key, value in slots.items():
+            if torch.is_tensor(value):
+                tensors[f"{pid}.{key}"] = value
+            else:
+                scalars[f"{pid}.{key}"] = value
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict) -> None:
+    slots: dict[int, dict] = {}
+    for name, value in {**tensors, **meta["scalars"]}.items():
+        pid, key = name.split(".", 1)
+        slots.setdefault(int(pid), {})[key] = value
+    optimizer.load_state_dict({"state": slots, "param_groups": meta["param_groups"]})
+
+
+def save_training_state(run: Path, optimizer: torch.optim.Optimizer, state: dict) -> None:
+    """Optimizer tensors and the JSON training state (iteration or epoch, config), each atomically."""
+    from safetensors.torch import save_file
+
+    tensors, meta = optimizer_tensors(optimizer)
+    tmp = run / f".{OPTIMIZER}.tmp"
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, run / OPTIMIZER)
+    tmp = run / f".{STATE}.tmp"
+    tmp.write_text(json.dumps({**state, "optimizer": meta}, indent=1) + "\n")
+    os.replace(tmp, run / STATE)
+
+
+def load_training_state(run: Path, optimizer: torch.optim.Optimizer) -> dict:
+    from safetensors.torch import load_file
+
+    if not (run / STATE).is_file() or not (run / OPTIMIZER).is_file():
+        raise UserError(f"cannot resume {run}: no {STATE} and {OPTIMIZER} (was it ever checkpointed?)")
+    state = json.loads((run / STATE).read_text())
+    restore_optimizer(optimizer, load_file(str(run / OPTIMIZER)), state.pop("optimizer"))
+    return state
+
+
+def append_metrics(run: Path, row: dict) -> None:
+    with open(run / METRICS, "a") as f:
+        f.write(json.dumps(row) + "\n")
+
+
+def read_metrics(run: Path, upto: int | None = None, key: str = "epoch") -> list[dict]:
+    """Metric rows of a run, optionally only those with ``key`` < ``upto`` (the checkpointed ones)."""
+    path = run / METRICS
+    if not path.is_file():
+        return []
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    return [r for r in rows if upto is None or r[key] < upto]
+
+
+def rewrite_metrics(run: Path, rows: list[dict]) -> None:
+    tmp = run / f".{METRICS}.tmp"
+    tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    os.replace(tmp, run / METRICS)
+
+
+def _flat(tree: dict, prefix: str = "") -> dict:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def _defaults(cfg) -> dict:
+    fields = dataclasses.fields(cfg)
+    return {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            for f in fields if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+
+
+def check_same_settings(cfg, saved: dict, may_change: tuple[str, ...], action: str) -> None:
+    """Refuse to continue a run (resume, branch) with a setting that differs from the one it was started
+    with, naming the first: any setting outside ``may_change`` feeds what the run computes, so another value
+    would not continue the run but splice two. A setting the saved run predates counts as its default."""
+    now, before, default = _flat(to_jsonable(cfg)), _flat(saved), _flat(to_jsonable(_defaults(cfg)))
+    for key in sorted(now):
+        if key.split(".")[0] not in may_change and now[key] != before.get(key, default.get(key)):
+            raise UserError(f"cannot {action} with --{key.replace('_', '-')} {now[key]!r}: "
+                            f"the run was started with {before.get(key, default.get(key))!r}")
+
+
+class RunDir:
+    """A training run's directory: weights and optimizer at each checkpoint, the metrics up to it, and the
+    rollout logs (``rollouts-<first step>.mcap``) of each interval, so that a killed run resumes exactly."""
+
+    def __init__(self, cfg, kind: str, key: str, may_change: tuple[str, ...]) -> None:
+        self.cfg, self.out, self.kind, self.key, self.may_change = cfg, Path(cfg.out), kind, key, may_change
+
+    def start(self, model, optimizer) -> int | None:
+        """The step to go on from when resuming (later metrics and logs dropped); None for a new run."""
+        if not (self.cfg.resume and (self.out / STATE).is_file()):
+            if self.out.exists() and any(self.out.iterdir()) and not self.cfg.resume:
+                raise UserError(f"{self.out} is not empty: pass --resume to continue it, or choose another --out")
+            return None
+        state = load_training_state(self.out, optimizer)
+        if state.get("algo", self.kind) != self.kind:
+            raise UserError(f"cannot resume {self.out} as {self.kind}: it is a {state.get('algo')} run")
+        check_same_settings(self.cfg, state.get("config", {}), self.may_change, f"resume {self.out}")
+        load_weights(self.out, model)
+        start = int(state[self.key])
+        for seg in self.out.glob("rollouts-*.mcap"):
+            if int(seg.stem.split("-")[1]) >= start:
+                seg.unlink()
+        rewrite_metrics(self.out, read_metrics(self.out, upto=start, key=self.key))
+        return start
+
+    def branch(self, source: Path, model, optimizer, may_change: tuple[str, ...]) -> int:
+        """Go on from the checkpoint kept in ``source`` (``keep``): its weights, optimizer, metrics and the
+        rollout logs before it become this run's."""
+        state = load_training_state(source, optimizer)
+        check_same_settings(self.cfg, state.get("config", {}), may_change, f"branch from {source.parent}")
+        load_weights(source, model)
+        start = int(state[self.key])
+        self.out.mkdir(parents=True, exist_ok=True)
+        rewrite_metrics(self.out, read_metrics(source, key=self.key))
+        for seg in sorted(source.parent.glob("rollouts-*.mcap")):
+            if int(seg.stem.split("-")[1]) < start:
+                shutil.copy2(seg, self.out / seg.name)
+        return start
+
+    def prepare(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        write_config(self.cfg, self.out / TRAIN_CONFIG)
+
+    @property
+    def checkpointed(self) -> bool:
+        return (self.out / STATE).is_file()
+
+    def checkpoint(self, model, optimizer, step: int, meta: dict) -> None:
+        """Weights (with ``meta`` in their config.json) and the optimizer and training state, after ``step``."""
+        save_weights(self.out, model.state_dict(), {**meta, self.key: step})
+        save_training_state(self.out, optimizer, {self.key: step, "algo": self.kind,
+                                                  "config": to_jsonable(self.cfg)})
+
+    def keep(self, name: str) -> None:
+        """Copy the last checkpoint to ``out/name/`` (replaced whole, atomically), for a later ``branch``."""
+        tmp, kept = self.out / f".{name}.tmp", self.out / name
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        for file in (WEIGHTS, CONFIG, OPTIMIZER, STATE, METRICS):
+            shutil.copy2(self.out / file, tmp / file)
+        shutil.rmtree(kept, ignore_errors=True)
+        os.replace(tmp, kept)
+
+    def metrics(self, upto: int | None = None) -> list[dict]:
+        return read_metrics(self.out, upto=upto, key=self.key)
+
+    def append(self, row: dict) -> None:
+        append_metrics(self.out, row)
+
+
+class SegmentLogs:
+    """The run's rollouts as MCAP, one file per checkpoint interval: a kill loses at most one interval."""
+
+    def __init__(self, out: Path, sim, metadata: dict) -> None:
+        self.out, self.sim, self.metadata = Path(out), sim, metadata
+        self.writer = None
+
+    def open(self, first_step: int) -> None:
+        from hybridgrasp.logs.writer import LogWriter
+
+        self.writer = LogWriter(self.out / f"rollouts-{first_step:05d}.mcap", self.sim, self.metadata)
+
+    def write(self, episodes, **fields) -> None:
+        """Append episodes, their ``planner``, ``checkpoint`` or ``iteration`` replaced by ``fields``."""
+        for episode in episodes:
+            self.writer.write(dataclasses.replace(episode, **fields))
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+class _NoStream:
+    def scalars(self, step: int, values: dict) -> None:
+        """Nothing to stream without ``--rerun``."""
+
+    def maps(self, step: int, depth, probability, angle) -> None:
+        """Nothing to stream without ``--rerun``."""
+
+    def close(self) -> None:
+        """Nothing to close."""
+
+
+def training_stream(enabled: bool, name: str, out: Path, timeline: str):
+    """The run's Rerun stream (``--rerun``: ``out/training.rrd``), or one that discards everything."""
+    if not enabled:
+        return _NoStream()
+    from hybridgrasp.viz.training import TrainingStream
+
+    return TrainingStream(name, Path(out) / "training.rrd", timeline)
+
+
+EVAL_COLUMNS = ("iteration", "eval_success", "train_success", "epsilon", "sigma", "phase", "loss")
+
+
+def write_eval_curve(run: Path, rows: list[dict]) -> None:
+    """``eval.csv`` (the rows that carry an evaluation) and ``curve.png`` (Figure 3) of one run."""
+    from hybridgrasp.train.curves import plot_runs
+
+    with open(run / "eval.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(EVAL_COLUMNS)
+        for r in rows:
+            if r.get("eval_success") is not None:
+                w.writerow([r[k] for k in EVAL_COLUMNS])
+    plot_runs([run], run / "curve.png")
