@@ -5,10 +5,10 @@ import json
 import pytest
 
 from hybridgrasp.cli import main
-from hybridgrasp.collect import logformat as lf
 from hybridgrasp.collect.stage import CollectConfig, collect
-from hybridgrasp.logs.reader import LogScan, read_episodes, scan_log
 from hybridgrasp.errors import UserError
+from hybridgrasp.logs import format as lf
+from hybridgrasp.logs.reader import LogScan, read_episodes, scan_log
 from hybridgrasp.sim import SceneConfig, SimConfig
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))

@@ -8,11 +8,13 @@ import pyarrow.parquet as pq
 import pytest
 
 from hybridgrasp.collect.stage import CollectConfig, collect
-from hybridgrasp.datasets.ggcnn import Footprint, GGCNNDatasetConfig, build_ggcnn_dataset, footprint_maps, in_validation
+from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset, footprint_maps, in_validation
 from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.returns import centred, reward_to_go
-from hybridgrasp.sim import SceneConfig, SimConfig
+from hybridgrasp.logs import Episode, LogWriter, Step, reward_to_go
+from hybridgrasp.sim import Grasp, SceneConfig, SimConfig
+from hybridgrasp.sim.jaws import Footprint
+from hybridgrasp.train.hpg import centred
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 
@@ -111,3 +113,25 @@ def test_reward_to_go_and_centred_advantage_by_hand():
     assert reward_to_go([1, 0, 1, 1]).tolist() == [3, 2, 2, 1]
     assert reward_to_go([0, 0]).tolist() == [0, 0]
     assert centred([1, 0, 0, 1, 1]).tolist() == pytest.approx([0.4, -0.6, -0.6, 0.4, 0.4])
+
+
+def test_pg_batches_carry_the_reward_to_go_of_multi_step_episodes(tmp_path):
+    """A 4-step episode with rewards 1, 0, 1, 1 and a 2-step one with 0, 1, written as a log: `dataset pg`
+    gives each step its return over the rest of its episode, 3, 2, 2, 1 and 1, 1 (Eq. 6)."""
+    depth = np.full((48, 48), 0.7, np.float32)
+
+    def episode(index: int, rewards: list[float]) -> Episode:
+        steps = tuple(Step(step=t, grasp=Grasp(10 + t, 20, 0.1 * t), source="policy", reward=r, success=r > 0,
+                           failure=None if r > 0 else "missed", object_name="cube", objects=("cube", "duck"),
+                           world=(0.0, 0.0, 0.1, 0.0), sim_time=1.0 + t, depth=depth)
+                      for t, r in enumerate(rewards))
+        return Episode(index, 100 + index, ("cube", "duck"), steps, planner="heuristic", object_set="builtin")
+
+    with LogWriter(tmp_path / "m.mcap", SMALL, {}) as writer:
+        writer.write(episode(0, [1.0, 0.0, 1.0, 1.0]))
+        writer.write(episode(1, [0.0, 1.0]))
+    build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "m.mcap",), out=tmp_path / "pg", progress=False))
+    table = pq.read_table(sorted((tmp_path / "pg").glob("batch-*.parquet"))).to_pandas()
+    assert table["episode"].tolist() == [0, 0, 0, 0, 1, 1] and table["step"].tolist() == [0, 1, 2, 3, 0, 1]
+    assert table["reward_to_go"].tolist() == [3.0, 2.0, 2.0, 1.0, 1.0, 1.0]
+    assert table["pixel"].tolist()[:2] == [20 * 48 + 10, 20 * 48 + 11]

@@ -37,7 +37,7 @@ def test_our_recipe_pretrains_on_the_log_and_branches_vanilla_pg(tmp_path, monke
     from dataclasses import replace
 
     from hybridgrasp.errors import UserError
-    from hybridgrasp.train.common import read_metrics
+    from hybridgrasp.train.run import read_metrics
 
     monkeypatch.setitem(rp.SCALES, "smoke", replace(TINY, pretrain_batch=4))
     out = tmp_path / "r"
@@ -45,12 +45,16 @@ def test_our_recipe_pretrains_on_the_log_and_branches_vanilla_pg(tmp_path, monke
     result = rp.reproduce(cfg)
     assert result["recipe"] == "ours"
     assert len(list(out.glob("*.done.json"))) == 7  # the pg-data stage besides the six
+    from hybridgrasp.train.recipes import RECIPES
+
     hpg = json.loads((out / "hpg" / "train_config.json").read_text())
-    for key, value in rp.RECIPES["ours"].train.items():
-        assert hpg[key] == value
+    assert hpg["recipe"] == "ours"
+    for key, value in RECIPES["ours"].settings:  # the scale sets the sizes; the recipe everything else
+        if key not in ("iterations", "eval_every", "eval_episodes", "pretrain_batch"):
+            assert hpg[key] == value, key
     assert hpg["pretrain_batches"] == str(out / "pg-data") and hpg["pretrain_batch"] == 4
     vpg = json.loads((out / "vpg" / "train_config.json").read_text())
-    assert vpg["branch_from"] == str(out / "hpg")
+    assert vpg["branch_from"] == str(out / "hpg") and vpg["recipe"] == "ours" and "switch_fraction" not in vpg
     # Iteration 0 (the first phase: round(0.6 * 2) = 1 iteration, offline) is shared; then they part.
     h, v = read_metrics(out / "hpg"), read_metrics(out / "vpg")
     assert len(h) == len(v) == 2 and h[0] == v[0] and h[1]["phase"] != v[1]["phase"]

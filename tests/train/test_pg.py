@@ -11,19 +11,22 @@ from safetensors.torch import load_file
 from hybridgrasp.policies.hpg import HybridActor, angle_mean, hybrid_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
-from hybridgrasp.train.pg import TrainPGConfig, epsilon, sigma, switch_iteration
-from hybridgrasp.train.pg_run import train_pg
-from hybridgrasp.train.pg_update import (
+from hybridgrasp.train.hpg import (
     FROZEN,
     PRETRAIN,
     AngleTerm,
     Batch,
     JawFootprint,
     advantages,
+    epsilon,
     footprint_log_prob,
     freeze_encoder,
     pg_step,
+    sigma,
+    switch_iteration,
+    train_pg,
 )
+from hybridgrasp.train.recipes import TrainHPGConfig, TrainVPGConfig
 
 TINY = SimConfig(scene=SceneConfig(image_size=32))
 
@@ -48,10 +51,9 @@ def test_angle_density_respects_jaw_symmetry():
 
 @pytest.mark.parametrize("start, target", [(1.2, -1.2), (-1.0, 1.2), (0.3, -0.4)])
 def test_the_circular_angle_means_learn_across_the_seam_and_tanh_does_not(start, target):
-    """Maximising log pi(phi|s, p) for one target jaw angle: the wrapped and the vector means reach it the
-    short way, also across +-pi/2; the tanh-bounded mean gets it only when no seam lies between, else it
-    stalls at the bound."""
-    starts = {"wrap": [start], "tanh": [math.atanh(start / (math.pi / 2))],
+    """Maximising log pi(phi|s, p) for one target jaw angle: the vector mean reaches it the short way, also
+    across +-pi/2; the tanh-bounded mean gets it only when no seam lies between, else it stalls at the bound."""
+    starts = {"tanh": [math.atanh(start / (math.pi / 2))],
               "vector": [math.cos(2 * start), math.sin(2 * start)]}
 
     def fit(kind):
@@ -66,7 +68,6 @@ def test_the_circular_angle_means_learn_across_the_seam_and_tanh_does_not(start,
             opt.step()
         return abs(wrap(angle_mean(raw[None, :, None], kind) - target).item())
 
-    assert fit("wrap") < 0.02
     assert fit("vector") < 0.02
     crosses = abs(start - target) > math.pi / 2  # the short way passes the seam
     assert (fit("tanh") > 0.3) == crosses
@@ -80,49 +81,11 @@ def test_advantages_eq6_and_eq7_by_hand():
 
 
 def test_schedules_follow_section_3():
-    cfg = TrainPGConfig(iterations=1500)
+    cfg = TrainHPGConfig(iterations=1500)
     assert switch_iteration(cfg) == 150
     assert epsilon(cfg, 0) == 1.0 and epsilon(cfg, 450) == pytest.approx(0.05) and epsilon(cfg, 1400) == 0.05
     assert epsilon(cfg, 225) == pytest.approx(1 - 0.95 / 2)
     assert sigma(cfg, 0) == 0.4 and sigma(cfg, 1000) == pytest.approx(0.1)
-
-
-def test_augment_turns_and_mirrors_the_pixel_and_the_jaw_line_with_the_image():
-    """Draw each grasp's jaw footprint (the project's own angle convention) as the image; after augment the
-    footprint's centroid must be the new pixel and its long axis the new angle, for all eight symmetries."""
-    from hybridgrasp.datasets.ggcnn import Footprint, footprint_maps
-    from hybridgrasp.train.pg_update import augment
-
-    size, n = 41, 96
-    rng = np.random.default_rng(0)
-    u, v = rng.integers(12, size - 12, n), rng.integers(12, size - 12, n)
-    angle = rng.uniform(-math.pi / 2, math.pi / 2, n).astype(np.float32)
-    depth = np.stack([footprint_maps((size, size), a, b, c, Footprint(21.0, 3.0))["quality"]
-                      for a, b, c in zip(u, v, angle, strict=True)])
-    batch = Batch(depth, v * size + u, angle, rng.random(n), np.arange(n))
-    out = augment(batch, np.random.default_rng(1))
-    assert np.array_equal(out.reward, batch.reward) and np.array_equal(out.episode, batch.episode)
-    assert np.mean(out.pixel != batch.pixel) > 0.8 and np.all(np.abs(out.angle) <= math.pi / 2)
-    rows, cols = np.mgrid[0:size, 0:size]
-    for i in range(n):
-        m = out.depth[i]
-        cu, cv = (m * cols).sum() / m.sum(), (m * rows).sum() / m.sum()
-        muu, mvv = (m * (cols - cu) ** 2).sum(), (m * (rows - cv) ** 2).sum()
-        muv = (m * (cols - cu) * (rows - cv)).sum()
-        axis = 0.5 * math.atan2(2 * muv, muu - mvv)  # the long axis, in the (u, v) convention of the angle
-        vi, ui = divmod(int(out.pixel[i]), size)
-        assert abs(cu - ui) < 1.5 and abs(cv - vi) < 1.5  # the footprint is rasterised about (u, v)
-        assert abs(float(wrap(torch.tensor(axis - float(out.angle[i]))))) < math.radians(4)
-
-
-def test_augmented_training_resumes_exactly_and_differs_from_plain(tmp_path):
-    train_pg(tiny(tmp_path / "a", augment=True, stop_after=1), "hpg")
-    train_pg(tiny(tmp_path / "a", augment=True, resume=True), "hpg")
-    train_pg(tiny(tmp_path / "b", augment=True), "hpg")
-    train_pg(tiny(tmp_path / "c"), "hpg")
-    resumed, straight, plain = weights(tmp_path / "a"), weights(tmp_path / "b"), weights(tmp_path / "c")
-    assert all(torch.equal(resumed[k], straight[k]) for k in straight)
-    assert any(not torch.equal(plain[k], straight[k]) for k in straight)
 
 
 def test_frozen_step_changes_heads_only():
@@ -170,15 +133,14 @@ def test_leaving_out_zero_advantage_grasps_takes_the_same_step():
 
 
 def test_the_natural_angle_step_scales_the_angle_heads_gradient_by_sigma_squared():
-    """--angle-step natural: the angle term's gradient times sigma^2, the position term's unchanged; and
-    --angle-weight multiplies it again."""
+    """--angle-step natural: the angle term's gradient times sigma^2, the position term's unchanged."""
     rng = np.random.default_rng(2)
     batch = Batch(rng.random((3, 32, 32), dtype=np.float32), np.array([5, 60, 700]), np.array([0.4, -0.3, 1.2]),
                   np.array([1.0, 0.0, 1.0]), np.arange(3))
     torch.manual_seed(0)
     start = HybridActor()
     steps = {}
-    terms = {"score": AngleTerm("score"), "natural": AngleTerm("natural"), "weighted": AngleTerm("natural", 3.0)}
+    terms = {"score": AngleTerm("score"), "natural": AngleTerm("natural")}
     for kind, term in terms.items():
         model = HybridActor()
         model.load_state_dict(start.state_dict())
@@ -189,13 +151,9 @@ def test_the_natural_angle_step_scales_the_angle_heads_gradient_by_sigma_squared
     for name, step in steps["score"].items():
         angle = name.startswith("angle_head")
         torch.testing.assert_close(steps["natural"][name], step * 0.25 ** 2 if angle else step, rtol=1e-4, atol=1e-7)
-        torch.testing.assert_close(steps["weighted"][name], step * 3 * 0.25 ** 2 if angle else step, rtol=1e-4,
-                                   atol=1e-7)
     assert float(steps["score"]["angle_head.4.weight"].abs().max()) > 0
     with pytest.raises(ValueError, match="angle_step"):
-        TrainPGConfig(angle_step="fisher")
-    with pytest.raises(ValueError, match="angle_weight"):
-        TrainPGConfig(angle_weight=0.0)
+        TrainHPGConfig(angle_step="fisher")
 
 
 def test_the_footprint_angle_term_is_the_pixel_term_averaged_over_the_jaws():
@@ -250,7 +208,7 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
     model, reference = HybridActor(), HybridActor()
     reference.load_state_dict(model.state_dict())
     sgd = torch.optim.SGD(model.parameters(), lr=0.1)
-    pg_step(model, sgd, batch, PRETRAIN, 0.3, AngleTerm("natural", 1.0, footprint))
+    pg_step(model, sgd, batch, PRETRAIN, 0.3, AngleTerm("natural", footprint))
     logits, mean = reference(preprocess(batch.depth))
     log_p, _ = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel), torch.tensor([1.0, -0.4, 0.2]), 0.3)
     log_phi = footprint_log_prob(mean, torch.from_numpy(w), torch.tensor([1.0, -0.4, 0.2]), 0.3)
@@ -264,13 +222,16 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
     pg_step(plain, torch.optim.SGD(plain.parameters(), lr=0.1), batch, PRETRAIN, 0.3, AngleTerm("natural"))
     assert not torch.allclose(plain.angle_head[4].weight, model.angle_head[4].weight, atol=1e-6)
     with pytest.raises(ValueError, match="angle_target"):
-        TrainPGConfig(angle_target="disk")
+        TrainHPGConfig(angle_target="disk")
 
 
-def tiny(out, **kw):
-    base = dict(out=out, iterations=4, batch=2, switch_fraction=0.5, explore_fraction=0.5, eval_every=2,
-                eval_episodes=2, checkpoint_every=1, progress=False, sim=TINY)
-    return TrainPGConfig(**{**base, **kw})
+def tiny(out, algo="hpg", **kw):
+    """A CI-sized run's config: 4 iterations of 2 grasps at 32 px (H-PG's switch at 2)."""
+    base = dict(out=out, iterations=4, batch=2, explore_fraction=0.5, eval_every=2, eval_episodes=2,
+                checkpoint_every=1, progress=False, sim=TINY)
+    if algo == "hpg":
+        return TrainHPGConfig(**{**base, "switch_fraction": 0.5, **kw})
+    return TrainVPGConfig(**{**base, **kw})
 
 
 def weights(run):
@@ -312,13 +273,13 @@ def test_resume_refuses_settings_that_would_splice_two_runs(tmp_path):
 def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     """--branch-from: Vanilla-PG started from an H-PG run's first phase ends with the weights, metrics and
     first-phase logs of a Vanilla-PG run trained from scratch; other settings or no first phase are refused."""
-    from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.errors import UserError
+    from hybridgrasp.logs.reader import read_episodes
 
     train_pg(tiny(tmp_path / "h"), "hpg")  # the switch is at iteration 2
     assert json.loads((tmp_path / "h" / "first-phase" / "state.json").read_text())["iteration"] == 2
-    train_pg(tiny(tmp_path / "b", branch_from=tmp_path / "h"), "vpg")
-    train_pg(tiny(tmp_path / "v"), "vpg")
+    train_pg(tiny(tmp_path / "b", "vpg", branch_from=tmp_path / "h"), "vpg")
+    train_pg(tiny(tmp_path / "v", "vpg"), "vpg")
     branched, straight = weights(tmp_path / "b"), weights(tmp_path / "v")
     assert all(torch.equal(branched[k], straight[k]) for k in straight)
     assert not torch.equal(branched["encoder.down.0.0.weight"], weights(tmp_path / "h")["encoder.down.0.0.weight"])
@@ -332,23 +293,23 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     first = {e.iteration for e in read_episodes(sorted((tmp_path / "b").glob("rollouts-*.mcap")))}
     assert first == {0, 1, 2, 3}  # the first phase's grasps came with the branch
     # a branch stopped before its first iteration resumes from the branch point
-    train_pg(tiny(tmp_path / "k", branch_from=tmp_path / "h", stop_after=2), "vpg")
-    train_pg(tiny(tmp_path / "k", branch_from=tmp_path / "h", resume=True), "vpg")
+    train_pg(tiny(tmp_path / "k", "vpg", branch_from=tmp_path / "h", stop_after=2), "vpg")
+    train_pg(tiny(tmp_path / "k", "vpg", branch_from=tmp_path / "h", resume=True), "vpg")
     assert all(torch.equal(weights(tmp_path / "k")[k], straight[k]) for k in straight)
     with pytest.raises(UserError, match="--lr"):
-        train_pg(tiny(tmp_path / "c", branch_from=tmp_path / "h", lr=1e-3), "vpg")
-    # --frozen-lr acts only after the switch: a branch may set it (and Vanilla-PG ignores it)
-    train_pg(tiny(tmp_path / "f", branch_from=tmp_path / "h", frozen_lr=1e-5), "vpg")
-    assert all(torch.equal(weights(tmp_path / "f")[k], straight[k]) for k in straight)
+        train_pg(tiny(tmp_path / "c", "vpg", branch_from=tmp_path / "h", lr=1e-3), "vpg")
+    # --frozen-lr acts only after the switch: an H-PG branch may set it, and its second phase differs
+    train_pg(tiny(tmp_path / "f", branch_from=tmp_path / "h", frozen_lr=1e-5), "hpg")
+    assert any(not torch.equal(weights(tmp_path / "f")[k], v) for k, v in weights(tmp_path / "h").items())
     train_pg(tiny(tmp_path / "e", stop_after=1), "hpg")
     with pytest.raises(UserError, match="first-phase"):
-        train_pg(tiny(tmp_path / "d", branch_from=tmp_path / "e"), "vpg")
+        train_pg(tiny(tmp_path / "d", "vpg", branch_from=tmp_path / "e"), "vpg")
 
 
 def test_vpg_keeps_training_the_encoder(tmp_path):
-    train_pg(tiny(tmp_path / "v", stop_after=2), "vpg")
+    train_pg(tiny(tmp_path / "v", "vpg", stop_after=2), "vpg")
     mid = weights(tmp_path / "v")
-    train_pg(tiny(tmp_path / "v", resume=True), "vpg")
+    train_pg(tiny(tmp_path / "v", "vpg", resume=True), "vpg")
     end = weights(tmp_path / "v")
     assert any(not torch.equal(mid[k], end[k]) for k in end if k.startswith("encoder."))
 
@@ -410,17 +371,17 @@ def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
         _, mean = model(torch.randn(2, 1, 32, 32) * 0.01)
     assert mean.shape == (2, 32 * 32) and float(mean.abs().max()) <= math.pi / 2
     with pytest.raises(ValueError, match="upsample"):
-        TrainPGConfig(upsample="bicubic")
+        TrainHPGConfig(upsample="bicubic")
     with pytest.raises(ValueError, match="angle"):
-        TrainPGConfig(angle="sincos")
+        TrainHPGConfig(angle="sincos")
 
 
 def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
     """--pretrain-batches: the iterations before the switch read logged grasps, the later ones collect."""
     from hybridgrasp.collect.stage import CollectConfig, collect
-    from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
     from hybridgrasp.errors import UserError
+    from hybridgrasp.logs.reader import read_episodes
 
     collect(CollectConfig(out=tmp_path / "h.mcap", policy="heuristic", episodes=6, seed=3, progress=False, sim=TINY))
     build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "h.mcap",), out=tmp_path / "pg"))
@@ -433,14 +394,9 @@ def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
 
     rows = [json.loads(line) for line in (tmp_path / "p" / "metrics.jsonl").read_text().splitlines()]
     assert [r["phase"] for r in rows] == [PRETRAIN, PRETRAIN, FROZEN, FROZEN]
-    train_pg(tiny(tmp_path / "o", from_batches=tmp_path / "pg", eval_every=4), "vpg")  # wholly offline
-    planners = {e.planner for e in read_episodes(sorted((tmp_path / "o").glob("rollouts-*.mcap")))}
-    assert planners == {"vpg-eval"}
     with pytest.raises(UserError, match="32x32"):
         train_pg(tiny(tmp_path / "q", pretrain_batches=tmp_path / "pg",
                       sim=SimConfig(scene=SceneConfig(image_size=48))), "hpg")
-    with pytest.raises(ValueError, match="one"):
-        tiny(tmp_path / "r", pretrain_batches=tmp_path / "pg", from_batches=tmp_path / "pg")
 
 
 def test_agreement_measures_pixel_and_angle_against_logged_successes(tmp_path):

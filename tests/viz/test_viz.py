@@ -88,11 +88,11 @@ def test_bad_input_is_one_line(logs, tmp_path, capsys):
 
 
 def test_training_streams_curves_and_sample_maps_to_rerun(tmp_path):
-    from hybridgrasp.train.pg import TrainPGConfig
-    from hybridgrasp.train.pg_run import train_pg
+    from hybridgrasp.train.hpg import train_pg
+    from hybridgrasp.train.recipes import TrainHPGConfig
 
     tiny = SimConfig(scene=SceneConfig(image_size=32))
-    cfg = TrainPGConfig(out=tmp_path / "run", iterations=3, batch=2, eval_every=1, eval_episodes=1,
+    cfg = TrainHPGConfig(out=tmp_path / "run", iterations=3, batch=2, eval_every=1, eval_episodes=1,
                         checkpoint_every=3, rerun=True, progress=False, sim=tiny)
     train_pg(cfg, "hpg")
     counts = rows_per_entity(tmp_path / "run" / "training.rrd")
