@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import tyro
 
-from hybridgrasp import __version__
+from hybridgrasp._version import __version__
 from hybridgrasp.config import deferred_validation, validate_tree
 from hybridgrasp.errors import UserError
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from hybridgrasp import __version__
+from hybridgrasp._version import __version__
 from hybridgrasp.logs import format as lf
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
 from hybridgrasp.sim.config import SimConfig

@@ -97,8 +97,6 @@ def run_show(cfg: ShowConfig) -> tuple[dict, str]:
 
     from hybridgrasp.sim.objects import load_object_set
     from hybridgrasp.sim.world import BinWorld
-    from hybridgrasp.viz.png import depth_png
-
     object_set = load_object_set(cfg.objects)
     object_set.by_name(cfg.name)
     world = BinWorld(cfg.sim, object_set)
@@ -109,3 +107,21 @@ def run_show(cfg: ShowConfig) -> tuple[dict, str]:
         world.close()
     depth_png(frame.depth, cfg.png, f"{cfg.name} ({object_set.source})")
     return {"png": str(cfg.png), "name": cfg.name}, f"wrote {cfg.png}"
+
+
+def depth_png(depth, path: Path, title: str) -> Path:
+    """One depth image as a PNG with a colour bar in metres."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.4, 4))
+    im = ax.imshow(depth, cmap="viridis_r")
+    fig.colorbar(im, ax=ax, label="depth (m)")
+    ax.set(title=title, xticks=[], yticks=[])
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -81,19 +81,3 @@ def figure5(columns: dict[str, list], path: Path, per_object: int = 1) -> Path:
     fig.savefig(path, dpi=100, bbox_inches="tight")
     plt.close(fig)
     return path
-
-
-
-
-def depth_png(depth, path: Path, title: str) -> Path:
-    """One depth image as a PNG with a colour bar in metres."""
-    plt = _matplotlib()
-    fig, ax = plt.subplots(figsize=(4.4, 4))
-    im = ax.imshow(depth, cmap="viridis_r")
-    fig.colorbar(im, ax=ax, label="depth (m)")
-    ax.set(title=title, xticks=[], yticks=[])
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
