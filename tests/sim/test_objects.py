@@ -49,3 +49,53 @@ def test_file_instead_of_directory_is_an_error(tmp_path: Path):
     f.write_text("x")
     with pytest.raises(UserError, match="does not exist"):
         load_object_set(f)
+
+
+BOX_OBJ = "\n".join(f"v {x} {y} {z}" for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)) + "\n"
+
+
+def _box_urdf(folder: Path, geometry: str, rpy: str = "0 0 0", com: str = "0.01 -0.02 0") -> Path:
+    """An object whose collision shape is ``geometry`` turned by ``rpy`` and centred on (0.01, -0.02, 0)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "box.obj").write_text(BOX_OBJ)
+    path = folder / "model.urdf"
+    path.write_text(f"""<robot name="b"><link name="base"><inertial><origin xyz="{com}"/><mass value="0.1"/>
+      <inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial>
+      <collision><origin rpy="{rpy}" xyz="0.01 -0.02 0"/><geometry>{geometry}</geometry></collision>
+      </link></robot>""")
+    return path
+
+
+@pytest.mark.parametrize("geometry", ['<mesh filename="box.obj" scale="0.1 0.05 0.02"/>',
+                                      '<box size="0.1 0.05 0.02"/>'])
+@pytest.mark.parametrize("rpy", ["0 0 0", "1.5707963 0 0", "0.3 1.1 -0.7"])
+def test_a_box_of_known_size_lies_on_its_largest_face(tmp_path, geometry, rpy):
+    """A 10 x 5 x 2 cm box, however its URDF turns it, rests on its 10 x 5 face: 10 x 5 x 2 cm."""
+    from hybridgrasp.sim.extent import object_size
+
+    size = object_size(_box_urdf(tmp_path / "b", geometry, rpy))
+    assert size.as_list() == pytest.approx([0.10, 0.05, 0.02], abs=1e-6)
+
+
+def test_the_resting_face_is_the_one_that_holds_the_centre_of_mass_lowest(tmp_path):
+    """A tall 2 x 2 x 10 cm column lies down (centre of mass 1 cm up, not 5); a 10 x 5 x 2 cm box whose
+    centre of mass sits 5 mm from a 10 x 2 cm face rests on that face; a sphere anywhere."""
+    from hybridgrasp.sim.extent import object_size
+
+    column = object_size(_box_urdf(tmp_path / "c", '<box size="0.02 0.02 0.1"/>'))
+    assert column.as_list() == pytest.approx([0.10, 0.02, 0.02], abs=1e-6)
+    offset = object_size(_box_urdf(tmp_path / "o", '<box size="0.1 0.05 0.02"/>', com="0.01 -0.0 0"))
+    assert offset.as_list() == pytest.approx([0.10, 0.02, 0.05], abs=1e-6)
+    sphere = object_size(_box_urdf(tmp_path / "s", '<sphere radius="0.03"/>'))
+    assert sphere.as_list() == pytest.approx([0.06, 0.06, 0.06], abs=2e-3)
+
+
+def test_objects_list_reports_the_resting_size(tmp_path):
+    from hybridgrasp.sim.objects_cli import object_rows
+
+    _box_urdf(tmp_path / "set" / "brick", '<mesh filename="box.obj" scale="0.02 0.1 0.05"/>', "0 0.4 0")
+    (row,) = object_rows(str(tmp_path / "set"))
+    assert row["name"] == "brick" and row["size"] == pytest.approx([0.10, 0.05, 0.02], abs=1e-4)
+    builtin = {r["name"]: r["size"] for r in object_rows("builtin")}
+    assert builtin["cube"] == pytest.approx([0.05, 0.05, 0.05], abs=1e-4)
+    assert builtin["block"] == pytest.approx([0.10, 0.018, 0.018], abs=1e-4)

@@ -32,7 +32,7 @@ class PrepareYcbConfig(Validated):
 
 @dataclass(frozen=True)
 class ListConfig(Validated):
-    """What an object set holds: name, mass and size."""
+    """What an object set holds: name, mass and size (length x width x height as it lies in the bin)."""
 
     objects: Positional[str] = "builtin"
     """builtin or a directory laid out as <name>/model.urdf."""
@@ -67,7 +67,10 @@ def run_prepare(cfg: PrepareYcbConfig) -> tuple[dict, str]:
 
 
 def object_rows(objects: str) -> list[dict]:
+    """Name, mass (kg), size (length, width and height in metres as the object lies on its most stable face)
+    and URDF of every object in a set."""
     from hybridgrasp.sim._bullet import connect
+    from hybridgrasp.sim.extent import object_size
     from hybridgrasp.sim.objects import load_object_set
 
     object_set = load_object_set(objects)
@@ -76,9 +79,8 @@ def object_rows(objects: str) -> list[dict]:
     try:
         for spec in object_set.objects:
             body = client.loadURDF(str(spec.urdf))
-            lo, hi = client.getAABB(body)
             rows.append({"name": spec.name, "mass": client.getDynamicsInfo(body, -1)[0],
-                         "size": [round(h - low, 4) for low, h in zip(lo, hi, strict=True)], "urdf": str(spec.urdf)})
+                         "size": [round(x, 4) for x in object_size(spec.urdf).as_list()], "urdf": str(spec.urdf)})
             client.removeBody(body)
     finally:
         client.disconnect()
@@ -89,6 +91,7 @@ def run_list(cfg: ListConfig) -> tuple[dict, str]:
     rows = object_rows(cfg.objects)
     text = "\n".join(f"{r['name']:<14} {r['mass']:7.3f} kg  {' x '.join(f'{100 * s:.1f}' for s in r['size'])} cm"
                      for r in rows)
+    text += "\n(size: length x width x height, lying on its most stable face)"
     return {"objects": rows}, text
 
 
