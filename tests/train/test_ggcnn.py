@@ -8,12 +8,12 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from hybridgrasp.collect.stage import CollectConfig, collect
-from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset
+from hybridgrasp.datasets.ggcnn import MAPS, GGCNNDatasetConfig, SparseTargets, build_ggcnn_dataset, read_ggcnn_split
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerContext, make_planner
 from hybridgrasp.policies.ggcnn import GGCNN, angle_from_maps
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
-from hybridgrasp.train.ggcnn import HEADS, SparseTargets, TrainGGCNNConfig, augment, load_split, train_ggcnn
+from hybridgrasp.train.ggcnn import TrainGGCNNConfig, augment, train_ggcnn
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 
@@ -124,11 +124,11 @@ def test_sparse_targets_give_back_the_dense_maps_exactly():
 def test_a_dataset_loads_sparse_and_matches_its_parquet(data):
     import pyarrow.parquet as pq
 
-    depth, targets = load_split(data, "train")
+    depth, targets = read_ggcnn_split(data, "train")
     files = sorted(data.glob("train-*.parquet"))
     table = pq.read_table(files[0])
     h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
-    dense = np.stack([table.column(k).combine_chunks().flatten().to_numpy().reshape(-1, h, w) for k in HEADS], 1)
+    dense = np.stack([table.column(k).combine_chunks().flatten().to_numpy().reshape(-1, h, w) for k in MAPS], 1)
     n = len(dense)
     np.testing.assert_array_equal(targets[np.arange(n)], dense)
     assert len(depth) == len(targets) and targets.values.nbytes + targets.pixels.nbytes < dense.nbytes / 20

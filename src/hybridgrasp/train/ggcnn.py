@@ -10,9 +10,8 @@ from pathlib import Path
 import numpy as np
 
 from hybridgrasp.config import Validated, require_int, require_positive
+from hybridgrasp.datasets.ggcnn import read_ggcnn_split
 from hybridgrasp.errors import UserError
-
-HEADS = ("quality", "cos2", "sin2", "gripper_width")
 
 
 @dataclass(frozen=True)
@@ -54,76 +53,6 @@ class TrainGGCNNConfig(Validated):
         require_positive("lr", self.lr)
         if not self.positive_weight >= 0:
             raise ValueError(f"positive_weight must be non-negative, got {self.positive_weight}")
-
-
-@dataclass(frozen=True)
-class SparseTargets:
-    """GGCNN's four target maps of N rows, kept as the pixels where any map is non-zero (one grasp's jaw
-    footprint, ~60 of the 16 384 pixels at 128 px): about 1/200 of the dense maps' memory. Indexing gives the
-    rows back dense, value for value."""
-
-    shape: tuple[int, int]
-    """(H, W) of each map."""
-    offsets: np.ndarray
-    """(N + 1,) int64: row i's pixels are ``pixels[offsets[i]:offsets[i + 1]]``."""
-    pixels: np.ndarray
-    """(M,) int32 flat pixel indices."""
-    values: np.ndarray
-    """(M, 4) float32: the maps' values at those pixels."""
-
-    @classmethod
-    def from_dense(cls, dense: np.ndarray) -> SparseTargets:
-        n, c, h, w = dense.shape
-        flat = dense.reshape(n, c, h * w)
-        nonzero = (flat != 0).any(axis=1)
-        rows, pixels = np.nonzero(nonzero)
-        offsets = np.concatenate([[0], np.cumsum(nonzero.sum(axis=1))]).astype(np.int64)
-        return cls((h, w), offsets, pixels.astype(np.int32), flat[rows, :, pixels].astype(np.float32))
-
-    @classmethod
-    def concatenate(cls, parts: list[SparseTargets]) -> SparseTargets:
-        shapes = {p.shape for p in parts}
-        if len(shapes) != 1:
-            raise UserError(f"the dataset's files hold maps of different sizes: {sorted(shapes)}")
-        ends = np.cumsum([0] + [p.offsets[-1] for p in parts[:-1]])
-        offsets = np.concatenate([[0]] + [p.offsets[1:] + e for p, e in zip(parts, ends, strict=True)])
-        return cls(parts[0].shape, offsets.astype(np.int64), np.concatenate([p.pixels for p in parts]),
-                   np.concatenate([p.values for p in parts]))
-
-    def __len__(self) -> int:
-        return len(self.offsets) - 1
-
-    def __getitem__(self, idx) -> np.ndarray:
-        """(len(idx), 4, H, W) float32: the dense maps of rows ``idx``."""
-        idx = np.atleast_1d(np.asarray(idx))
-        h, w = self.shape
-        out = np.zeros((len(idx), 4, h * w), np.float32)
-        starts, counts = self.offsets[idx], self.offsets[idx + 1] - self.offsets[idx]
-        row = np.repeat(np.arange(len(idx)), counts)
-        take = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(counts.sum())
-        out[row, :, self.pixels[take]] = self.values[take]
-        return out.reshape(len(idx), 4, h, w)
-
-
-def load_split(data: Path, split: str) -> tuple[np.ndarray, SparseTargets]:
-    """Depth (N, H, W) and targets (N rows of 4 maps, H x W, kept sparse) of one split, from every
-    ``<split>-*.parquet`` file."""
-    import pyarrow.parquet as pq
-
-    files = sorted(data.glob(f"{split}-*.parquet"))
-    if not files:
-        return np.zeros((0, 1, 1), np.float32), SparseTargets.from_dense(np.zeros((0, 4, 1, 1), np.float32))
-    depth, targets = [], []
-    for f in files:
-        table = pq.read_table(f)
-        h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
-
-        def column(name: str, table=table, h=h, w=w) -> np.ndarray:
-            return table.column(name).combine_chunks().flatten().to_numpy().reshape(-1, h, w)
-
-        depth.append(column("depth").astype(np.float32))
-        targets.append(SparseTargets.from_dense(np.stack([column(k) for k in HEADS], axis=1)))
-    return np.concatenate(depth), SparseTargets.concatenate(targets)
 
 
 def augment(depth, targets, rng: np.random.Generator):
@@ -242,8 +171,8 @@ def train_ggcnn(cfg: TrainGGCNNConfig) -> dict:
     from hybridgrasp.train.run import RunDir, training_stream
 
     card = _dataset(cfg.data)
-    train_x, train_y = load_split(cfg.data, "train")
-    val_x, val_y = load_split(cfg.data, "val")
+    train_x, train_y = read_ggcnn_split(cfg.data, "train")
+    val_x, val_y = read_ggcnn_split(cfg.data, "val")
     if not len(train_x):
         raise UserError(f"{cfg.data} has no training rows")
     torch.manual_seed(cfg.seed)
