@@ -14,9 +14,10 @@ def test_bench_model_json_reports_each_variant(capsys):
                  "--variants", "relu_first", "channels_last", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out["variants"]) == {"relu_first", "channels_last"}
-    for v in out["variants"].values():
-        assert v["inference_images_per_second"] > 0 and v["train_images_per_second"] > 0
-        assert len(v["train_runs_s"]) == 1
+    for v in out["variants"].values():  # a rate is the batch over the median of its timed runs
+        assert len(v["train_runs_s"]) == len(v["inference_runs_s"]) == 1
+        assert v["train_images_per_second"] == pytest.approx(2 / v["train_runs_s"][0])
+        assert v["inference_images_per_second"] == pytest.approx(2 / v["inference_runs_s"][0])
 
 
 def test_bench_model_times_ggcnn_in_both_layouts(capsys):
@@ -24,7 +25,6 @@ def test_bench_model_times_ggcnn_in_both_layouts(capsys):
                  "--threads", "1", "--variants", "baseline", "channels_last", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["network"] == "ggcnn" and out["parameters"] < 100_000  # GGCNN's ~70 k, not the actor's millions
-    assert all(v["train_images_per_second"] > 0 for v in out["variants"].values())
     # GGCNN's convolutions at 32 px by hand: 2 * cin * cout * k^2 * pixels each
     layers = [(1, 16, 11, 32), (16, 16, 5, 32), (16, 16, 5, 16), (16, 16, 5, 16), (16, 32, 5, 8), (32, 32, 5, 8),
               (32, 16, 3, 16), (16, 16, 3, 32), (16, 4, 1, 32)]
@@ -33,17 +33,23 @@ def test_bench_model_times_ggcnn_in_both_layouts(capsys):
     assert 2 < out["train_gflop_per_image"] / out["inference_gflop_per_image"] < 3  # backward: about twice forward
     v = out["variants"]["channels_last"]
     assert v["train_gflops"] == pytest.approx(v["train_images_per_second"] * out["train_gflop_per_image"])
-    assert out["matmul_gflops"] > 0
     assert main(["bench", "model", "--network", "ggcnn", "--variants", "relu_first"]) == 2
 
 
+@pytest.mark.slow
 def test_bench_sim_json_reports_rates_for_each_worker_count(capsys):
     assert main(["bench", "sim", "--policy", "random", "--episodes", "4", "--repeats", "1", "--workers", "1", "2",
                  "--sim.scene.image-size", "48", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert set(result["trials_per_second"]) == {"1", "2"}
-    assert all(v > 0 for v in result["trials_per_second"].values())
-    assert result["speedup"]["1"] == 1.0 and 0.0 <= result["success_rate"] <= 1.0
+    rates = result["trials_per_second"]
+    assert result["speedup"] == {"1": 1.0, "2": pytest.approx(rates["2"] / rates["1"])}
+    # the success rate is that of the same four seeded episodes run directly
+    from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+    from hybridgrasp.sim import SceneConfig, SimConfig
+
+    spec = RolloutSpec("random", "builtin", SimConfig(scene=SceneConfig(image_size=48)), seed=0, keep_images=False)
+    assert result["success_rate"] == sum(e.successes for e in run_episodes(spec, [0, 1, 2, 3])) / 4
 
 
 @pytest.mark.parametrize(
@@ -71,6 +77,7 @@ def test_help_lists_every_command(capsys):
     assert all(" ".join(c.words) in out for c in COMMANDS)
 
 
+@pytest.mark.slow
 def test_console_script_json_stdout_is_clean():
     proc = subprocess.run([sys.executable, "-m", "hybridgrasp.cli", "bench", "sim", "--episodes", "1", "--repeats",
                            "1", "--workers", "1", "--sim.scene.image-size", "32", "--json"],

@@ -42,6 +42,7 @@ def test_collect_records_every_topic_and_summary(tmp_path):
     assert result["success_rate"] == sum(e.successes for e in episodes) / 4
 
 
+@pytest.mark.slow
 def test_same_seed_gives_identical_payloads_whatever_the_worker_count(tmp_path):
     run_collect(tmp_path / "a.mcap", episodes=4, workers=1, seed=5)
     run_collect(tmp_path / "b.mcap", episodes=4, workers=2, seed=5)
@@ -94,6 +95,7 @@ def test_cli_collect_json_and_bad_input(tmp_path, capsys):
     assert "unknown policy" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_corrupt_weights_with_workers_are_one_line_not_a_hang(tmp_path):
     """A planner that cannot load must fail in this process: inside a pool's initialiser multiprocessing
     would respawn the workers forever. Run as a subprocess with a timeout so a regression fails, not hangs."""

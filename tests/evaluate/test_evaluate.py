@@ -33,6 +33,7 @@ def test_method_parsing():
     assert parse_method("heuristic").checkpoint is None
 
 
+@pytest.mark.slow
 def test_table_cells_are_the_logs_numbers_and_rerun_keeps_them(tmp_path):
     cfg = EvaluateConfig(policy=("heuristic", "random"), trials=(3, 4), seeds=2, out=tmp_path / "ev",
                          progress=False, sim=SMALL)

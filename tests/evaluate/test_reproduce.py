@@ -5,6 +5,8 @@ import pytest
 from hybridgrasp.evaluate import reproduce as rp
 from hybridgrasp.evaluate.stage import log_outcomes
 
+pytestmark = pytest.mark.slow  # whole pipelines, end to end
+
 TINY = rp.Scale(image_size=32, collect_episodes=16, max_successes=7000, ggcnn_epochs=1, pg_iterations=2,
                 pg_batch=2, eval_every=1, eval_episodes=2, trials=(3,), seeds=1)
 

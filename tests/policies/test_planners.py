@@ -76,6 +76,21 @@ def test_every_planner_is_deterministic_given_its_rng(scene, checkpoints, name):
     assert a.grasp == b.grasp
 
 
+@pytest.mark.parametrize("name", ["random", "hpg", "vpg", "ggcnn"])
+def test_sampling_planners_repeat_their_draws_and_only_those(scene, checkpoints, name):
+    """A planner that samples (random, and the learned ones with sample=True) gives the same grasp for the
+    same rng seed and, over a few seeds, different grasps: the seed is what it draws from, not a constant."""
+    env, depth, info = scene
+    context = PlannerContext(env.camera, env.config.gripper, checkpoints.get(name), sample=True)
+    planner = make_planner(name, context)
+
+    def grasps(seeds):
+        return [planner.plan(depth, np.random.default_rng(s), segmentation=info["segmentation"]).grasp for s in seeds]
+
+    assert grasps(range(6)) == grasps(range(6))
+    assert len(set(grasps(range(6)))) > 1
+
+
 def test_unknown_planner_is_a_user_error(scene):
     env, _, _ = scene
     with pytest.raises(UserError, match="unknown policy"):
@@ -95,11 +110,13 @@ def success_rate(policy: str, objects: str, episodes: int) -> float:
     return sum(r.successes for r in records) / episodes
 
 
+@pytest.mark.slow
 def test_oracle_grasps_most_objects(objects):
     # The full bar (>= 85 % over >= 200 trials) is checked by `hybridgrasp bench sim --policy oracle`;
     # 40 trials at a true rate of 0.85 fall below 0.7 with probability under 1 %.
     assert success_rate("oracle", objects, 40) >= 0.7
 
 
+@pytest.mark.slow
 def test_random_rarely_succeeds(objects):
     assert success_rate("random", objects, 40) <= 0.15

@@ -122,6 +122,7 @@ def test_an_unreachable_grasp_is_logged_with_its_reason(tmp_path):
 
 
 @needs_arm
+@pytest.mark.slow
 def test_oracle_grasps_with_the_arm_and_same_seed_same_outcome(tmp_path):
     from hybridgrasp.logs.reader import read_episodes
 

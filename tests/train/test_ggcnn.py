@@ -73,6 +73,7 @@ def test_train_save_metrics_figure_and_plan(data, tmp_path):
         env.close()
 
 
+@pytest.mark.slow
 def test_resume_gives_the_weights_of_an_uninterrupted_run(data, tmp_path):
     """More epochs continue the run; another setting is refused by name."""
     train_ggcnn(config(data, tmp_path / "full", 3))

@@ -238,6 +238,7 @@ def weights(run):
     return load_file(str(run / "model.safetensors"))
 
 
+@pytest.mark.slow
 def test_hpg_freezes_the_encoder_after_the_switch_and_resume_matches(tmp_path):
     train_pg(tiny(tmp_path / "a", stop_after=2), "hpg")  # the switch is at iteration 2
     at_switch = weights(tmp_path / "a")
@@ -253,6 +254,7 @@ def test_hpg_freezes_the_encoder_after_the_switch_and_resume_matches(tmp_path):
     assert {"curve.png", "eval.csv", "metrics.jsonl", "rollouts-00000.mcap"} <= files
 
 
+@pytest.mark.slow
 def test_resume_refuses_settings_that_would_splice_two_runs(tmp_path):
     """--resume with another update, schedule or scene setting is refused by name; the refused call changes
     nothing, and settings that do not change what is computed may be given anew."""
@@ -270,6 +272,7 @@ def test_resume_refuses_settings_that_would_splice_two_runs(tmp_path):
     assert json.loads((run / "state.json").read_text())["iteration"] == 2
 
 
+@pytest.mark.slow
 def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     """--branch-from: Vanilla-PG started from an H-PG run's first phase ends with the weights, metrics and
     first-phase logs of a Vanilla-PG run trained from scratch; other settings or no first phase are refused."""
@@ -306,6 +309,7 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
         train_pg(tiny(tmp_path / "d", "vpg", branch_from=tmp_path / "e"), "vpg")
 
 
+@pytest.mark.slow
 def test_vpg_keeps_training_the_encoder(tmp_path):
     train_pg(tiny(tmp_path / "v", "vpg", stop_after=2), "vpg")
     mid = weights(tmp_path / "v")
@@ -314,6 +318,7 @@ def test_vpg_keeps_training_the_encoder(tmp_path):
     assert any(not torch.equal(mid[k], end[k]) for k in end if k.startswith("encoder."))
 
 
+@pytest.mark.slow
 def test_training_logs_record_exploration_and_policy(tmp_path):
     from hybridgrasp.logs.reader import read_episodes
 
@@ -376,6 +381,7 @@ def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
         TrainHPGConfig(angle="sincos")
 
 
+@pytest.mark.slow
 def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
     """--pretrain-batches: the iterations before the switch read logged grasps, the later ones collect."""
     from hybridgrasp.collect.stage import CollectConfig, collect
@@ -433,6 +439,7 @@ def test_agreement_measures_pixel_and_angle_against_logged_successes(tmp_path):
     assert result["per_object"]["a"]["pixel_median_px"] == pytest.approx(1.5)  # 0 and 3 px
 
 
+@pytest.mark.slow
 def test_frozen_lr_slows_the_heads_after_the_switch_and_survives_resume(tmp_path):
     def head_move(run, **kw):
         """Train to the switch, stop, resume to the end: how far the position head moved after the switch."""
@@ -448,3 +455,45 @@ def test_frozen_lr_slows_the_heads_after_the_switch_and_survives_resume(tmp_path
     train_pg(tiny(tmp_path / "t", frozen_lr=1e-6), "hpg")
     straight, resumed = weights(tmp_path / "t"), weights(tmp_path / "s")
     assert all(torch.equal(straight[k], resumed[k]) for k in straight)
+
+
+def _help_options(command: list[str]) -> set[str]:
+    import os
+    import re
+    import subprocess
+    import sys
+
+    text = subprocess.run([sys.executable, "-m", "hybridgrasp.cli", *command, "--help"], capture_output=True,
+                          text=True, check=True, env={**os.environ, "COLUMNS": "200"}).stdout
+    return set(re.findall(r"(--[a-z0-9][a-z0-9.-]*)", text))
+
+
+def test_train_vpg_shows_only_what_applies_to_it():
+    hpg, vpg = _help_options(["train", "hpg"]), _help_options(["train", "vpg"])
+    h_pg_only = {"--switch-fraction", "--frozen-lr", "--pretrain-batches", "--pretrain-batch"}
+    assert h_pg_only <= hpg and not h_pg_only & vpg
+    assert {"--recipe", "--branch-from", "--angle", "--iterations"} <= vpg
+
+
+def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
+    """--recipe ours: its settings are the defaults (shown in --help), an option given beside it wins, the
+    run's config names the recipe; an unknown recipe, or ours without its logged first phase, is one line."""
+    from hybridgrasp.cli import _config, _match, main
+    from hybridgrasp.config import deferred_validation
+    from hybridgrasp.train.recipes import RECIPES
+
+    argv = ["train", "hpg", "--recipe", "ours", "--iterations", "7", "--pretrain-batches", str(tmp_path)]
+    with deferred_validation():
+        cfg = _config(_match(argv), argv[2:])
+    assert cfg.recipe == "ours" and cfg.iterations == 7 and cfg.pretrain_batches == tmp_path
+    for key, value in RECIPES["ours"].settings:
+        if key != "iterations":
+            assert getattr(cfg, key) == value, key
+    with deferred_validation():
+        plain = _config(_match(argv), ["--iterations", "7"])
+    assert (plain.recipe, plain.angle, plain.switch_fraction) == ("paper", "tanh", 0.1)
+    assert main(["train", "hpg", "--recipe", "chef", "--out", str(tmp_path / "a")]) == 2
+    assert "unknown recipe 'chef'" in capsys.readouterr().err
+    assert main(["train", "hpg", "--recipe", "ours", "--out", str(tmp_path / "b")]) == 2
+    assert "--pretrain-batches" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

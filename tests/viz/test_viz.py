@@ -61,6 +61,7 @@ def test_log_without_maps_still_replays(logs, tmp_path):
     assert counts["/random/camera/depth|DepthImage:buffer"] == 2
 
 
+@pytest.mark.slow
 def test_png_equivalent_and_compare(logs, tmp_path):
     result, _ = run_compare(CompareConfig(a=logs / "heuristic.mcap", b=logs / "oracle.mcap", png=tmp_path / "png",
                                           save=tmp_path / "c.rrd"))
@@ -87,6 +88,7 @@ def test_bad_input_is_one_line(logs, tmp_path, capsys):
         run(VizConfig(logs=(logs / "random.mcap",), save=tmp_path / "y.rrd", episodes="50-60"))
 
 
+@pytest.mark.slow
 def test_training_streams_curves_and_sample_maps_to_rerun(tmp_path):
     from hybridgrasp.train.hpg import train_pg
     from hybridgrasp.train.recipes import TrainHPGConfig
