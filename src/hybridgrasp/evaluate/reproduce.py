@@ -172,15 +172,11 @@ LABELS = {"heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg"
           "oracle": "oracle"}
 
 
-def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
-    import os
-    import platform
-
+def _table_lines(evaluated: dict, s: Scale) -> list[str]:
+    """Table 1 in Markdown: ours at each n beside the paper's."""
     from hybridgrasp.evaluate.stage import PAPER_TABLE1
 
-    s = cfg.sizes()
-    ev = results["evaluate"]
-    cells = {(c["method"], c["n"]): c for c in ev["cells"]}
+    cells = {(c["method"], c["n"]): c for c in evaluated["cells"]}
     head = "| method | " + " | ".join(f"ours n={n}" for n in s.trials) + " | paper n=50 | paper n=100 |"
     lines = [head, "|" + " --- |" * (len(s.trials) + 3)]
     for method in ("heuristic", "ggcnn", "vpg", "hpg", "random", "oracle"):
@@ -188,6 +184,15 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
         paper = PAPER_TABLE1.get(LABELS[method], {})
         theirs = [f"{paper[n][0]:.2f} ± {paper[n][1]:.2f}" if n in paper else "-" for n in (50, 100)]
         lines.append(f"| {LABELS[method]} | " + " | ".join(ours + theirs) + " |")
+    return lines
+
+
+def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
+    import os
+    import platform
+
+    s = cfg.sizes()
+    lines = _table_lines(results["evaluate"], s)
     stage_times = "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
     return f"""# hybridgrasp reproduction ({cfg.scale} scale)
 

@@ -79,6 +79,59 @@ def _image_topics(images: bool | Iterable[str]) -> frozenset[str]:
     return frozenset(images)
 
 
+def _records(f, scan: LogScan) -> Iterator:
+    """The file's MCAP records; a truncated or corrupt tail ends them, noted in ``scan.error``."""
+    records = iter(StreamReader(f, record_size_limit=1 << 30).records)
+    while True:
+        try:
+            yield next(records)
+        except StopIteration:
+            return
+        except Exception as exc:  # truncated or corrupt tail: keep what was complete
+            scan.error = f"{type(exc).__name__}: {exc}"
+            return
+
+
+class _Assembler:
+    """Gathers one file's messages into episodes: each step's images by log time, each episode's steps
+    until its ``/episode`` message completes it."""
+
+    def __init__(self, path: Path, decode: frozenset[str], raw: list | None) -> None:
+        self.path, self.decode, self.raw = path, decode, raw
+        self.topics: dict[int, str] = {}
+        self.pending: dict[int, dict[str, bytes]] = {}
+        self.steps: list[tuple[int, Step]] = []
+        self.held: list[tuple[str, int, bytes]] = []
+
+    def message(self, record: Message) -> Episode | None:
+        topic = self.topics.get(record.channel_id)
+        if self.raw is not None:
+            self.held.append((topic, record.log_time, record.data))
+        if topic in IMAGE_TOPICS or topic == lf.ANNOTATION:
+            self.pending.setdefault(record.log_time, {})[topic] = record.data
+        elif topic == lf.GRASP:
+            images_at = self.pending.pop(record.log_time, {})
+            self.steps.append(_step(json.loads(record.data), record.log_time, images_at, self.decode))
+        elif topic == lf.EPISODE:
+            return self._episode(json.loads(record.data))
+        return None
+
+    def _episode(self, meta: dict) -> Episode:
+        steps = tuple(s for e, s in self.steps if e == meta["episode"])
+        self.steps = [(e, s) for e, s in self.steps if e != meta["episode"]]
+        self.pending.clear()
+        if self.raw is not None:
+            self.raw.extend(self.held)
+            self.held = []
+        return Episode(episode=meta["episode"], seed=meta["seed"], object_set=meta["object_set"],
+                       objects=tuple(meta["objects"]), planner=meta["planner"], checkpoint=meta.get("checkpoint"),
+                       iteration=meta.get("iteration"), env=meta.get("env", {}), steps=steps, path=self.path)
+
+    def lost(self) -> int:
+        """Messages of an unfinished episode."""
+        return len(self.held) if self.raw is not None else sum(map(len, self.pending.values())) + len(self.steps)
+
+
 def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | None = None,
              raw: list | None = None) -> Iterator[Episode]:
     """Episodes of one log file, in file order; ``scan`` collects what else was found.
@@ -87,61 +140,28 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
     ``raw``, when given, receives ``(topic, log_time, data)`` of every message of each complete episode.
     """
     path = Path(path)
-    decode = _image_topics(images)
     _check_magic(path)
     scan = scan if scan is not None else LogScan(path)
-    topics: dict[int, str] = {}
-    schemas: dict[int, str] = {}
-    pending: dict[int, dict[str, bytes]] = {}
-    steps: list[tuple[int, Step]] = []
-    held: list[tuple[str, int, bytes]] = []
-    saw_grasp_channel = False
+    assembler, schemas, saw_grasp_channel = _Assembler(path, _image_topics(images), raw), {}, False
     with open(path, "rb") as f:
-        records = iter(StreamReader(f, record_size_limit=1 << 30).records)
-        while True:
-            try:
-                record = next(records)
-            except StopIteration:
-                break
-            except Exception as exc:  # truncated or corrupt tail: keep what was complete
-                scan.error = f"{type(exc).__name__}: {exc}"
-                break
+        for record in _records(f, scan):
             if isinstance(record, Schema):
                 schemas[record.id] = record.name
             elif isinstance(record, Channel):
-                topics[record.id] = record.topic
-                if record.topic == lf.GRASP and schemas.get(record.schema_id) == lf.GRASP_SCHEMA["title"]:
-                    saw_grasp_channel = True
+                assembler.topics[record.id] = record.topic
+                saw_grasp_channel |= (record.topic == lf.GRASP
+                                      and schemas.get(record.schema_id) == lf.GRASP_SCHEMA["title"])
             elif isinstance(record, Metadata) and record.name == lf.METADATA_NAME:
                 scan.metadata = dict(record.metadata)
             elif isinstance(record, Footer):
                 scan.finished = True
-            elif isinstance(record, Message):
-                topic = topics.get(record.channel_id)
-                if raw is not None:
-                    held.append((topic, record.log_time, record.data))
-                if topic in IMAGE_TOPICS or topic == lf.ANNOTATION:
-                    pending.setdefault(record.log_time, {})[topic] = record.data
-                elif topic == lf.GRASP:
-                    images_at = pending.pop(record.log_time, {})
-                    steps.append(_step(json.loads(record.data), record.log_time, images_at, decode))
-                elif topic == lf.EPISODE:
-                    meta = json.loads(record.data)
-                    episode_steps = tuple(s for e, s in steps if e == meta["episode"])
-                    steps = [(e, s) for e, s in steps if e != meta["episode"]]
-                    pending.clear()
-                    scan.episodes += 1
-                    if raw is not None:
-                        raw.extend(held)
-                        held = []
-                    yield Episode(
-                        episode=meta["episode"], seed=meta["seed"], object_set=meta["object_set"],
-                        objects=tuple(meta["objects"]), planner=meta["planner"], checkpoint=meta.get("checkpoint"),
-                        iteration=meta.get("iteration"), env=meta.get("env", {}), steps=episode_steps, path=path)
-    if not saw_grasp_channel and (scan.finished or topics):
+            elif isinstance(record, Message) and (episode := assembler.message(record)) is not None:
+                scan.episodes += 1
+                yield episode
+    if not saw_grasp_channel and (scan.finished or assembler.topics):
         raise UserError(f"{path} is an MCAP file but not a hybridgrasp log (no {lf.GRASP} channel with schema "
                         f"{lf.GRASP_SCHEMA['title']})")
-    scan.lost_messages = len(held) if raw is not None else sum(len(v) for v in pending.values()) + len(steps)
+    scan.lost_messages = assembler.lost()
     if not scan.finished:
         warnings.warn(f"{path} was not finished cleanly ({scan.error or 'no footer'}): read {scan.episodes} "
                       f"complete episodes, dropped {scan.lost_messages} messages of an unfinished one",
