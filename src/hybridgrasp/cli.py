@@ -67,6 +67,8 @@ COMMANDS: tuple[Command, ...] = (
             "one object dropped in the bin, as a depth PNG"),
     Command(("logs", "info"), "hybridgrasp.logs.info:LogsInfoConfig", "hybridgrasp.logs.info:run",
             "episodes, planners, success per object, size and clean finish of MCAP logs"),
+    Command(("logs", "digest"), "hybridgrasp.logs.digest:LogsDigestConfig", "hybridgrasp.logs.digest:run",
+            "per-topic SHA-256 of every message's payload: equal digests, the same messages"),
     Command(("bench", "sim"), "hybridgrasp.bench.sim:BenchSimConfig", "hybridgrasp.bench.sim:run",
             "complete grasp trials per second and success rate"),
     Command(("bench", "dataset"), "hybridgrasp.bench.dataset:BenchDatasetConfig", "hybridgrasp.bench.dataset:run",

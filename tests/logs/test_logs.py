@@ -1,5 +1,6 @@
 """The log reader: typed episodes back, truncated files, foreign files, and a tool we did not write."""
 
+import dataclasses
 import shutil
 import subprocess
 import warnings
@@ -115,3 +116,27 @@ def test_logs_info_counts_episodes_successes_and_jaw_angles(chunked_log):
     bins = [int((np.degrees(s.grasp.angle) + 90) // 15) for s in steps]  # 12 bins of 15 degrees from -90
     assert result["angle_histogram"] == [bins.count(b) for b in range(12)]
     assert "jaw angles" in format_info(result)
+
+
+def test_digests_tell_equal_logs_from_different_ones(chunked_log, tmp_path):
+    """`logs digest`: a log written again from the same episodes digests the same (whatever its metadata);
+    one episode different changes that episode's topics; a truncated log is refused in one line."""
+    from hybridgrasp.logs.digest import topic_digests
+
+    path, records, ends = chunked_log
+    again = tmp_path / "again.mcap"
+    with LogWriter(again, SMALL, {"config": '{"other": 1}'}, flush_seconds=0.0) as writer:
+        for record in records:
+            writer.write(record)
+    assert topic_digests(again) == topic_digests(path)
+    other = tmp_path / "other.mcap"
+    with LogWriter(other, SMALL, {"config": "{}"}) as writer:
+        for record in records[:-1]:
+            writer.write(record)
+        writer.write(dataclasses.replace(records[-1], seed=records[-1].seed + 1))
+    a, b = topic_digests(path), topic_digests(other)
+    assert a["/episode"] != b["/episode"] and a["/camera/depth"] == b["/camera/depth"]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(path.read_bytes()[: ends[3]])
+    with pytest.raises(UserError, match="to the end"):
+        topic_digests(cut)
