@@ -1,5 +1,6 @@
 """Rerun replay read back with Rerun's own reader, the PNG equivalent, and bad input."""
 
+import numpy as np
 import pytest
 
 pytest.importorskip("rerun")
@@ -102,3 +103,19 @@ def test_training_streams_curves_and_sample_maps_to_rerun(tmp_path):
     assert counts["/train/eval_success|Scalars:scalars"] == 3
     assert counts["/sample/position_probability|Image:buffer"] == 3
     assert counts["/sample/depth|DepthImage:buffer"] == 3
+
+
+def test_the_depth_colour_range_runs_from_the_tallest_object_to_the_floor():
+    """A 5 cm box on the floor 0.625 m below the camera: the colours span 0.575-0.625 m, not the image's
+    whole range; an empty bin still gets a centimetre; a wall-top nearer than the box outside the grasp area
+    does not stretch it."""
+    from hybridgrasp.config import to_jsonable
+    from hybridgrasp.viz.figures import depth_range
+
+    env = to_jsonable(SimConfig(scene=SceneConfig(image_size=64)))
+    depth = np.full((64, 64), 0.625, np.float32)
+    depth[30:34, 28:36] = 0.575
+    depth[:, :2] = 0.52  # a bin wall's top at the image edge, outside the grasp area
+    assert depth_range(depth, env) == pytest.approx((0.575, 0.625))
+    assert depth_range(np.full((64, 64), 0.625, np.float32), env) == pytest.approx((0.615, 0.625))
+    assert depth_range(depth) == pytest.approx((0.575, 0.625))  # without the config: the median floor

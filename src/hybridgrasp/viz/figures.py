@@ -55,6 +55,27 @@ def jaw_sizes(env: dict) -> tuple[float, float]:
     return jaw_pixels(make_camera(config), config.gripper)
 
 
+def depth_range(depth: np.ndarray, env: dict | None = None) -> tuple[float, float]:
+    """The colour range of a depth image: from the top of the tallest object in the grasp area to the bin
+    floor, so that objects, not the floor, span the colour map. ``env`` (an episode's logged simulator
+    config) gives the floor and the grasp area exactly; without it the floor is the image's median (the
+    floor fills most of a bin image) and the area its central half."""
+    h, w = depth.shape
+    if env:
+        from hybridgrasp.sim.config import sim_config_from_dict
+        from hybridgrasp.sim.world import make_camera
+
+        config = sim_config_from_dict(env)
+        camera, floor = make_camera(config), float(config.scene.camera_height)
+        half = int(config.scene.grasp_half_extent / camera.metres_per_pixel(floor))
+    else:
+        floor, half = float(np.median(depth)), min(h, w) // 4
+    v, u = h // 2, w // 2
+    area = depth[max(0, v - half): v + half + 1, max(0, u - half): u + half + 1]
+    top = float(np.min(area)) if area.size else floor
+    return min(top, floor - 0.01), floor  # at least a centimetre, so an empty bin is not one colour
+
+
 def angle_colors(angle: np.ndarray) -> np.ndarray:
     """Jaw angles in [-pi/2, pi/2] on a cyclic colormap (phi and phi + pi are the same jaw line)."""
     return colormap(angle, "twilight", -math.pi / 2, math.pi / 2)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from hybridgrasp.viz.figures import jaw_sizes, jaw_strips
+from hybridgrasp.viz.figures import depth_range, jaw_sizes, jaw_strips
 
 
 def _matplotlib():
@@ -22,7 +22,8 @@ def draw_step(axes, label: str, episode, step) -> None:
     half_open, pad = jaw_sizes(episode.env)
     color = "lime" if step.success else "red"
     ax = axes[0]
-    ax.imshow(step.depth, cmap="viridis_r")
+    lo, hi = depth_range(step.depth, episode.env)
+    ax.imshow(step.depth, cmap="viridis_r", vmin=lo, vmax=hi)
     for strip in jaw_strips(step.grasp, half_open, pad):
         ax.plot(strip[:, 0] - 0.5, strip[:, 1] - 0.5, color=color, linewidth=2)
     ax.plot([step.grasp.u], [step.grasp.v], "o", color=color, markersize=3)

@@ -24,7 +24,14 @@ class VizConfig(Validated):
     spawn: bool = False
     """Open a Rerun viewer."""
     serve: bool = False
-    """Serve the recording over gRPC for a viewer to connect to."""
+    """Serve the recording over gRPC for a native viewer to connect to."""
+    web: bool = False
+    """Serve the Rerun web viewer with the recording over HTTP (no display needed; open the printed URL in a
+    browser, through `ssh -L` from another machine); Ctrl-C stops it. Also takes .rrd files (`train --rerun`)."""
+    port: int = 9090
+    """--web: the web viewer's HTTP port; the recording's gRPC proxy uses the next one."""
+    bind: str = "127.0.0.1"
+    """--web: the address to listen on (127.0.0.1: this machine only; 0.0.0.0: every interface)."""
     png: Path | None = None
     """Also write the same content as PNG figures into this directory (one per episode)."""
     json: bool = False
@@ -33,10 +40,12 @@ class VizConfig(Validated):
     def validate(self) -> None:
         if not self.logs:
             raise ValueError("logs must name at least one MCAP file")
-        if sum([self.save is not None, self.spawn, self.serve]) > 1:
-            raise ValueError("choose one of --save, --spawn and --serve")
-        if self.save is None and not (self.spawn or self.serve) and self.png is None:
-            raise ValueError("nothing to do: give --save OUT.rrd, --spawn, --serve or --png DIR")
+        if sum([self.save is not None, self.spawn, self.serve, self.web]) > 1:
+            raise ValueError("choose one of --save, --spawn, --serve and --web")
+        if self.save is None and not (self.spawn or self.serve or self.web) and self.png is None:
+            raise ValueError("nothing to do: give --save OUT.rrd, --spawn, --serve, --web or --png DIR")
+        if isinstance(self.port, bool) or not isinstance(self.port, int) or not 1 <= self.port < 65535:
+            raise ValueError(f"port must be an integer in [1, 65534], got {self.port!r}")
 
 
 def load(logs: tuple[Path, ...], selection: str | None):
@@ -52,11 +61,11 @@ def load(logs: tuple[Path, ...], selection: str | None):
     return chosen
 
 
-def _sink(cfg):
+def _sink(cfg, save: Path | None = None):
     def sink(rec, blueprint) -> None:
-        if cfg.save is not None:
-            cfg.save.parent.mkdir(parents=True, exist_ok=True)
-            rec.save(str(cfg.save), default_blueprint=blueprint)
+        if save is not None:
+            save.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(str(save), default_blueprint=blueprint)
         elif cfg.spawn:
             rec.spawn(default_blueprint=blueprint)
         elif cfg.serve:
@@ -68,22 +77,53 @@ def _sink(cfg):
 def show(cfg, columns: dict[str, list]) -> dict:
     """Send aligned episode columns to Rerun and/or PNG figures, as the config asks."""
     result = {"episodes": len(next(iter(columns.values()))), "labels": list(columns)}
-    if cfg.save is not None or cfg.spawn or cfg.serve:
-        from hybridgrasp.viz.rerun_log import record
-
-        result["steps"] = record(columns, _sink(cfg))
-        result["rrd"] = str(cfg.save) if cfg.save else None
     if cfg.png is not None:
         from hybridgrasp.viz.png import write_pngs
 
         result["png"] = [str(p) for p in write_pngs(columns, cfg.png)]
+    if cfg.save is not None or cfg.spawn or cfg.serve:
+        from hybridgrasp.viz.rerun_log import record
+
+        result["steps"] = record(columns, _sink(cfg, cfg.save))
+        result["rrd"] = str(cfg.save) if cfg.save else None
+    if cfg.web:
+        import tempfile
+
+        from hybridgrasp.viz.rerun_log import record
+        from hybridgrasp.viz.web import serve
+
+        with tempfile.TemporaryDirectory(prefix="hybridgrasp-web-") as tmp:
+            result["steps"] = record(columns, _sink(cfg, Path(tmp) / "recording.rrd"))
+            result["web"] = serve([Path(tmp) / "recording.rrd"], cfg.bind, cfg.port, Path(tmp) / "rerun.log")
     return result
 
 
+def _serve_recordings(cfg: VizConfig) -> tuple[dict, str]:
+    """``viz --web FILE.rrd…``: recordings made elsewhere (``train --rerun``, ``viz --save``), served as they are."""
+    import tempfile
+
+    from hybridgrasp.viz.web import serve
+
+    missing = [p for p in cfg.logs if not Path(p).is_file()]
+    if missing:
+        raise UserError(f"recording {missing[0]} does not exist")
+    with tempfile.TemporaryDirectory(prefix="hybridgrasp-web-") as tmp:
+        result = serve([Path(p) for p in cfg.logs], cfg.bind, cfg.port, Path(tmp) / "rerun.log")
+    return {"web": result, "recordings": [str(p) for p in cfg.logs]}, ""
+
+
 def run(cfg: VizConfig) -> tuple[dict, str]:
+    rrds = [p for p in cfg.logs if Path(p).suffix == ".rrd"]
+    if rrds:
+        if len(rrds) != len(cfg.logs) or not cfg.web:
+            raise UserError("a .rrd recording is served as it is with --web alone (open it natively with "
+                            "`rerun FILE.rrd`); give MCAP logs and .rrd files in separate calls")
+        return _serve_recordings(cfg)
     episodes = load(cfg.logs, cfg.episodes)
     label = episodes[0].planner
     result = show(cfg, {label: episodes})
+    if cfg.web:
+        return result, ""
     return result, (f"viz: {result['episodes']} episodes of {label}"
                     + (f" -> {cfg.save}" if cfg.save else "") + (f", PNG in {cfg.png}" if cfg.png else ""))
 
@@ -104,6 +144,12 @@ class CompareConfig(Validated):
     """Open a Rerun viewer."""
     serve: bool = False
     """Serve the recording over gRPC."""
+    web: bool = False
+    """Serve the Rerun web viewer with the recording over HTTP; Ctrl-C stops it."""
+    port: int = 9090
+    """--web: the web viewer's HTTP port; the recording's gRPC proxy uses the next one."""
+    bind: str = "127.0.0.1"
+    """--web: the address to listen on."""
     png: Path | None = None
     """Also write PNG figures (one per seed) and a Figure 5 grid (one row per object) into this directory."""
     json: bool = False
@@ -126,9 +172,13 @@ def run_compare(cfg: CompareConfig) -> tuple[dict, str]:
     if la == lb:
         la, lb = f"{la}-a", f"{lb}-b"
     columns = {la: [p[0] for p in pairs], lb: [p[1] for p in pairs]}
-    result = show(cfg, columns)
-    if cfg.png is not None:
+    figure = None
+    if cfg.png is not None:  # before a --web viewer, which runs until Ctrl-C
         from hybridgrasp.viz.png import figure5
 
-        result["figure5"] = str(figure5(columns, cfg.png / "figure5.png"))
+        cfg.png.mkdir(parents=True, exist_ok=True)
+        figure = str(figure5(columns, cfg.png / "figure5.png"))
+    result = show(cfg, columns)
+    if figure is not None:
+        result["figure5"] = figure
     return result, f"viz compare: {len(pairs)} shared seeds, {la} beside {lb}"

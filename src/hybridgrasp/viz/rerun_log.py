@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybridgrasp.viz.figures import angle_colors, colormap, jaw_sizes, jaw_strips
+from hybridgrasp.viz.figures import angle_colors, colormap, depth_range, jaw_sizes, jaw_strips
 
 OK, FAIL = (40, 220, 60), (240, 50, 30)
 
@@ -37,7 +37,8 @@ def log_step(rec, label: str, episode, step) -> None:
 
     half_open, pad = jaw_sizes(episode.env)
     color = OK if step.success else FAIL
-    rec.log(f"/{label}/camera/depth", rr.DepthImage(step.depth, meter=1.0, colormap="viridis"))
+    rec.log(f"/{label}/camera/depth", rr.DepthImage(step.depth, meter=1.0, colormap="viridis",
+                                                     depth_range=depth_range(step.depth, episode.env)))
     rec.log(f"/{label}/camera/grasp", rr.LineStrips2D(jaw_strips(step.grasp, half_open, pad), colors=color,
                                                        radii=0.6))
     rec.log(f"/{label}/camera/grasp_centre", rr.Points2D([[step.grasp.u + 0.5, step.grasp.v + 0.5]], colors=color,

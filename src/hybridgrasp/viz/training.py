@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.viz.figures import angle_colors, colormap
+from hybridgrasp.viz.figures import angle_colors, colormap, depth_range
 
 
 class TrainingStream:
@@ -29,7 +29,8 @@ class TrainingStream:
     def maps(self, step: int, depth: np.ndarray, probability: np.ndarray, angle: np.ndarray) -> None:
         rr = self.rr
         self.rec.set_time(self.timeline, sequence=step)
-        self.rec.log("/sample/depth", rr.DepthImage(depth, meter=1.0, colormap="viridis"))
+        self.rec.log("/sample/depth", rr.DepthImage(depth, meter=1.0, colormap="viridis",
+                                                    depth_range=depth_range(depth)))
         self.rec.log("/sample/position_probability", rr.Image(colormap(probability, "inferno")))
         self.rec.log("/sample/angle", rr.Image(angle_colors(angle)))
 
