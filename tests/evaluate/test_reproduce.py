@@ -8,7 +8,16 @@ from hybridgrasp.evaluate.stage import log_outcomes
 pytestmark = pytest.mark.slow  # whole pipelines, end to end
 
 TINY = rp.Scale(image_size=32, collect_episodes=16, max_successes=7000, ggcnn_epochs=1, pg_iterations=2,
-                pg_batch=2, eval_every=1, eval_episodes=2, trials=(3,), seeds=1)
+                pg_batch=2, eval_every=1, eval_episodes=2, trials=(3,), seeds=1, shows="A TINY SCALE, PLUMBING ONLY.")
+
+
+def test_each_scale_says_what_it_shows_and_quick_uses_the_recommended_recipe():
+    assert rp.ReproduceConfig(scale="quick").recipe == "ours"
+    assert rp.ReproduceConfig(scale="smoke").recipe == rp.ReproduceConfig(scale="paper").recipe == "paper"
+    assert rp.ReproduceConfig(scale="quick", recipe="paper").recipe == "paper"
+    assert all(scale.shows for scale in rp.SCALES.values())
+    quick = rp.SCALES["quick"]
+    assert quick.image_size == 128 and quick.trials == (100,)  # n = 100 per method, the paper's image size
 
 
 def test_tiny_reproduction_runs_every_stage_and_reports(tmp_path, monkeypatch):
@@ -17,7 +26,8 @@ def test_tiny_reproduction_runs_every_stage_and_reports(tmp_path, monkeypatch):
     result = rp.reproduce(cfg)
     out = tmp_path / "r"
     report = (out / "REPORT.md").read_text()
-    for name in ("Heuristic", "GGCNN", "Vanilla-PG", "H-PG", "random", "oracle", "36.40 ± 7.12"):
+    for name in ("Heuristic", "GGCNN", "Vanilla-PG", "H-PG", "random", "oracle", "36.40 ± 7.12",
+                 "**What this scale shows.** A TINY SCALE, PLUMBING ONLY."):
         assert name in report
     for fig in ("figure3.png", "figure4.png", "figure5.png"):
         assert (out / fig).stat().st_size > 5_000

@@ -28,15 +28,34 @@ class Scale:
     seeds: int
     pretrain_batch: int = 64
     """Rows per offline iteration of H-PG's first phase (the `ours` recipe)."""
+    recipe: str = "paper"
+    """The recipe a reproduction at this scale uses unless --recipe names another."""
+    shows: str = ""
+    """What a report at this scale can and cannot show, said in the report."""
 
 
 SCALES = {
-    # Finishes in minutes on a 2-core machine: small images, small everything; checks the plumbing only.
+    # Finishes in a minute on a 2-core machine: small images, small everything; checks the plumbing only.
     "smoke": Scale(image_size=64, collect_episodes=120, max_successes=7000, ggcnn_epochs=3, pg_iterations=20,
-                   pg_batch=8, eval_every=5, eval_episodes=8, trials=(10, 20), seeds=2, pretrain_batch=16),
+                   pg_batch=8, eval_every=5, eval_episodes=8, trials=(10, 20), seeds=2, pretrain_batch=16,
+                   shows="This scale checks that every stage runs, end to end, in about a minute. Its learned "
+                         "planners train for seconds on 64 px images and are not expected to grasp: their rates "
+                         "say nothing about the methods. Use `--scale quick` to see them learn."),
+    # Shows learning in minutes: the recommended recipe on the paper's image size, sized for 2 cores.
+    "quick": Scale(image_size=128, collect_episodes=2000, max_successes=7000, ggcnn_epochs=10, pg_iterations=100,
+                   pg_batch=16, eval_every=20, eval_episodes=16, trials=(100,), seeds=2, pretrain_batch=32,
+                   recipe="ours",
+                   shows="This scale shows the methods learning, in under ten minutes on 2 cores: GGCNN and H-PG "
+                         "(our recipe: its first 60 iterations offline on the heuristic's own grasps) learn from "
+                         "2000 heuristic episodes at the paper's image size. What it trades for the time: one "
+                         "training run per method, a tenth of the paper's schedule and data, and 2 seeds x 100 "
+                         "grasps, so differences of a few points between methods are noise; Vanilla-PG, branched "
+                         "from H-PG's first phase, gets 40 online iterations. It cannot show the paper's Table 1: "
+                         "use `--scale paper` (hours) on the YCB objects for that."),
     # The paper's sizes: 7000 heuristic successes, 1500 iterations, n = 50 and 100, 5 seeds.
     "paper": Scale(image_size=128, collect_episodes=9500, max_successes=7000, ggcnn_epochs=15, pg_iterations=1500,
-                   pg_batch=16, eval_every=25, eval_episodes=50, trials=(50, 100), seeds=5),
+                   pg_batch=16, eval_every=25, eval_episodes=50, trials=(50, 100), seeds=5,
+                   shows="This scale is the paper's: its schedule, data sizes and Table 1 protocol."),
 }
 
 
@@ -66,10 +85,12 @@ class ReproduceConfig(Validated):
     with random and oracle as references, and write REPORT.md; rerunning skips the finished stages."""
 
     scale: str = "smoke"
-    """smoke (minutes, small images) or paper (the paper's sizes; hours on a CPU)."""
-    recipe: str = "paper"
+    """smoke (a minute, small images: the plumbing), quick (under ten minutes: the methods learning) or paper
+    (the paper's sizes; hours on a CPU)."""
+    recipe: str | None = None
     """How H-PG and Vanilla-PG are trained: paper (sections 3-4 as written) or ours (docs/hpg.md's recommended
-    recipe: its first phase offline on the heuristic log, vector angle head, footprint target)."""
+    recipe: its first phase offline on the heuristic log, vector angle head, footprint target). Default: the
+    scale's (ours for quick, paper otherwise)."""
     objects: str = "builtin"
     """Object set: builtin or a directory laid out as <name>/model.urdf."""
     out: Path = Path("runs/reproduce")
@@ -84,6 +105,11 @@ class ReproduceConfig(Validated):
     """Print the report's figures as one JSON object on stdout."""
     sim: SimConfig = field(default_factory=SimConfig)
     """Simulator parameters (the scale sets the image size)."""
+
+    def __post_init__(self) -> None:
+        if self.recipe is None and self.scale in SCALES:
+            object.__setattr__(self, "recipe", SCALES[self.scale].recipe)
+        super().__post_init__()
 
     def validate(self) -> None:
         require_choice("scale", self.scale, SCALES)
@@ -200,6 +226,8 @@ Objects: `{cfg.objects}`; {s.image_size} x {s.image_size} depth; {cfg.workers} w
 machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}. Wall time {seconds / 60:.1f} min.
 
 Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --objects {cfg.objects} --out {cfg.out}`
+
+**What this scale shows.** {s.shows}
 
 ## Table 1: single-object grasp success (%), mean ± std over {s.seeds} seeds
 
