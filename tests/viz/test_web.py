@@ -84,6 +84,8 @@ class DevTools:
             [CHROMIUM, "--headless=new", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
              "--enable-unsafe-swiftshader", "--disable-quic", "--no-first-run", "--disable-background-networking",
              "--disable-component-update", "--disable-sync", f"--user-data-dir={profile}",
+             # every host name but 127.0.0.1 fails to resolve: the page cannot reach beyond this machine
+             "--host-resolver-rules=MAP * ~NOTFOUND , EXCLUDE 127.0.0.1",
              f"--remote-debugging-port={self.port}", "--remote-allow-origins=*", "--window-size=1400,900",
              "about:blank"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         pages = self._pages()
@@ -140,8 +142,9 @@ def test_the_web_viewer_shows_the_recording_in_a_browser(server, tmp_path):
     finally:
         browser.close()
     assert title == "Rerun Viewer"
-    assert "heuristic: depth and planned grasp" in text, text
+    assert "depth and planned grasp" in text, text  # the blueprint's title of the depth view
     assert "position probability" in text and "episode" in text
+    shutil.copy(tmp_path / "shot.png", os.environ.get("HYBRIDGRASP_WEB_SHOT", tmp_path / "kept.png"))
     image = np.asarray(Image.open(tmp_path / "shot.png").convert("RGB"))
     assert len(np.unique(image.reshape(-1, 3), axis=0)) > 200  # a rendered scene, not a blank page
 
@@ -181,3 +184,13 @@ def test_a_saved_recording_is_served_as_it_is_and_stops_cleanly(log, tmp_path):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=20) == 0
     assert _free(port) and _free(port + 1)
+
+
+def test_viz_compare_serves_its_recording_too(log):
+    port = free_port_pair()
+    proc = subprocess.Popen([sys.executable, "-m", "hybridgrasp.cli", "viz", "compare", str(log), str(log), "--web",
+                             "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert f"open http://127.0.0.1:{port}/" in proc.stdout.readline()
+    assert not _free(port + 1)  # the recording's gRPC proxy
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=20) == 0 and _free(port) and _free(port + 1)

@@ -92,9 +92,11 @@ def show(cfg, columns: dict[str, list]) -> dict:
         from hybridgrasp.viz.rerun_log import record
         from hybridgrasp.viz.web import serve
 
+        def send(url: str) -> None:
+            result["steps"] = record(columns, lambda rec, blueprint: rec.connect_grpc(url, default_blueprint=blueprint))
+
         with tempfile.TemporaryDirectory(prefix="hybridgrasp-web-") as tmp:
-            result["steps"] = record(columns, _sink(cfg, Path(tmp) / "recording.rrd"))
-            result["web"] = serve([Path(tmp) / "recording.rrd"], cfg.bind, cfg.port, Path(tmp) / "rerun.log")
+            result["web"] = serve(send, cfg.bind, cfg.port, Path(tmp) / "rerun.log")
     return result
 
 
@@ -102,13 +104,13 @@ def _serve_recordings(cfg: VizConfig) -> tuple[dict, str]:
     """``viz --web FILE.rrd…``: recordings made elsewhere (``train --rerun``, ``viz --save``), served as they are."""
     import tempfile
 
-    from hybridgrasp.viz.web import serve
+    from hybridgrasp.viz.web import send_rrds, serve
 
     missing = [p for p in cfg.logs if not Path(p).is_file()]
     if missing:
         raise UserError(f"recording {missing[0]} does not exist")
     with tempfile.TemporaryDirectory(prefix="hybridgrasp-web-") as tmp:
-        result = serve([Path(p) for p in cfg.logs], cfg.bind, cfg.port, Path(tmp) / "rerun.log")
+        result = serve(send_rrds([Path(p) for p in cfg.logs]), cfg.bind, cfg.port, Path(tmp) / "rerun.log")
     return {"web": result, "recordings": [str(p) for p in cfg.logs]}, ""
 
 

@@ -1,8 +1,10 @@
 """``viz --web``: the Rerun web viewer and a recording, served over HTTP for a browser on any machine.
 
-The viewer and the recording's gRPC proxy are the ``rerun`` binary that ships in the rerun-sdk wheel
-(``rerun --serve-web``), bound to ``--bind`` (127.0.0.1 by default: reach it from your own machine through
-``ssh -L``). It runs until Ctrl-C and leaves no process behind.
+The viewer and a gRPC proxy are the ``rerun`` binary that ships in the rerun-sdk wheel (``rerun --serve-web``
+with no input: a proxy that buffers what it is sent for viewers that connect later), bound to ``--bind``
+(127.0.0.1 by default: reach it from your own machine through ``ssh -L``); this process then sends the
+recording to the proxy. (Handed an .rrd file instead, rerun 0.41's server spins a core for as long as it
+runs; fed by the SDK it idles.) It runs until Ctrl-C and leaves no process behind.
 """
 
 from __future__ import annotations
@@ -43,23 +45,34 @@ def check_free(bind: str, port: int) -> None:
                             "with --port") from None
 
 
+def proxy_url(bind: str, grpc_port: int) -> str:
+    """Where an SDK (and the viewer) reach the recording's gRPC proxy."""
+    return f"rerun+http://{_local(bind)}:{grpc_port}/proxy"
+
+
 def viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
-    host = "127.0.0.1" if bind in ("127.0.0.1", "0.0.0.0", "localhost") else bind
-    source = urllib.parse.quote(f"rerun+http://{host}:{grpc_port}/proxy", safe="")
-    return f"http://{host}:{web_port}/?url={source}"
+    source = urllib.parse.quote(proxy_url(bind, grpc_port), safe="")
+    return f"http://{_local(bind)}:{web_port}/?url={source}"
 
 
-def _wait_listening(process: subprocess.Popen, bind: str, port: int, log: Path) -> None:
-    host = "127.0.0.1" if bind == "0.0.0.0" else bind
+def _local(bind: str) -> str:
+    return "127.0.0.1" if bind in ("0.0.0.0", "localhost") else bind
+
+
+def _wait_listening(process: subprocess.Popen, bind: str, ports: tuple[int, ...], log: Path) -> None:
     deadline = time.monotonic() + START_SECONDS
+    waiting = list(ports)
     while time.monotonic() < deadline:
         if process.poll() is not None:
             lines = log.read_text(errors="replace").strip().splitlines()
             raise UserError(f"the rerun web viewer stopped at start: {lines[-1] if lines else 'no output'}")
-        with contextlib.suppress(OSError), socket.create_connection((host, port), timeout=0.5):
-            return
+        with contextlib.suppress(OSError), socket.create_connection((_local(bind), waiting[0]), timeout=0.5):
+            waiting.pop(0)
+            if not waiting:
+                return
+            continue
         time.sleep(0.2)
-    raise UserError(f"the rerun web viewer did not listen on {bind}:{port} within {START_SECONDS:.0f} s")
+    raise UserError(f"the rerun web viewer did not listen on {bind}:{waiting[0]} within {START_SECONDS:.0f} s")
 
 
 def stop(process: subprocess.Popen) -> None:
@@ -74,17 +87,17 @@ def stop(process: subprocess.Popen) -> None:
             process.wait()
 
 
-def start(rrds: list[Path], bind: str, port: int, log: Path) -> tuple[subprocess.Popen, str]:
-    """Serve recordings: the web viewer on ``port``, its gRPC proxy on ``port + 1``; the process and the URL."""
+def start(bind: str, port: int, log: Path) -> tuple[subprocess.Popen, str]:
+    """The web viewer on ``port`` and its gRPC proxy on ``port + 1``, listening; the process and the URL."""
     binary = rerun_binary()
     for p in (port, port + 1):
         check_free(bind, p)
     with open(log, "wb") as out:
         process = subprocess.Popen(
-            [str(binary), "--serve-web", "--bind", bind, "--web-viewer-port", str(port), "--port", str(port + 1),
-             *map(str, rrds)], stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+            [str(binary), "--serve-web", "--bind", bind, "--web-viewer-port", str(port), "--port", str(port + 1)],
+            stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
     try:
-        _wait_listening(process, bind, port, log)
+        _wait_listening(process, bind, (port, port + 1), log)
     except BaseException:
         stop(process)
         raise
@@ -95,19 +108,39 @@ def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def serve(rrds: list[Path], bind: str, port: int, log: Path) -> dict:
-    """Serve until Ctrl-C or SIGTERM (or the viewer exits), printing where to point a browser."""
-    process, url = start(rrds, bind, port, log)
+def serve(send, bind: str, port: int, log: Path) -> dict:
+    """Start the viewer, ``send(proxy_url)`` the recording to it, and serve until Ctrl-C or SIGTERM (or the
+    viewer exits), printing where to point a browser."""
     previous = signal.signal(signal.SIGTERM, _interrupt)
-    print(f"viz --web: open {url}\n  from another machine: ssh -L {port}:localhost:{port} -L {port + 1}:localhost:"
-          f"{port + 1} USER@THIS_HOST, then open the same address there\n  Ctrl-C stops the viewer", flush=True)
-    try:
+    process, url = None, viewer_url(bind, port, port + 1)
+    try:  # everything after the viewer starts is inside: an interrupt at any point still stops it
+        process, url = start(bind, port, log)
+        send(proxy_url(bind, port + 1))
+        print(f"viz --web: open {url}\n  from another machine: ssh -L {port}:localhost:{port} -L {port + 1}:"
+              f"localhost:{port + 1} USER@THIS_HOST, then open the same address there\n  Ctrl-C stops the viewer",
+              flush=True)
         while process.poll() is None:
             time.sleep(0.5)
     except KeyboardInterrupt:
         pass
     finally:
-        stop(process)
+        if process is not None:
+            stop(process)
         signal.signal(signal.SIGTERM, previous)
     print("viz --web: stopped", file=sys.stderr, flush=True)
     return {"url": url, "port": port, "grpc_port": port + 1, "bind": bind}
+
+
+def send_rrds(paths: list[Path]):
+    """A ``send`` for ``serve``: recordings saved before (``viz --save``, ``train --rerun``), as they are."""
+    def send(url: str) -> None:
+        import rerun as rr
+
+        rec = rr.RecordingStream("hybridgrasp")
+        rec.connect_grpc(url)
+        for path in paths:
+            rec.log_file_from_path(str(path))
+        rec.flush()
+        send.recording = rec  # kept alive, and so connected, while the viewer serves
+
+    return send
