@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 from dataclasses import dataclass, field
 
+from hybridgrasp.collect.backends import BackendOptions
 from hybridgrasp.config import Validated, require_int
 from hybridgrasp.sim.config import SimConfig
 
@@ -21,6 +22,13 @@ class BenchSimConfig(Validated):
     """Trials per run."""
     workers: tuple[int, ...] = (1, 2)
     """Worker-process counts to measure, each in this same run."""
+    backend: tuple[str, ...] = ("local",)
+    """Backends to measure, each at every worker count, in this same run: local (processes) and/or ray."""
+    ray_address: str | None = None
+    """The Ray cluster for the ray backend (default: start Ray on this machine)."""
+    writer: bool = True
+    """Also measure the driver's ceiling: episodes per second that the MCAP writer records (images included),
+    which bounds a collect however many workers feed it."""
     repeats: int = 3
     """Runs per worker count; the median is reported."""
     seed: int = 0
@@ -37,34 +45,81 @@ class BenchSimConfig(Validated):
             raise ValueError("workers must name at least one worker count")
         for w in self.workers:
             require_int("workers", w, 1, 64)
+        if not self.backend:
+            raise ValueError("backend must name at least one backend")
+        for b in self.backend:
+            BackendOptions(b, self.ray_address if b == "ray" else None).validate_backend()
+
+
+def _rates(cfg: BenchSimConfig, spec, backend: str) -> tuple[dict[int, list[float]], float]:
+    """Trials per second of each run at each worker count, and the success rate, on one backend."""
+    from hybridgrasp.collect.backends import make_runner
+    from hybridgrasp.collect.rollout import timed
+
+    runs: dict[int, list[float]] = {}
+    success = float("nan")
+    options = BackendOptions(backend, cfg.ray_address if backend == "ray" else None)
+    for workers in cfg.workers:
+        with make_runner(spec, workers, options) as runner:  # started and warmed up before the clock runs
+            for _ in range(cfg.repeats):
+                records, throughput = timed(runner.run(list(range(cfg.episodes))))
+                runs.setdefault(workers, []).append(throughput.per_second)
+                trials = [s for r in records for s in r.steps]
+                success = sum(s.success for s in trials) / len(trials)
+    return runs, success
+
+
+def writer_rate(cfg: BenchSimConfig, spec) -> float:
+    """Episodes per second the driver's LogWriter records (median of the repeats), depth and maps included."""
+    import tempfile
+    import time
+    from dataclasses import replace
+    from pathlib import Path
+
+    from hybridgrasp.collect.rollout import run_episodes
+    from hybridgrasp.logs.writer import LogWriter
+
+    records = list(run_episodes(replace(spec, keep_images=True), list(range(min(cfg.episodes, 20)))))
+    rates = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(cfg.repeats):
+            with LogWriter(Path(tmp) / f"w{k}.mcap", cfg.sim, {}) as writer:
+                start = time.perf_counter()
+                for _ in range(10):
+                    for record in records:
+                        writer.write(record)
+            rates.append(10 * len(records) / (time.perf_counter() - start))
+    return statistics.median(rates)
 
 
 def bench_sim(cfg: BenchSimConfig) -> dict:
-    """Measure trials/s and success rate; the same episodes (seeds) for every worker count."""
-    from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec, timed
+    """Measure trials/s and success rate; the same episodes (seeds) for every backend and worker count."""
+    from hybridgrasp.collect.rollout import RolloutSpec
     from hybridgrasp.sim.objects import load_object_set
 
     object_set = load_object_set(cfg.objects)
     spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, keep_images=False)
-    episodes = list(range(cfg.episodes))
-    runs: dict[int, list[float]] = {}
-    success = None
-    for workers in cfg.workers:
-        with EpisodeRunner(spec, workers) as runner:  # started and warmed up before the clock runs
-            for _ in range(cfg.repeats):
-                records, throughput = timed(runner.run(episodes))
-                runs.setdefault(workers, []).append(throughput.per_second)
-                trials = [s for r in records for s in r.steps]
-                success = sum(s.success for s in trials) / len(trials)
-    medians = {w: statistics.median(v) for w, v in runs.items()}
+    by_backend, success = {}, None
+    for backend in cfg.backend:
+        runs, success = _rates(cfg, spec, backend)
+        by_backend[backend] = runs
+    first = by_backend[cfg.backend[0]]
+    medians = {w: statistics.median(v) for w, v in first.items()}
     base = medians[cfg.workers[0]]
-    return {
+    result = {
         "benchmark": "sim", "policy": cfg.policy, "objects": object_set.source, "episodes": cfg.episodes,
-        "repeats": cfg.repeats, "success_rate": success,
+        "repeats": cfg.repeats, "success_rate": success, "backend": cfg.backend[0],
         "trials_per_second": {str(w): m for w, m in medians.items()},
-        "runs": {str(w): v for w, v in runs.items()},
+        "runs": {str(w): v for w, v in first.items()},
         "speedup": {str(w): m / base for w, m in medians.items()},
+        "by_backend": {b: {str(w): statistics.median(v) for w, v in r.items()} for b, r in by_backend.items()},
     }
+    if {"local", "ray"} <= set(by_backend):
+        result["ray_over_local"] = {w: result["by_backend"]["ray"][w] / result["by_backend"]["local"][w]
+                                    for w in result["by_backend"]["local"]}
+    if cfg.writer:
+        result["writer_episodes_per_second"] = writer_rate(cfg, spec)
+    return result
 
 
 def run(cfg: BenchSimConfig) -> tuple[dict, str]:
@@ -75,6 +130,13 @@ def run(cfg: BenchSimConfig) -> tuple[dict, str]:
 def format_bench_sim(result: dict) -> str:
     lines = [f"bench sim: policy {result['policy']}, objects {result['objects']}, "
              f"{result['episodes']} trials x {result['repeats']} runs, success {result['success_rate']:.1%}"]
-    for w, tps in result["trials_per_second"].items():
-        lines.append(f"  {w} worker(s): {tps:6.2f} trials/s (median), x{result['speedup'][w]:.2f}")
+    for backend, rates in result["by_backend"].items():
+        base = rates[next(iter(rates))]
+        for w, tps in rates.items():
+            lines.append(f"  {backend:<5} {w} worker(s): {tps:6.2f} trials/s (median), x{tps / base:.2f}")
+    for w, ratio in result.get("ray_over_local", {}).items():
+        lines.append(f"  ray / local at {w} worker(s): x{ratio:.2f}")
+    if "writer_episodes_per_second" in result:
+        lines.append(f"  the driver's MCAP writer: {result['writer_episodes_per_second']:.0f} episodes/s (images "
+                     "included): the ceiling of one collect, however many workers")
     return "\n".join(lines)

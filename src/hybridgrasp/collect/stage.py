@@ -9,6 +9,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from hybridgrasp.collect.backends import BackendOptions, make_runner
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import per_object_lines, summarize
@@ -16,7 +17,7 @@ from hybridgrasp.sim.config import SimConfig
 
 
 @dataclass(frozen=True)
-class CollectConfig(Validated):
+class CollectConfig(Validated, BackendOptions):
     """Roll out a planner in the simulated bin and record every grasp to an MCAP log."""
 
     out: Path = Path("runs/collect.mcap")
@@ -49,6 +50,7 @@ class CollectConfig(Validated):
     def validate(self) -> None:
         require_int("episodes", self.episodes, 1)
         require_int("workers", self.workers, 1, 64)
+        self.validate_backend()
         require_int("seed", self.seed, 0)
         if not self.flush_seconds >= 0:
             raise ValueError(f"flush_seconds must be non-negative, got {self.flush_seconds}")
@@ -79,7 +81,7 @@ def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
 
 def collect(cfg: CollectConfig) -> dict:
     """Run the collection; returns the summary (per object, overall, speed, recording cost)."""
-    from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec
+    from hybridgrasp.collect.rollout import RolloutSpec
     from hybridgrasp.sim.objects import load_object_set
 
     object_set = load_object_set(cfg.objects)
@@ -90,7 +92,7 @@ def collect(cfg: CollectConfig) -> dict:
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
     spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample)
     # Environment and planner are built (and any bad input reported) before a byte of the log is written.
-    runner = EpisodeRunner(spec, cfg.workers)
+    runner = make_runner(spec, cfg.workers, cfg)
     try:
         return _collect(cfg, object_set, runner)
     finally:
@@ -129,7 +131,7 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
     summary = summarize(outcomes)
     size = cfg.out.stat().st_size
     return {**summary, "out": str(cfg.out), "policy": cfg.policy, "objects": object_set.source,
-            "episodes": cfg.episodes, "resumed_episodes": len(done), "workers": cfg.workers,
+            "episodes": cfg.episodes, "resumed_episodes": len(done), "workers": cfg.workers, "backend": cfg.backend,
             "seconds": elapsed, "trials_per_second": len(outcomes) / elapsed if elapsed else float("nan"),
             "recording_seconds": writer.seconds, "recording_fraction": writer.seconds / elapsed if elapsed else 0.0,
             "bytes": size, "bytes_per_episode": size / cfg.episodes}

@@ -8,6 +8,7 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import Validated, require_choice, to_jsonable, write_config
 from hybridgrasp.sim.config import SimConfig
 
@@ -80,7 +81,7 @@ PIPELINES = {
 
 
 @dataclass(frozen=True)
-class ReproduceConfig(Validated):
+class ReproduceConfig(Validated, BackendOptions):
     """Collect heuristic rollouts, build the GGCNN set, train GGCNN, Vanilla-PG and H-PG, evaluate all four
     with random and oracle as references, and write REPORT.md; rerunning skips the finished stages."""
 
@@ -114,6 +115,7 @@ class ReproduceConfig(Validated):
     def validate(self) -> None:
         require_choice("scale", self.scale, SCALES)
         require_choice("recipe", self.recipe, PIPELINES)
+        self.validate_backend()
 
     def sizes(self) -> Scale:
         return replace(SCALES[self.scale], **PIPELINES[self.recipe].sizes.get(self.scale, {}))
@@ -147,7 +149,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
     log = out / "heuristic.mcap"
     results = {"collect": _stage(out, "collect", lambda: collect(CollectConfig(
         out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
-        workers=cfg.workers, resume=log.exists(), progress=cfg.progress, sim=sim)))}
+        workers=cfg.workers, resume=log.exists(), progress=cfg.progress, sim=sim, **backend_fields(cfg))))}
     results["dataset"] = _stage(out, "dataset", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
         logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes, progress=cfg.progress)))
     results["ggcnn"] = _stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
@@ -162,7 +164,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
         run = out / algo
         branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}
         settings = {"out": run, "iterations": s.pg_iterations, "batch": s.pg_batch, "objects": cfg.objects,
-                    "workers": cfg.workers, "seed": cfg.seed + 1, "eval_every": s.eval_every,
+                    "workers": cfg.workers, **backend_fields(cfg), "seed": cfg.seed + 1, "eval_every": s.eval_every,
                     "eval_episodes": s.eval_episodes, "resume": run.exists(), "progress": cfg.progress, "sim": sim,
                     **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
@@ -170,7 +172,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
     methods = ("random", "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
     results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, out=out / "evaluate",
-        workers=cfg.workers, progress=cfg.progress, sim=sim)))
+        workers=cfg.workers, progress=cfg.progress, sim=sim, **backend_fields(cfg))))
     return results
 
 
@@ -282,7 +284,8 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     if saved.is_file():  # a rerun: its finished stages are reused, so they must be this configuration's
         from hybridgrasp.train.run import check_same_settings
 
-        check_same_settings(cfg, json.loads(saved.read_text()), ("out", "workers", "progress", "json"),
+        check_same_settings(cfg, json.loads(saved.read_text()),
+                            ("out", "workers", "backend", "ray_address", "progress", "json"),
                             f"rerun the reproduction in {cfg.out}")
     cfg.out.mkdir(parents=True, exist_ok=True)
     write_config(cfg, saved)

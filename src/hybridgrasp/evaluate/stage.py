@@ -12,6 +12,7 @@ from typing import Annotated
 
 from tyro.conf import UseAppendAction
 
+from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stats import mean_std, wilson
@@ -39,7 +40,7 @@ def parse_method(text: str) -> Method:
 
 
 @dataclass(frozen=True)
-class EvaluateConfig(Validated):
+class EvaluateConfig(Validated, BackendOptions):
     """Evaluate planners as in the paper's Table 1: for each method and n, n grasps on each of --seeds seeds."""
 
     policy: Annotated[tuple[str, ...], UseAppendAction] = ()
@@ -78,6 +79,7 @@ class EvaluateConfig(Validated):
             require_int("trials", n, 1, 999)
         require_int("seeds", self.seeds, 1, 999)
         require_int("workers", self.workers, 1, 64)
+        self.validate_backend()
 
     def seed_values(self, n: int) -> list[int]:
         return [self.seed_base + 1000 * n + s for s in range(self.seeds)]
@@ -135,7 +137,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
                     collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, episodes=n,
                                           objects=cfg.objects, seed=seed, workers=cfg.workers, resume=log.exists(),
-                                          progress=cfg.progress, sim=cfg.sim))
+                                          progress=cfg.progress, sim=cfg.sim, **backend_fields(cfg)))
                 outcomes = log_outcomes(log)
                 per_seed.append(sum(ok for _, ok in outcomes) / len(outcomes))
                 for name, ok in outcomes:

@@ -40,6 +40,8 @@ class Weights:
     """The network's state dict (in-process rollouts)."""
     run: Path | None = None
     """A directory holding them (worker processes)."""
+    handle: Any = None
+    """A backend's reference to them (Ray's object store); the backend resolves it to ``state``."""
 
 
 @dataclass(frozen=True)

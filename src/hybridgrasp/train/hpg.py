@@ -34,7 +34,8 @@ from hybridgrasp.train.run import STATE, RunDir, SegmentLogs, training_stream, w
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
-RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "progress", "json", "rerun", "recipe")
+RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "backend", "ray_address", "progress",
+                     "json", "rerun", "recipe")
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
 BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr")
 """A branch may also set --frozen-lr: it acts only after the switch, which the first phase never saw."""
@@ -332,7 +333,8 @@ def train_pg(cfg: PGConfig, algo: str) -> dict:
     """Train H-PG (``algo`` "hpg", a TrainHPGConfig) or Vanilla-PG ("vpg"); the run's figures."""
     from tqdm import tqdm
 
-    from hybridgrasp.collect.rollout import EpisodeRunner, RolloutSpec
+    from hybridgrasp.collect.backends import make_runner
+    from hybridgrasp.collect.rollout import RolloutSpec
     from hybridgrasp.sim.objects import load_object_set
 
     load_object_set(cfg.objects)
@@ -340,7 +342,7 @@ def train_pg(cfg: PGConfig, algo: str) -> dict:
     start, t0 = trainer.start(), time.perf_counter()
     end = cfg.iterations if cfg.stop_after is None else min(cfg.iterations, cfg.stop_after)
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
-    with EpisodeRunner(spec, cfg.workers) as runner:
+    with make_runner(spec, cfg.workers, cfg) as runner:
         trainer.logs.open(start)
         try:
             for it in tqdm(range(start, end), desc=f"train {algo}", unit="it", initial=start, total=cfg.iterations,

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from hybridgrasp.collect.backends import BackendOptions
 from hybridgrasp.config import Validated, require_choice, require_int, require_positive
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.config import SimConfig
@@ -59,7 +60,7 @@ def preset(cls: type, name: str) -> Any:
 
 
 @dataclass(frozen=True)
-class PGConfig(Validated):
+class PGConfig(Validated, BackendOptions):
     """What H-PG and Vanilla-PG share: the network, the update's angle term, exploration, the run."""
 
     recipe: str = "paper"
@@ -134,6 +135,7 @@ class PGConfig(Validated):
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
             require_int(name, getattr(self, name), 1)
         require_int("workers", self.workers, 1, 64)
+        self.validate_backend()
         require_int("seed", self.seed, 0)
         for name in ("lr", "sigma_start", "sigma_end"):
             require_positive(name, getattr(self, name))

@@ -1,0 +1,203 @@
+"""``--backend ray``: episodes on Ray actors, each holding one environment and one planner.
+
+What a worker machine needs: this package and its dependencies installed (`pip install hybridgrasp[ray]`,
+the same version as the driver's) and the Ray version of the cluster. Nothing else: the object set, the
+robot folder and a learned planner's weights travel through Ray's object store as the driver read them, and
+new weights each training iteration the same way. An actor that dies mid-episode is replaced and the episode
+run again; records come back in index order, so the driver writes every episode exactly once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import os
+import shutil
+import sys
+import tarfile
+import tempfile
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+
+from hybridgrasp.collect.rollout import Roller, RolloutSpec
+from hybridgrasp.config import to_jsonable
+from hybridgrasp.errors import UserError
+from hybridgrasp.logs.records import Episode
+from hybridgrasp.policies.base import PlannerSettings, Weights
+
+IN_FLIGHT = 2
+"""Episodes queued on each actor, so that it never waits for the driver between two."""
+CHECKPOINT_FILES = ("config.json", "model.safetensors")
+
+
+def import_ray():
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--backend ray needs Ray: pip install -e '.[ray]'") from None
+    return ray
+
+
+def connect(address: str | None):
+    """Join the cluster at ``address`` (``auto``: the one running here) or start Ray on this machine."""
+    ray = import_ray()
+    if ray.is_initialized():
+        return ray
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                 **({} if address else {"num_cpus": os.cpu_count()}))
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise UserError(f"cannot reach a Ray cluster at {address!r}: {str(exc).splitlines()[0]}") from None
+    return ray
+
+
+def _tar(folder: Path, names: tuple[str, ...] | None = None) -> bytes:
+    """A folder (or the named files in it) as tar bytes: what a worker machine rebuilds it from."""
+    data = io.BytesIO()
+    with tarfile.open(fileobj=data, mode="w") as tar:
+        for path in sorted(folder.rglob("*")) if names is None else [folder / n for n in names]:
+            if path.is_file():
+                tar.add(path, arcname=str(path.relative_to(folder)), recursive=False)
+    return data.getvalue()
+
+
+def pack(spec: RolloutSpec) -> dict:
+    """The spec with the files it names (object set, robot folder, checkpoint) as bytes, and the strings a
+    record must carry as the driver would write them."""
+    from hybridgrasp.sim.objects import load_object_set
+
+    files = {}
+    if spec.objects != "builtin":
+        files["objects"] = _tar(Path(spec.objects))
+    if spec.config.robot != "floating" and spec.config.robot_dir is not None:
+        files["robot"] = _tar(Path(spec.config.robot_dir))
+    if spec.checkpoint is not None:
+        files["checkpoint"] = _tar(Path(spec.checkpoint), CHECKPOINT_FILES)
+    return {"spec": spec, "files": files, "object_set": load_object_set(spec.objects).source,
+            "checkpoint": str(spec.checkpoint) if spec.checkpoint is not None else None,
+            "env": to_jsonable(spec.config)}
+
+
+def unpack(payload: dict, root: Path) -> RolloutSpec:
+    """The spec, its files rebuilt under ``root`` (on whatever machine the actor runs)."""
+    spec, changes = payload["spec"], {}
+    for name, data in payload["files"].items():
+        with tarfile.open(fileobj=io.BytesIO(data)) as tar:
+            tar.extractall(root / name, filter="data")
+    if "objects" in payload["files"]:
+        changes["objects"] = str(root / "objects")
+    if "checkpoint" in payload["files"]:
+        changes["checkpoint"] = root / "checkpoint"
+    if "robot" in payload["files"]:
+        changes["config"] = dataclasses.replace(spec.config, robot_dir=root / "robot")
+    return dataclasses.replace(spec, **changes)
+
+
+class _Actor:
+    """One environment and one planner in a Ray worker process (wrapped by ``ray.remote`` when used)."""
+
+    def __init__(self, payload: dict) -> None:
+        self.root = Path(tempfile.mkdtemp(prefix="hybridgrasp-actor-"))
+        self.payload = {k: payload[k] for k in ("object_set", "checkpoint", "env")}
+        self.roller = Roller(unpack(payload, self.root))
+        if "torch" in sys.modules:  # a learned planner: one intra-op thread per actor
+            sys.modules["torch"].set_num_threads(1)
+
+    def where(self) -> tuple[int, str]:
+        import ray
+
+        return os.getpid(), ray.get_runtime_context().get_node_id()
+
+    def run(self, episode: int, settings: PlannerSettings | None, seed: int | None) -> Episode:
+        import ray
+
+        if settings is not None and settings.weights is not None and settings.weights.handle is not None:
+            state = ray.get(settings.weights.handle[0])
+            settings = dataclasses.replace(settings, weights=Weights(settings.weights.version, state=state))
+        record = self.roller.run(episode, settings, seed)
+        # the record as the driver would make it, not with the paths this machine rebuilt its files under
+        return dataclasses.replace(record, object_set=self.payload["object_set"],
+                                   checkpoint=self.payload["checkpoint"], env=self.payload["env"])
+
+    def __del__(self) -> None:
+        shutil.rmtree(getattr(self, "root", ""), ignore_errors=True)
+
+
+class RayRunner:
+    """``EpisodeRunner``'s interface on ``workers`` Ray actors (one CPU each, wherever the cluster has one)."""
+
+    in_process = False
+
+    def __init__(self, spec: RolloutSpec, workers: int, address: str | None) -> None:
+        self.ray = connect(address)
+        self.workers = workers
+        self._payload = self.ray.put(pack(spec))
+        self._remote = self.ray.remote(num_cpus=1, max_restarts=0)(_Actor)
+        self.actors = [self._start() for _ in range(workers)]
+        self.replaced = 0
+
+    def _start(self):
+        actor = self._remote.remote(self._payload)
+        try:
+            self.ray.get(actor.where.remote())  # built and reported up front: a bad object set fails here
+        except self.ray.exceptions.RayActorError as exc:
+            raise UserError(f"a Ray actor could not start: {str(exc.__cause__ or exc).splitlines()[-1]}") from None
+        return actor
+
+    def where(self) -> list[tuple[int, str]]:
+        """(process id, Ray node id) of each actor."""
+        return self.ray.get([a.where.remote() for a in self.actors])
+
+    def publish(self, state: Mapping, version: int) -> Weights:
+        """New weights, put once into the object store for every actor."""
+        tensors = {k: v.detach().cpu() for k, v in state.items()}
+        return Weights(version, handle=(self.ray.put(tensors),))  # a tuple: Ray then passes the ref itself
+
+    def run(self, episodes: list[int], settings: PlannerSettings | None = None,
+            seed: int | None = None) -> Iterator[Episode]:
+        """Records of the given episode indices, in index order; a dead actor's episodes run again."""
+        ray, todo, done, pending, yielded = self.ray, list(episodes), {}, {}, 0
+        queued = {id(a): 0 for a in self.actors}
+        while yielded < len(episodes):
+            for actor in self.actors:
+                while todo and queued[id(actor)] < IN_FLIGHT:
+                    episode = todo.pop(0)
+                    pending[actor.run.remote(episode, settings, seed)] = (episode, actor)
+                    queued[id(actor)] += 1
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            episode, actor = pending.pop(ready[0])
+            queued[id(actor)] = queued.get(id(actor), 1) - 1
+            try:
+                done[episode] = ray.get(ready[0])
+            except ray.exceptions.RayActorError:
+                self._replace(actor, pending, todo, queued)
+                todo.insert(0, episode)
+                todo.sort()
+            while yielded < len(episodes) and episodes[yielded] in done:
+                yield done.pop(episodes[yielded])
+                yielded += 1
+
+    def _replace(self, dead, pending: dict, todo: list, queued: dict) -> None:
+        """A new actor for a dead one; its other queued episodes go back to the queue."""
+        if dead not in self.actors:
+            return
+        for ref, (episode, actor) in list(pending.items()):
+            if actor is dead:
+                del pending[ref]
+                todo.append(episode)
+        fresh = self._start()
+        self.actors[self.actors.index(dead)] = fresh
+        queued.pop(id(dead), None)
+        queued[id(fresh)] = 0
+        self.replaced += 1
+
+    def close(self) -> None:
+        for actor in self.actors:
+            self.ray.kill(actor)
+        self.actors = []
+
+    def __enter__(self) -> RayRunner:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
