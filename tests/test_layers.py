@@ -8,6 +8,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src" / "hybridgrasp"
 LAYERS = (
     ("errors", "config", "_version"),
+    ("storage",),
     ("sim",),
     ("logs",),
     ("policies", "viz"),

@@ -485,7 +485,7 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
     argv = ["train", "hpg", "--recipe", "ours", "--iterations", "7", "--pretrain-batches", str(tmp_path)]
     with deferred_validation():
         cfg = _config(_match(argv), argv[2:])
-    assert cfg.recipe == "ours" and cfg.iterations == 7 and cfg.pretrain_batches == tmp_path
+    assert cfg.recipe == "ours" and cfg.iterations == 7 and cfg.pretrain_batches == str(tmp_path)
     for key, value in RECIPES["ours"].settings:
         if key != "iterations":
             assert getattr(cfg, key) == value, key

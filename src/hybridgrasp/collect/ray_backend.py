@@ -135,6 +135,8 @@ class RayRunner:
         self._remote = self.ray.remote(num_cpus=1, max_restarts=0)(_Actor)
         self.actors = [self._start() for _ in range(workers)]
         self.replaced = 0
+        self.nodes = len({node for _, node in self.where()})
+        """How many cluster nodes the actors started on."""
 
     def _start(self):
         actor = self._remote.remote(self._payload)

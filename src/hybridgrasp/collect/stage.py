@@ -132,6 +132,7 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
     size = cfg.out.stat().st_size
     return {**summary, "out": str(cfg.out), "policy": cfg.policy, "objects": object_set.source,
             "episodes": cfg.episodes, "resumed_episodes": len(done), "workers": cfg.workers, "backend": cfg.backend,
+            "ray_nodes": getattr(runner, "nodes", None), "ray_replaced_actors": getattr(runner, "replaced", None),
             "seconds": elapsed, "trials_per_second": len(outcomes) / elapsed if elapsed else float("nan"),
             "recording_seconds": writer.seconds, "recording_fraction": writer.seconds / elapsed if elapsed else 0.0,
             "bytes": size, "bytes_per_episode": size / cfg.episodes}

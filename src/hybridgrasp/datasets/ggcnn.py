@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 from tyro.conf import Positional
 
+from hybridgrasp import storage
 from hybridgrasp.config import Validated, require_int, to_jsonable
 from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
@@ -42,7 +43,7 @@ def in_validation(scene_seed: int, fraction: float) -> bool:
 class GGCNNDatasetConfig(Validated):
     """Build a GGCNN training set from the successful grasps in MCAP logs."""
 
-    logs: Positional[tuple[Path, ...]]
+    logs: Positional[tuple[str, ...]]
     """MCAP logs (e.g. heuristic rollouts from `hybridgrasp collect`)."""
     out: Path = Path("runs/ggcnn-data")
     """Output directory: train-*.parquet, val-*.parquet and dataset.json."""
@@ -106,7 +107,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
             g = step.grasp
             footprint = Footprint.of_jaws(camera, gripper, float(step.depth[g.v, g.u]), cfg.footprint_fraction)
             maps = footprint_maps(shape, g.u, g.v, g.angle, footprint)
-            shards[split].append({"source": Path(source["path"]).name, "episode": episode.episode,
+            shards[split].append({"source": storage.name(source["path"]), "episode": episode.episode,
                                     "step": step.step, "object": step.object_name or "", "u": g.u, "v": g.v,
                                     "angle": g.angle, "image_height": shape[0], "image_width": shape[1],
                                     "depth": step.depth.reshape(-1), **{k: maps[k].reshape(-1) for k in MAPS}})

@@ -78,22 +78,27 @@ def logged_episodes(sources: list[dict], progress: bool, desc: str):
 
     with tqdm(desc=desc, unit="episode", disable=not progress, mininterval=1.0) as bar:
         for source in sources:
-            for episode in read_episodes(Path(source["path"]), images=(DEPTH,)):
+            for episode in read_episodes(source["path"], images=(DEPTH,)):
                 bar.update()
                 yield source, episode
 
 
 def sources_of(logs) -> list[dict]:
-    """Each source log's path, content hash and size, for a dataset card."""
+    """Each source log's path or URL (globs expanded), content hash and size, for a dataset card."""
     import hashlib
 
+    from hybridgrasp import storage
+    from hybridgrasp.logs.reader import _check_magic
+
     out = []
-    for path in logs:
-        h = hashlib.sha256()
-        with open(path, "rb") as f:
+    for path in storage.expand(logs):
+        _check_magic(path)  # a wrong path or a foreign file is one line before anything is written
+        h, size = hashlib.sha256(), 0
+        with storage.open_binary(path) as f:
             for block in iter(lambda f=f: f.read(1 << 20), b""):
                 h.update(block)
-        out.append({"path": str(path), "sha256": h.hexdigest(), "bytes": Path(path).stat().st_size})
+                size += len(block)
+        out.append({"path": str(path), "sha256": h.hexdigest(), "bytes": size})
     return out
 
 

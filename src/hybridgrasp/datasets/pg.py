@@ -8,6 +8,7 @@ from pathlib import Path
 
 from tyro.conf import Positional
 
+from hybridgrasp import storage
 from hybridgrasp.config import Validated, require_int, to_jsonable
 from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
@@ -22,7 +23,7 @@ COLUMNS = ["source", "episode", "step", "iteration", "object", "image_height", "
 class PGDatasetConfig(Validated):
     """Build H-PG batches from MCAP logs: depth, action (pixel, angle), reward, reward-to-go, exploration flag."""
 
-    logs: Positional[tuple[Path, ...]]
+    logs: Positional[tuple[str, ...]]
     """MCAP logs (collect runs, or the rollouts a `train hpg` run recorded)."""
     out: Path = Path("runs/pg-data")
     """Output directory: batch-*.parquet and dataset.json."""
@@ -54,7 +55,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
             if step.depth.shape != shape:
                 raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
                                 f"but earlier ones are {shape}; build one dataset per image size")
-            shard.append({"source": Path(source["path"]).name, "episode": episode.episode, "step": step.step,
+            shard.append({"source": storage.name(source["path"]), "episode": episode.episode, "step": step.step,
                             "iteration": -1 if episode.iteration is None else episode.iteration,
                             "object": step.object_name or "", "image_height": shape[0], "image_width": shape[1],
                             "depth": step.depth.reshape(-1), "pixel": step.grasp.index(shape[1]),
@@ -69,17 +70,22 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     return write_card(cfg.out, card, start)
 
 
-def read_pg_rows(directory: Path, columns: tuple[str, ...] = ("pixel", "angle", "reward", "episode")) -> dict:
+def read_pg_rows(directory: str | Path, columns: tuple[str, ...] = ("pixel", "angle", "reward", "episode")) -> dict:
     """A `dataset pg` directory in memory: "depth" (N, H, W) float32 and the named columns as arrays."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    files = sorted(Path(directory).glob("batch-*.parquet"))
+    files = storage.list_files(directory, "batch-*.parquet")
     if not files:
         raise UserError(f"{directory} holds no batch-*.parquet files (build them with `dataset pg`)")
     try:
-        table = pq.read_table(files, columns=["image_height", "image_width", "depth", *columns])
-    except (OSError, ValueError, KeyError) as exc:
-        raise UserError(f"cannot read the batches in {directory}: {exc}") from exc
+        parts = []
+        for file in files:  # a local folder or a URL's, each file streamed
+            with storage.open_binary(file) as f:
+                parts.append(pq.read_table(f, columns=["image_height", "image_width", "depth", *columns]))
+        table = pa.concat_tables(parts)
+    except (OSError, ValueError, KeyError, pa.ArrowInvalid) as exc:
+        raise UserError(f"cannot read the batches in {directory}: {str(exc).splitlines()[0]}") from None
     h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
     out = {k: table.column(k).to_numpy() for k in columns}
     out["depth"] = table.column("depth").combine_chunks().flatten().to_numpy().reshape(-1, h, w)

@@ -159,7 +159,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
     if recipe.pretrain:
         results["pg-data"] = _stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
             logs=(log,), out=out / "pg-data", progress=cfg.progress)))
-        pretrain = {"pretrain_batches": out / "pg-data", "pretrain_batch": s.pretrain_batch}
+        pretrain = {"pretrain_batches": str(out / "pg-data"), "pretrain_batch": s.pretrain_batch}
     for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
         run = out / algo
         branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}

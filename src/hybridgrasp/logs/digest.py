@@ -19,8 +19,8 @@ from hybridgrasp.config import Validated
 class LogsDigestConfig(Validated):
     """Per-topic payload digests of MCAP logs (equal digests: the same messages, whatever wrote them)."""
 
-    paths: Positional[tuple[Path, ...]]
-    """Log files."""
+    paths: Positional[tuple[str, ...]]
+    """Log files: paths or URLs (anything fsspec opens), globs expanded."""
     json: bool = False
     """Print the digests as one JSON object on stdout."""
 
@@ -29,18 +29,19 @@ class LogsDigestConfig(Validated):
             raise ValueError("paths must name at least one log file")
 
 
-def topic_digests(path: Path) -> dict[str, dict]:
+def topic_digests(path: str | Path) -> dict[str, dict]:
     """``{topic: {"messages": n, "sha256": hex}}`` over (log time, payload) of each message, in file order."""
     from mcap.exceptions import McapError
     from mcap.reader import make_reader
 
     from hybridgrasp.errors import UserError
     from hybridgrasp.logs.reader import _check_magic
+    from hybridgrasp.storage import open_binary
 
-    _check_magic(Path(path))
+    _check_magic(path)
     hashes: dict[str, list] = {}
     try:
-        with open(path, "rb") as f:
+        with open_binary(path) as f:
             for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
                 entry = hashes.setdefault(channel.topic, [hashlib.sha256(), 0])
                 entry[0].update(message.log_time.to_bytes(8, "little"))
@@ -53,7 +54,9 @@ def topic_digests(path: Path) -> dict[str, dict]:
 
 
 def run(cfg: LogsDigestConfig) -> tuple[dict, str]:
-    result = {str(p): topic_digests(p) for p in cfg.paths}
+    from hybridgrasp.storage import expand
+
+    result = {str(p): topic_digests(p) for p in expand(cfg.paths)}
     lines = []
     for path, topics in result.items():
         lines.append(path)

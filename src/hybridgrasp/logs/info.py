@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from tyro.conf import Positional
 
+from hybridgrasp import storage
 from hybridgrasp.config import Validated
 from hybridgrasp.logs.reader import LogScan, TruncatedLogWarning, scan_log
 from hybridgrasp.logs.records import per_object_lines, summarize
@@ -18,8 +19,8 @@ from hybridgrasp.logs.records import per_object_lines, summarize
 class LogsInfoConfig(Validated):
     """Summarise MCAP logs: episodes, planners, success overall and per object, size, clean finish."""
 
-    paths: Positional[tuple[Path, ...]]
-    """Log files to summarise."""
+    paths: Positional[tuple[str, ...]]
+    """Log files to summarise: paths or URLs (anything fsspec opens), globs expanded."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -38,7 +39,7 @@ def angle_histogram(angles: list[float]) -> list[int]:
     return np.histogram(np.degrees(np.asarray(angles, dtype=np.float64)), bins=edges)[0].tolist()
 
 
-def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
+def file_info(path: str | Path) -> tuple[dict, list[tuple[str, bool]]]:
     """One file's figures, and its (object, success) outcomes."""
     scan = LogScan(path)
     outcomes, planners, episodes, angles = [], set(), 0, []
@@ -49,7 +50,7 @@ def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
             planners.add(episode.planner)
             outcomes += episode.outcomes()
             angles += [s.grasp.angle for s in episode.steps]
-    size = path.stat().st_size
+    size = storage.size(path)
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),
             "bytes": size, "bytes_per_episode": size / episodes if episodes else None,
             "lost_messages": scan.lost_messages, "version": scan.metadata.get("version"),
@@ -58,8 +59,8 @@ def file_info(path: Path) -> tuple[dict, list[tuple[str, bool]]]:
 
 def logs_info(cfg: LogsInfoConfig) -> dict:
     files, outcomes = [], []
-    for path in cfg.paths:
-        info, pairs = file_info(Path(path))
+    for path in storage.expand(cfg.paths):
+        info, pairs = file_info(path)
         files.append(info)
         outcomes += pairs
     histogram = np.sum([f["angle_histogram"] for f in files], axis=0).tolist()

@@ -17,6 +17,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.logs import format as lf
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
 from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.storage import expand, is_url, open_binary
 
 MAGIC = b"\x89MCAP0\r\n"
 IMAGE_TOPICS = (lf.DEPTH, lf.POSITION_PROBABILITY, lf.ANGLE)
@@ -30,7 +31,7 @@ class TruncatedLogWarning(UserWarning):
 class LogScan:
     """What reading one file found, besides its episodes."""
 
-    path: Path
+    path: Path | str
     metadata: dict[str, str] = field(default_factory=dict)
     finished: bool = False
     """The file ends with an MCAP footer: its writer closed it cleanly."""
@@ -59,9 +60,14 @@ def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: frozen
         depth=image(lf.DEPTH), position_probability=image(lf.POSITION_PROBABILITY), angle=image(lf.ANGLE))
 
 
-def _check_magic(path: Path) -> None:
+def _location(path: str | Path) -> str | Path:
+    """A local path as a Path; a URL (``s3://``, ``https://``, ``memory://``, ...) left as the string it is."""
+    return str(path) if is_url(path) else Path(path)
+
+
+def _check_magic(path: str | Path) -> None:
     try:
-        with open(path, "rb") as f:
+        with open_binary(path) as f:
             head = f.read(len(MAGIC))
     except FileNotFoundError:
         raise UserError(f"log file {path} does not exist") from None
@@ -139,11 +145,11 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
     ``images``: decode every image topic (True), none (False), or only the named ones.
     ``raw``, when given, receives ``(topic, log_time, data)`` of every message of each complete episode.
     """
-    path = Path(path)
+    path = _location(path)
     _check_magic(path)
     scan = scan if scan is not None else LogScan(path)
     assembler, schemas, saw_grasp_channel = _Assembler(path, _image_topics(images), raw), {}, False
-    with open(path, "rb") as f:
+    with open_binary(path) as f:
         for record in _records(f, scan):
             if isinstance(record, Schema):
                 schemas[record.id] = record.name
@@ -170,10 +176,9 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
 
 def read_episodes(paths: Path | str | Iterable[Path | str],
                   images: bool | Iterable[str] = True) -> Iterator[Episode]:
-    """Every complete episode of the given log files, file by file; a truncated file warns how much was lost.
+    """Every complete episode of the given logs, file by file: paths or URLs (``s3://``, ``https://``,
+    ``memory://``: anything fsspec opens, streamed), globs expanded; a truncated file warns how much was lost.
 
     ``images`` names the image topics to decode (all by default; False for none)."""
-    if isinstance(paths, (str, Path)):
-        paths = [paths]
-    for path in paths:
-        yield from scan_log(Path(path), images=images)
+    for path in expand(paths):
+        yield from scan_log(path, images=images)

@@ -56,8 +56,8 @@ class Episode:
     """The training iteration that collected it (None outside training)."""
     env: dict = field(default_factory=dict)
     """The resolved simulator config (SimConfig as JSON)."""
-    path: Path | None = None
-    """The log it was read from (None for a fresh rollout)."""
+    path: Path | str | None = None
+    """The log it was read from, a path or a URL (None for a fresh rollout)."""
 
     @property
     def successes(self) -> int:

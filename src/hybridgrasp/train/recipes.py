@@ -164,9 +164,10 @@ class TrainHPGConfig(PGConfig):
     frozen_lr: float | None = None
     """Learning rate of the heads after the switch (default: --lr). The second phase's centred advantages are
     noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
-    pretrain_batches: Path | None = None
+    pretrain_batches: str | None = None
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
-    directory of logged heuristic grasps instead of collecting it; the later iterations collect online."""
+    directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
+    online."""
     pretrain_batch: int | None = None
     """Rows per offline iteration of --pretrain-batches (default: --batch)."""
 

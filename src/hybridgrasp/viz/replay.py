@@ -15,8 +15,8 @@ from hybridgrasp.errors import UserError
 class VizConfig(Validated):
     """Replay logged episodes: depth, planned grasp, probability and angle maps, success over time."""
 
-    logs: Positional[tuple[Path, ...]]
-    """MCAP logs to replay."""
+    logs: Positional[tuple[str, ...]]
+    """MCAP logs to replay: paths or URLs (anything fsspec opens), globs expanded."""
     episodes: str | None = None
     """Episodes to show, like 0-9,12 (default: all)."""
     save: Path | None = None
@@ -48,7 +48,7 @@ class VizConfig(Validated):
             raise ValueError(f"port must be an integer in [1, 65534], got {self.port!r}")
 
 
-def load(logs: tuple[Path, ...], selection: str | None):
+def load(logs: tuple[str, ...], selection: str | None):
     """The selected complete episodes of the logs, in file order."""
     from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.viz.figures import parse_selection
@@ -134,9 +134,9 @@ def run(cfg: VizConfig) -> tuple[dict, str]:
 class CompareConfig(Validated):
     """Two planners on the same seeds side by side (the paper's Figure 5: H-PG beside GGCNN)."""
 
-    a: Positional[Path]
-    """First log (e.g. H-PG's evaluation)."""
-    b: Positional[Path]
+    a: Positional[str]
+    """First log (e.g. H-PG's evaluation), a path or a URL."""
+    b: Positional[str]
     """Second log (e.g. GGCNN's on the same seeds)."""
     episodes: str | None = None
     """Episodes of the first log to show, like 0-9,12 (default: all shared seeds)."""
@@ -160,7 +160,7 @@ class CompareConfig(Validated):
     validate = VizConfig.validate
 
     @property
-    def logs(self) -> tuple[Path, ...]:
+    def logs(self) -> tuple[str, ...]:
         return (self.a, self.b)
 
 
