@@ -38,11 +38,25 @@ def import_ray():
     return ray
 
 
+def _reachable(address: str) -> None:
+    """A one-line error, at once, unless something listens at ``HOST:PORT`` (Ray itself retries for minutes)."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=5).close()
+    except (OSError, ValueError) as exc:
+        reason = "not HOST:PORT" if isinstance(exc, ValueError) else (exc.strerror or type(exc).__name__)
+        raise UserError(f"cannot reach a Ray cluster at {address!r}: {reason}") from None
+
+
 def connect(address: str | None):
     """Join the cluster at ``address`` (``auto``: the one running here) or start Ray on this machine."""
     ray = import_ray()
     if ray.is_initialized():
         return ray
+    if address not in (None, "auto"):
+        _reachable(address)
     try:
         ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
                  **({} if address else {"num_cpus": os.cpu_count()}))
