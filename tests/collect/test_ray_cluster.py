@@ -1,0 +1,64 @@
+"""A two-node Ray cluster on this machine (`ray start --head` and a second `ray start --address`, one CPU
+each, on 127.0.0.1): a collect joins it, its actors live on both nodes, and its log has the pool's payloads."""
+
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("ray")
+
+from hybridgrasp.collect.stage import CollectConfig, collect  # noqa: E402
+from hybridgrasp.logs.digest import topic_digests  # noqa: E402
+from hybridgrasp.sim import SceneConfig, SimConfig  # noqa: E402
+
+pytestmark = pytest.mark.slow
+RAY = str(Path(sys.executable).parent / "ray")
+SMALL = SimConfig(scene=SceneConfig(image_size=48))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _ray(*args: str) -> None:
+    subprocess.run([RAY, *args], check=True, capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory):
+    """The head and a worker node, each with one CPU and a small object store; `ray stop` at the end."""
+    if shutil.which(RAY) is None:
+        pytest.skip("the ray command is not installed beside this Python")
+    port = free_port()
+    common = ["--num-cpus", "1", "--object-store-memory", str(100 * 1024 * 1024), "--disable-usage-stats",
+              "--node-ip-address", "127.0.0.1"]
+    try:
+        _ray("start", "--head", "--port", str(port), "--include-dashboard=false", *common)
+        _ray("start", "--address", f"127.0.0.1:{port}", *common)
+        yield f"127.0.0.1:{port}"
+    finally:
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+
+
+def test_a_collect_spreads_its_actors_over_both_nodes(cluster, tmp_path):
+    """Two workers on a cluster of two one-CPU nodes: one actor on each; the log equals the pool's. The
+    collect runs in its own process, a driver joining the cluster by address, as a user's would."""
+    code = ("import json, sys; from pathlib import Path; from hybridgrasp.collect.stage import CollectConfig, collect; "
+            "from hybridgrasp.sim import SceneConfig, SimConfig; "
+            f"r = collect(CollectConfig(out=Path(sys.argv[1]), policy='heuristic', episodes=6, seed=4, workers=2, "
+            f"backend='ray', ray_address='{cluster}', progress=False, "
+            "sim=SimConfig(scene=SceneConfig(image_size=48)))); "
+            "print(json.dumps({'nodes': r['ray_nodes']}))")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ray.mcap")], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert '"nodes": 2' in out.stdout
+    collect(CollectConfig(out=tmp_path / "pool.mcap", policy="heuristic", episodes=6, seed=4, workers=2,
+                          progress=False, sim=SMALL))
+    assert topic_digests(tmp_path / "ray.mcap") == topic_digests(tmp_path / "pool.mcap")
