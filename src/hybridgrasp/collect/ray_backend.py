@@ -25,7 +25,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import Episode
 from hybridgrasp.policies.base import PlannerSettings, Weights
 
-IN_FLIGHT = 2
+IN_FLIGHT = 4
 """Episodes queued on each actor, so that it never waits for the driver between two."""
 CHECKPOINT_FILES = ("config.json", "model.safetensors")
 
