@@ -99,3 +99,23 @@ def test_objects_list_reports_the_resting_size(tmp_path):
     builtin = {r["name"]: r["size"] for r in object_rows("builtin")}
     assert builtin["cube"] == pytest.approx([0.05, 0.05, 0.05], abs=1e-4)
     assert builtin["block"] == pytest.approx([0.10, 0.018, 0.018], abs=1e-4)
+
+
+def test_the_random_sets_are_quillens_split_of_pybullets_procedural_objects():
+    """random-train and random-test: the 1000 random_urdfs objects, disjoint, 900 and 100, the test set
+    exactly the ids ending in 0 (Quillen et al. 2018)."""
+    train, test = load_object_set("random-train"), load_object_set("random-test")
+    assert (len(train.objects), len(test.objects)) == (900, 100)
+    assert not set(train.names) & set(test.names)
+    assert all(int(n) % 10 == 0 for n in test.names) and not any(int(n) % 10 == 0 for n in train.names)
+    assert set(train.names) | set(test.names) == {f"{i:03d}" for i in range(1000)}
+    assert train.source == "random-train" and all(s.urdf.is_file() for s in test.objects)
+
+
+def test_an_episode_on_the_random_test_set_drops_one_of_its_objects():
+    from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+    from hybridgrasp.sim import SceneConfig, SimConfig
+
+    spec = RolloutSpec("heuristic", "random-test", SimConfig(scene=SceneConfig(image_size=48)), seed=1)
+    (episode,) = run_episodes(spec, [0])
+    assert episode.object_set == "random-test" and int(episode.objects[0]) % 10 == 0

@@ -17,7 +17,8 @@ class BenchSimConfig(Validated):
     policy: str = "random"
     """Planner to run (random, oracle, heuristic, ...)."""
     objects: str = "builtin"
-    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
+    out as <name>/model.urdf."""
     episodes: int = 200
     """Trials per run."""
     workers: tuple[int, ...] = (1, 2)

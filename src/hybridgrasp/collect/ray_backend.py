@@ -78,10 +78,10 @@ def _tar(folder: Path, names: tuple[str, ...] | None = None) -> bytes:
 def pack(spec: RolloutSpec) -> dict:
     """The spec with the files it names (object set, robot folder, checkpoint) as bytes, and the strings a
     record must carry as the driver would write them."""
-    from hybridgrasp.sim.objects import load_object_set
+    from hybridgrasp.sim.objects import NAMED_SETS, load_object_set
 
     files = {}
-    if spec.objects != "builtin":
+    if spec.objects not in NAMED_SETS:
         files["objects"] = _tar(Path(spec.objects))
     if spec.config.robot != "floating" and spec.config.robot_dir is not None:
         files["robot"] = _tar(Path(spec.config.robot_dir))

@@ -31,7 +31,8 @@ class CollectConfig(Validated, BackendOptions):
     episodes: int = 100
     """Episodes to record."""
     objects: str = "builtin"
-    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
+    out as <name>/model.urdf."""
     seed: int = 0
     """Base seed; episode i is seeded from (seed, i) alone."""
     workers: int = 1

@@ -93,7 +93,8 @@ class ReproduceConfig(Validated, BackendOptions):
     recipe: its first phase offline on the heuristic log, vector angle head, footprint target). Default: the
     scale's (ours for quick, paper otherwise)."""
     objects: str = "builtin"
-    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
+    out as <name>/model.urdf."""
     out: Path = Path("runs/reproduce")
     """Run directory holding every stage's output and REPORT.md."""
     workers: int = 2

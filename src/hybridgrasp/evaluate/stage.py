@@ -53,7 +53,8 @@ class EvaluateConfig(Validated, BackendOptions):
     seed_base: int = EVAL_SEED_BASE
     """Evaluation seed s of column n is seed_base + 1000 * n + s; training runs use other seeds (checked)."""
     objects: str = "builtin"
-    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
+    out as <name>/model.urdf."""
     out: Path = Path("runs/evaluate")
     """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
     workers: int = 1

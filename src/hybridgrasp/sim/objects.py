@@ -50,6 +50,27 @@ class ObjectSet:
         raise UserError(f"object {name!r} is not in the object set {self.source} (it holds {', '.join(self.names)})")
 
 
+RANDOM_SETS = {"random-train": False, "random-test": True}
+"""The 1000 procedural objects in pybullet_data/random_urdfs, split as Quillen et al. 2018 (KukaDiverseObjectEnv):
+the ids ending in 0 are the test set (100), the rest the training set (900)."""
+
+
+NAMED_SETS = ("builtin", *RANDOM_SETS)
+"""Object sets named rather than found in a directory: they ship inside the pybullet package."""
+
+
+def random_objects(name: str) -> ObjectSet:
+    """``random-train`` or ``random-test``: pybullet's procedural objects on one side of the split."""
+    root = Path(pybullet_data_path()) / "random_urdfs"
+    test = RANDOM_SETS[name]
+    specs = tuple(ObjectSpec(d.name, d / f"{d.name}.urdf") for d in sorted(root.iterdir())
+                  if d.is_dir() and d.name.isdigit() and (int(d.name) % 10 == 0) == test
+                  and (d / f"{d.name}.urdf").is_file())
+    if not specs:
+        raise UserError(f"pybullet's data has no random_urdfs objects for {name} (looked in {root})")
+    return ObjectSet(name, specs)
+
+
 def builtin_objects() -> ObjectSet:
     root = Path(pybullet_data_path())
     return ObjectSet("builtin", tuple(ObjectSpec(n, root / rel) for n, rel in BUILTIN_OBJECTS.items()))
@@ -65,9 +86,12 @@ def _check_urdf(path: Path) -> None:
 
 
 def load_object_set(objects: str | Path) -> ObjectSet:
-    """The object set named ``builtin`` or found in a directory laid out as ``<name>/model.urdf``."""
+    """The object set named ``builtin``, ``random-train`` or ``random-test``, or found in a directory laid out as
+    ``<name>/model.urdf``."""
     if str(objects) == "builtin":
         return builtin_objects()
+    if str(objects) in RANDOM_SETS:
+        return random_objects(str(objects))
     root = Path(objects).expanduser()
     if not root.is_dir():
         raise UserError(f"object directory {root} does not exist (expected builtin or a folder laid out as {LAYOUT})")

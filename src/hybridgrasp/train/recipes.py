@@ -74,7 +74,8 @@ class PGConfig(Validated, BackendOptions):
     lr: float = 3e-4
     """Adam learning rate (the paper does not say; ours)."""
     objects: str = "builtin"
-    """Object set: builtin or a directory laid out as <name>/model.urdf."""
+    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
+    out as <name>/model.urdf."""
     upsample: str = "transposed"
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
