@@ -26,9 +26,10 @@ def test_tiny_reproduction_runs_every_stage_and_reports(tmp_path, monkeypatch):
     result = rp.reproduce(cfg)
     out = tmp_path / "r"
     report = (out / "REPORT.md").read_text()
-    for name in ("Heuristic", "GGCNN", "Vanilla-PG", "H-PG", "random", "oracle", "36.40 ± 7.12",
+    for name in ("Heuristic", "GGCNN", "Vanilla-PG", "H-PG", "random", "oracle", "is not beside these",
                  "**What this scale shows.** A TINY SCALE, PLUMBING ONLY."):
         assert name in report
+    assert "36.40 ± 7.12" not in report  # the paper's YCB numbers are not set beside the built-in objects
     for fig in ("figure3.png", "figure4.png", "figure5.png"):
         assert (out / fig).stat().st_size > 5_000
     # One cell of the report, recomputed from its MCAP log.
@@ -74,3 +75,12 @@ def test_our_recipe_pretrains_on_the_log_and_branches_vanilla_pg(tmp_path, monke
     assert "--recipe ours" in report and "first 1 iterations offline on the heuristic log, 4 rows each" in report
     with pytest.raises(UserError, match="recipe"):  # the finished stages are the other recipe's
         rp.reproduce(replace(cfg, recipe="paper"))
+
+
+def test_the_table_sets_the_papers_numbers_beside_ours_only_when_asked():
+    methods = ("heuristic", "ggcnn", "vpg", "hpg", "random", "oracle")
+    evaluated = {"cells": [{"method": m, "n": 3, "mean": 0.5, "std": 0.1} for m in methods]}
+    beside, alone = rp._table_lines(evaluated, TINY, True), rp._table_lines(evaluated, TINY, False)
+    assert beside[0] == "| method | ours n=3 | paper n=50 | paper n=100 |" and alone[0] == "| method | ours n=3 |"
+    assert "| Heuristic | 50.00 ± 10.00 | 36.40 ± 7.12 | 36.67 ± 8.49 |" in beside
+    assert "| Heuristic | 50.00 ± 10.00 |" in alone

@@ -201,17 +201,18 @@ LABELS = {"heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg"
           "oracle": "oracle"}
 
 
-def _table_lines(evaluated: dict, s: Scale) -> list[str]:
-    """Table 1 in Markdown: ours at each n beside the paper's."""
+def _table_lines(evaluated: dict, s: Scale, beside_paper: bool = True) -> list[str]:
+    """Table 1 in Markdown: ours at each n, beside the paper's where the objects are comparable."""
     from hybridgrasp.evaluate.stage import PAPER_TABLE1
 
     cells = {(c["method"], c["n"]): c for c in evaluated["cells"]}
-    head = "| method | " + " | ".join(f"ours n={n}" for n in s.trials) + " | paper n=50 | paper n=100 |"
-    lines = [head, "|" + " --- |" * (len(s.trials) + 3)]
+    papers = (50, 100) if beside_paper else ()
+    head = "| method | " + " | ".join([f"ours n={n}" for n in s.trials] + [f"paper n={n}" for n in papers]) + " |"
+    lines = [head, "|" + " --- |" * (len(s.trials) + len(papers) + 1)]
     for method in ("heuristic", "ggcnn", "vpg", "hpg", "random", "oracle"):
         ours = [f"{100 * cells[(method, n)]['mean']:.2f} ± {100 * cells[(method, n)]['std']:.2f}" for n in s.trials]
         paper = PAPER_TABLE1.get(LABELS[method], {})
-        theirs = [f"{paper[n][0]:.2f} ± {paper[n][1]:.2f}" if n in paper else "-" for n in (50, 100)]
+        theirs = [f"{paper[n][0]:.2f} ± {paper[n][1]:.2f}" if n in paper else "-" for n in papers]
         lines.append(f"| {LABELS[method]} | " + " | ".join(ours + theirs) + " |")
     return lines
 
@@ -221,7 +222,14 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     import platform
 
     s = cfg.sizes()
-    lines = _table_lines(results["evaluate"], s)
+    from hybridgrasp.sim.objects import NAMED_SETS
+
+    beside_paper = cfg.objects not in NAMED_SETS  # the paper's numbers are for its eight YCB objects
+    lines = _table_lines(results["evaluate"], s, beside_paper)
+    if not beside_paper:
+        lines.append(f"\nThe paper's Table 1 is for its eight YCB objects, not `{cfg.objects}`, so it is not beside "
+                     "these; `--objects` with a folder of the YCB objects (`hybridgrasp objects prepare-ycb`) puts it "
+                     "there.")
     stage_times = "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
     return f"""# hybridgrasp reproduction ({cfg.scale} scale)
 
