@@ -80,7 +80,8 @@ class Roller:
                 angle=plan.angle if keep else None))
             done, t = terminated or truncated, t + 1
         return Episode(episode, scene, env.episode_objects, tuple(steps), planner=spec.policy,
-                       object_set=env.object_set.source, checkpoint=self._checkpoint, env=self._env)
+                       object_set=env.object_set.source, checkpoint=self._checkpoint, env=self._env,
+                       cleared=info["cleared"], lost=info["lost"], left_out=info["left_out"])
 
     def close(self) -> None:
         self.env.close()

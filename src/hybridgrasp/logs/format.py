@@ -73,6 +73,11 @@ EPISODE_SCHEMA = {
         "steps": {"type": "integer"}, "successes": {"type": "integer"},
         "iteration": {"type": ["integer", "null"]},
         "env": {"type": "object", "description": "the resolved simulator config"},
+        "cleared": {"type": "array", "items": {"type": "string"}, "description": "a pile or packed round's objects "
+                    "taken by successful grasps"},
+        "lost": {"type": "array", "items": {"type": "string"}, "description": "objects that left the bin or the "
+                 "grasp area (taken out, not cleared)"},
+        "left_out": {"type": "array", "items": {"type": "string"}, "description": "packed objects with no room"},
     },
     "required": ["episode", "seed", "object_set", "objects", "planner", "steps", "successes", "env"],
 }

@@ -12,7 +12,7 @@ from tyro.conf import Positional
 from hybridgrasp import storage
 from hybridgrasp.config import Validated
 from hybridgrasp.logs.reader import LogScan, TruncatedLogWarning, scan_log
-from hybridgrasp.logs.records import per_object_lines, summarize
+from hybridgrasp.logs.records import clutter_metrics, per_object_lines, summarize
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ def angle_histogram(angles: list[float]) -> list[int]:
 def file_info(path: str | Path) -> tuple[dict, list[tuple[str, bool]]]:
     """One file's figures, and its (object, success) outcomes."""
     scan = LogScan(path)
-    outcomes, planners, episodes, angles = [], set(), 0, []
+    outcomes, planners, episodes, angles, rounds = [], set(), 0, [], []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", TruncatedLogWarning)
         for episode in scan_log(path, images=False, scan=scan):
@@ -50,11 +50,13 @@ def file_info(path: str | Path) -> tuple[dict, list[tuple[str, bool]]]:
             planners.add(episode.planner)
             outcomes += episode.outcomes()
             angles += [s.grasp.angle for s in episode.steps]
+            rounds.append(episode)
     size = storage.size(path)
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),
             "bytes": size, "bytes_per_episode": size / episodes if episodes else None,
             "lost_messages": scan.lost_messages, "version": scan.metadata.get("version"),
-            "angle_histogram": angle_histogram(angles), **summarize(outcomes)}, outcomes
+            "angle_histogram": angle_histogram(angles), "clutter": clutter_metrics(rounds), **summarize(outcomes)}, \
+        outcomes
 
 
 def logs_info(cfg: LogsInfoConfig) -> dict:
@@ -76,6 +78,11 @@ def format_info(result: dict) -> str:
         rate = f"{f['success_rate']:.1%}" if f["trials"] else "-"
         lines.append(f"{f['path']}: {f['episodes']} episodes, planner(s) {', '.join(f['planners']) or '-'}, "
                      f"success {rate}, {f['bytes'] / 1e6:.2f} MB ({per_ep}), {state}")
+        if f["clutter"]:
+            c = f["clutter"]
+            lines.append(f"  clutter: {c['rounds']} rounds, GSR {c['gsr']:.1%} ({c['attempts']} attempts), DR "
+                         f"{c['dr']:.1%} ({c['cleared']} of {c['placed']} placed cleared, {c['lost']} lost), "
+                         f"{c['attempts_per_cleared']:.2f} attempts per cleared object")
     if result["trials"]:
         lines.append(f"overall: {result['episodes']} episodes, {result['trials']} trials, "
                      f"success {result['success_rate']:.1%}")

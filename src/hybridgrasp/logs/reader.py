@@ -131,7 +131,9 @@ class _Assembler:
             self.held = []
         return Episode(episode=meta["episode"], seed=meta["seed"], object_set=meta["object_set"],
                        objects=tuple(meta["objects"]), planner=meta["planner"], checkpoint=meta.get("checkpoint"),
-                       iteration=meta.get("iteration"), env=meta.get("env", {}), steps=steps, path=self.path)
+                       iteration=meta.get("iteration"), env=meta.get("env", {}), steps=steps, path=self.path,
+                       cleared=tuple(meta.get("cleared", ())), lost=tuple(meta.get("lost", ())),
+                       left_out=tuple(meta.get("left_out", ())))
 
     def lost(self) -> int:
         """Messages of an unfinished episode."""

@@ -58,6 +58,17 @@ class Episode:
     """The resolved simulator config (SimConfig as JSON)."""
     path: Path | str | None = None
     """The log it was read from, a path or a URL (None for a fresh rollout)."""
+    cleared: tuple[str, ...] = ()
+    """A clutter round's objects taken by successful grasps."""
+    lost: tuple[str, ...] = ()
+    """A clutter round's objects that left the bin or the grasp area (taken out, not cleared)."""
+    left_out: tuple[str, ...] = ()
+    """Packed objects that found no room in the bin."""
+
+    @property
+    def placed(self) -> int:
+        """Objects that started the round in the bin."""
+        return len(self.objects) - len(self.left_out)
 
     @property
     def successes(self) -> int:
@@ -85,6 +96,22 @@ def summarize(outcomes: Iterable[tuple[str, bool]]) -> dict:
         "success_rate": sum(ok for _, ok in outcomes) / len(outcomes) if outcomes else float("nan"),
         "per_object": {n: {"trials": len(v), "success_rate": sum(v) / len(v)} for n, v in sorted(per.items())},
     }
+
+
+def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
+    """Grasp success rate GSR (successful grasps / attempts), declutter rate DR (objects removed by successful
+    grasps / objects placed) and attempts per cleared object over the pile and packed rounds among
+    ``episodes``; None when there are none."""
+    rounds = [e for e in episodes if e.env.get("scene", {}).get("layout", "single") != "single"]
+    if not rounds:
+        return None
+    attempts = sum(len(e.steps) for e in rounds)
+    successes = sum(e.successes for e in rounds)
+    cleared, placed = sum(len(e.cleared) for e in rounds), sum(e.placed for e in rounds)
+    return {"rounds": len(rounds), "attempts": attempts, "gsr": successes / attempts if attempts else float("nan"),
+            "dr": cleared / placed if placed else float("nan"), "cleared": cleared, "placed": placed,
+            "lost": sum(len(e.lost) for e in rounds),
+            "attempts_per_cleared": attempts / cleared if cleared else float("nan")}
 
 
 def per_object_lines(per_object: dict) -> list[str]:

@@ -21,6 +21,13 @@ EPISODE_GAP_NS = 1_000_000
 EPISODE_AFTER_NS = 1_000  # /episode follows the episode's last step by 1 us
 
 
+def _round(record: Episode) -> dict:
+    """A clutter round's outcome for ``/episode`` (single-object episodes carry none: their bytes unchanged)."""
+    if record.env.get("scene", {}).get("layout", "single") == "single":
+        return {}
+    return {"cleared": list(record.cleared), "lost": list(record.lost), "left_out": list(record.left_out)}
+
+
 class LogWriter:
     """Episode-by-episode MCAP writer; whatever it finished survives a kill -9 of the process."""
 
@@ -80,7 +87,7 @@ class LogWriter:
             "episode": record.episode, "seed": record.seed, "object_set": record.object_set,
             "objects": list(record.objects), "planner": record.planner, "checkpoint": record.checkpoint,
             "steps": len(record.steps), "successes": record.successes, "iteration": record.iteration,
-            "env": record.env}))
+            "env": record.env, **_round(record)}))
         self.clock_ns = end + EPISODE_GAP_NS
         self.episodes += 1
         if time.monotonic() - self._last_flush >= self.flush_seconds:

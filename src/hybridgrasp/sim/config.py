@@ -126,6 +126,9 @@ class DepthNoise(Validated):
         return self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
 
 
+LAYOUTS = ("single", "pile", "packed")
+
+
 @dataclass(frozen=True)
 class SceneConfig(Validated):
     """The bin, the camera and what is dropped into it (paper section 5.1)."""
@@ -147,16 +150,31 @@ class SceneConfig(Validated):
     """Height of the bin walls in metres."""
     grasp_margin: float = 0.10
     """The grasp area is the bin interior less this on each side (paper: 100 mm)."""
-    num_objects: int = 1
-    """Objects dropped per episode (paper: N_obj = 1)."""
-    max_steps: int = 10
-    """Grasp attempts per multi-object episode (T)."""
+    layout: str = "single"
+    """How objects enter the bin: single (each dropped from a random pose anywhere in the grasp area: the
+    paper's Table 1), pile (dropped together into one heap, so they touch and overlap) or packed (placed upright,
+    on their most stable face, at random yaw, side by side a few centimetres apart)."""
+    num_objects: int | None = None
+    """Objects per episode, N_obj (default: 1 for single, the paper's; 5 for pile and packed)."""
+    max_steps: int | None = None
+    """Grasp attempts per multi-object episode, T (default: 10 for single, 2 N for pile and packed)."""
+    max_failures: int = 2
+    """A pile or packed round ends after this many consecutive failed grasps (VGN's protocol: 2)."""
     drop_height: float = 0.15
     """Height above the floor from which objects are dropped, in metres."""
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     """Optional depth-noise model (off by default)."""
 
+    def __post_init__(self) -> None:
+        if self.num_objects is None:
+            object.__setattr__(self, "num_objects", 1 if self.layout == "single" else 5)
+        if self.max_steps is None and isinstance(self.num_objects, int):
+            object.__setattr__(self, "max_steps", 10 if self.layout == "single" else 2 * self.num_objects)
+        super().__post_init__()
+
     def validate(self) -> None:
+        require_choice("layout", self.layout, LAYOUTS)
+        require_int("max_failures", self.max_failures, 1)
         require_int("image_size", self.image_size, 16, 1024)
         for name in ("camera_height", "fov_deg", "near", "far", "bin_size", "bin_wall_height", "drop_height"):
             _positive(name, getattr(self, name))

@@ -3,7 +3,9 @@
 Observation: the depth image (H, W) float32 metres. Action: ``Dict(position=Discrete(H*W),
 angle=Box(-pi/2, pi/2, (1,)))`` with position = v * W + u (row-major); see ``hybridgrasp.sim.camera``
 for which way u, v and phi run. Single-object episodes end after each grasp; multi-object episodes remove
-a grasped object and end when the bin is empty (terminated) or after ``max_steps`` grasps (truncated).
+a grasped object and end when the bin is empty (terminated) or after ``max_steps`` grasps (truncated); a
+pile or packed round also ends after ``max_failures`` consecutive failures, and an object knocked out of the
+bin is taken out and counted as lost.
 """
 
 from __future__ import annotations
@@ -68,7 +70,9 @@ class GraspEnv(gym.Env):
         })
         self.render_mode = render_mode
         self.frame: Frame | None = None
-        self.steps = 0
+        self.steps = self.failures = 0
+        self.cleared: list[str] = []
+        self.lost: list[str] = []
         self.episode_objects: tuple[str, ...] = ()
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -80,13 +84,17 @@ class GraspEnv(gym.Env):
             names = tuple(self.object_set.names[int(i)] for i in picks)
         self.episode_objects = tuple(names)
         self.world.reset(self.np_random, self.episode_objects)
-        self.steps = 0
+        self.steps, self.failures = 0, 0
+        self.cleared, self.lost = [], list(self.world.outside)
         self.frame = self.world.render(self.np_random)
         return self.frame.depth.copy(), self._info()
 
     def _info(self) -> dict[str, Any]:
+        """``objects`` in the bin now; for a round, ``cleared`` (taken by successful grasps), ``lost`` (out of
+        the bin or the grasp area, taken out) and ``left_out`` (packed objects that found no room)."""
         return {"objects": tuple(self.world.names), "segmentation": self.frame.segmentation.copy(),
-                "settle_time": self.world.settle_time}
+                "settle_time": self.world.settle_time, "cleared": tuple(self.cleared), "lost": tuple(self.lost),
+                "left_out": tuple(self.world.left_out)}
 
     def step(self, action):
         if self.frame is None:
@@ -95,11 +103,16 @@ class GraspEnv(gym.Env):
         grasp = action_to_grasp(action, w, h)
         outcome = self.world.execute(grasp, self.frame.depth)
         self.steps += 1
-        if outcome.success and self.config.scene.num_objects > 1:
+        scene = self.config.scene
+        if outcome.success and scene.num_objects > 1:
             self.world.remove(self.world.names.index(outcome.object_name))
-        single = self.config.scene.num_objects == 1
+            self.cleared.append(outcome.object_name)
+        self.lost += self.world.remove_lost()  # knocked out of the bin: removed, not cleared (clutter layouts)
+        self.failures = 0 if outcome.success else self.failures + 1
+        single = scene.num_objects == 1
         terminated = single or not self.world.names
-        truncated = not terminated and self.steps >= self.config.scene.max_steps
+        gave_up = scene.layout != "single" and self.failures >= scene.max_failures
+        truncated = not terminated and (self.steps >= scene.max_steps or gave_up)
         self.frame = self.world.render(self.np_random)
         info = self._info() | {
             "success": outcome.success,

@@ -118,23 +118,40 @@ def _in_face(p: np.ndarray, normal: np.ndarray, face: np.ndarray) -> bool:
     return cv2.pointPolygonTest(polygon, (float(p @ u), float(p @ v)), True) >= -1e-5
 
 
-def resting_size(points: np.ndarray, com: np.ndarray) -> RestingSize:
-    """The extent of ``points`` resting on the hull face that holds the centre of mass lowest above the floor
-    (among faces the centre of mass projects into: those the object can rest on)."""
-    import cv2
-
+def resting_face(points: np.ndarray, com: np.ndarray) -> np.ndarray:
+    """The outward normal of the hull face that holds the centre of mass lowest above the floor (among faces
+    the centre of mass projects into: those the object can rest on)."""
     best = None
     for normal, offset, face in _faces(points):
         height = -(normal @ com + offset)
         if (best is None or height < best[0]) and _in_face(com + height * normal, normal, face):
             best = (height, normal)
-    normal = best[1]
+    return best[1]
+
+
+def resting_size(points: np.ndarray, com: np.ndarray) -> RestingSize:
+    """The extent of ``points`` resting on its most stable face (``resting_face``)."""
+    import cv2
+
+    normal = resting_face(points, com)
     u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
     u /= np.linalg.norm(u)
     flat = (points @ np.c_[u, np.cross(normal, u)]).astype(np.float32)
     _, (a, b), _ = cv2.minAreaRect(flat)
     up = -(points @ normal)
     return RestingSize(float(max(a, b)), float(min(a, b)), float(up.max() - up.min()))
+
+
+def upright(normal: np.ndarray) -> np.ndarray:
+    """The rotation matrix that turns the face with outward ``normal`` to face straight down (-z)."""
+    down = np.array([0.0, 0.0, -1.0])
+    axis, cos = np.cross(normal, down), float(normal @ down)
+    if np.linalg.norm(axis) < 1e-9:
+        return np.eye(3) if cos > 0 else np.diag([1.0, -1.0, -1.0])
+    axis /= np.linalg.norm(axis)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    sin = math.sqrt(max(0.0, 1 - cos * cos))
+    return np.eye(3) + sin * k + (1 - cos) * k @ k
 
 
 def object_size(urdf: Path) -> RestingSize:

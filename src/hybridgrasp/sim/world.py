@@ -69,6 +69,10 @@ class BinWorld:
         self.gripper: FloatingGripper | ArmGripper | None = None
         self.robot_urdf = check_robot(config)
         self.settle_time = 0.0
+        self.left_out: list[str] = []
+        """Packed objects that found no room in the last scene."""
+        self.outside: list[str] = []
+        """Objects of the last scene that settled outside the grasp area or the bin (taken out, counted)."""
         self._steps = 0
 
     @property
@@ -113,11 +117,13 @@ class BinWorld:
         s = self.config.scene
         xy = rng.uniform(-s.grasp_half_extent, s.grasp_half_extent, size=2)
         pose = [float(xy[0]), float(xy[1]), s.drop_height + 0.08 * layer]
+        return self._load(spec, pose, random_quaternion(rng))
+
+    def _load(self, spec: ObjectSpec, position, orientation) -> int:
         try:
-            body = self.p.loadURDF(str(spec.urdf), pose, random_quaternion(rng))
+            return self.p.loadURDF(str(spec.urdf), position, orientation)
         except pb.error:
             raise UserError(f"PyBullet could not load object {spec.name!r} from {spec.urdf}") from None
-        return body
 
     def _settle(self) -> None:
         phys = self.config.physics
@@ -144,10 +150,42 @@ class BinWorld:
         self.gripper = self._make_gripper()
         self.gripper.park()
         self.bodies, self.names = [], []
-        for layer, name in enumerate(names):
-            self.bodies.append(self._drop(self.objects.by_name(name), rng, layer))
-            self.names.append(name)
+        layout = self.config.scene.layout
+        if layout == "single":
+            for layer, name in enumerate(names):
+                self.bodies.append(self._drop(self.objects.by_name(name), rng, layer))
+                self.names.append(name)
+        else:
+            self._place(layout, names, rng)
         self._settle()
+        self.outside = self.remove_lost()
+
+    def _place(self, layout: str, names: tuple[str, ...], rng: np.random.Generator) -> None:
+        """A pile or a packed scene; packed objects that found no room are left out (see ``left_out``)."""
+        from hybridgrasp.sim.layouts import packed_poses, pile_positions
+
+        specs = [self.objects.by_name(n) for n in names]
+        if layout == "pile":
+            poses = [(xyz, random_quaternion(rng)) for xyz in pile_positions(self.config.scene, len(specs), rng)]
+        else:
+            poses = packed_poses(self.config.scene, [s.urdf for s in specs], rng)
+        self.left_out = [s.name for s, pose in zip(specs, poses, strict=True) if pose is None]
+        for spec, pose in zip(specs, poses, strict=True):
+            if pose is not None:
+                self.bodies.append(self._load(spec, *pose))
+                self.names.append(spec.name)
+
+    def remove_lost(self) -> list[str]:
+        """Take out the objects that left the bin or came to rest outside the grasp area; their names."""
+        s = self.config.scene
+        lost = []
+        for i in reversed(range(len(self.bodies))):
+            x, y, z = self.p.getBasePositionAndOrientation(self.bodies[i])[0]
+            out_of_bin = max(abs(x), abs(y)) > s.bin_size / 2 or z < -0.02
+            if s.layout != "single" and (out_of_bin or max(abs(x), abs(y)) > s.grasp_half_extent + 0.02):
+                lost.append(self.names[i])
+                self.remove(i)
+        return lost[::-1]
 
     def _make_gripper(self) -> FloatingGripper | ArmGripper:
         g = self.config
