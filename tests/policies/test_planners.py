@@ -120,3 +120,17 @@ def test_oracle_grasps_most_objects(objects):
 @pytest.mark.slow
 def test_random_rarely_succeeds(objects):
     assert success_rate("random", objects, 40) <= 0.15
+
+
+def test_highest_point_grasps_the_top_across_its_long_axis(scene):
+    """A 2 cm floor bump and a 6 cm tall bar lying along u: the grasp is on the bar, the jaws across it (90
+    degrees from u), whatever the lower bump; a single high pixel (noise) does not win."""
+    env = scene[0]
+    h, w = env.camera.shape
+    depth = np.full((h, w), 0.625, np.float32)
+    depth[10:16, 10:16] = 0.605
+    depth[40:44, 20:50] = 0.565
+    depth[5, 60] = 0.40  # one noisy pixel, nearer than anything
+    plan = make_planner("highest", PlannerContext(env.camera, env.config.gripper)).plan(depth, np.random.default_rng(0))
+    assert 40 <= plan.grasp.v < 44 and 20 <= plan.grasp.u < 50
+    assert abs(abs(plan.grasp.angle) - math.pi / 2) < math.radians(5)

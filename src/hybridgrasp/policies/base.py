@@ -90,6 +90,7 @@ _REGISTRY: dict[str, PlannerFactory] = {}
 _BUILTIN: dict[str, str] = {
     "random": "hybridgrasp.policies.reference",
     "oracle": "hybridgrasp.policies.reference",
+    "highest": "hybridgrasp.policies.reference",
     "heuristic": "hybridgrasp.policies.heuristic",
     "ggcnn": "hybridgrasp.policies.ggcnn",
     "hpg": "hybridgrasp.policies.hpg",

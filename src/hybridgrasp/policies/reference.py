@@ -1,4 +1,5 @@
-"""Two planners that validate the simulator, not the paper's baselines: ``random`` and ``oracle``."""
+"""Reference planners, not the paper's baselines: ``random`` and ``oracle`` bound what a planner can do, and
+``highest`` is clutter removal's simplest baseline (GIGA's SHAF: the top of the pile)."""
 
 from __future__ import annotations
 
@@ -61,6 +62,39 @@ class OraclePlanner(Planner):
         score[vs[k], us[k]] = 1.0
         return GraspPlan(Grasp(int(us[k]), int(vs[k]), angle), normalise(score),
                          np.where(mask, angle, 0.0).astype(np.float32))
+
+
+TOP_BAND = 0.015
+"""``highest``: the pixels within this many metres of the top make the local patch its jaws close across."""
+
+
+class HighestPointPlanner(Planner):
+    """The highest point in the image (the top of the pile, after a 5 x 5 median filter so a lone noisy pixel
+    cannot win), the jaws closing across the major axis of the connected patch within TOP_BAND of it."""
+
+    name = "highest"
+
+    def __init__(self, context: PlannerContext) -> None:
+        self.camera = context.camera
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        import cv2
+
+        check_depth(depth, self.camera)
+        smooth = cv2.medianBlur(depth, 5)
+        v, u = np.unravel_index(int(np.argmin(smooth)), depth.shape)
+        band = (smooth <= smooth[v, u] + TOP_BAND).astype(np.uint8)
+        _, labels = cv2.connectedComponents(band)
+        vs, us = np.nonzero(labels == labels[v, u])
+        angle = float(wrap_angle(principal_angle(us, vs) + math.pi / 2)) if len(us) > 1 else 0.0
+        floor = float(np.max(smooth))
+        score = normalise(np.clip(floor - smooth, 0.0, None))  # taller is likelier, as the planner reads it
+        return GraspPlan(Grasp(int(u), int(v), angle), score, np.full(depth.shape, angle, np.float32))
+
+
+@register("highest")
+def _highest(context: PlannerContext) -> HighestPointPlanner:
+    return HighestPointPlanner(context)
 
 
 @register("random")
