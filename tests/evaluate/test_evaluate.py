@@ -104,3 +104,25 @@ def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):
     both = [f"{tmp_path / 'ev'}:heuristic", f"{tmp_path / 'ev'}:random"]
     assert main(["evaluate", "paired", *both, "--trials", "4"]) == 0
     assert main(["evaluate", "paired", *both]) == 2  # no n=100 column
+
+
+@pytest.mark.slow
+def test_clutter_evaluation_reports_gsr_and_dr_recomputed_from_its_logs(tmp_path):
+    """`evaluate --sim.scene.layout pile`: rounds per seed, GSR and DR as mean ± std over seeds, each seed's
+    figure the one its log gives; the table says so."""
+    from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
+    from hybridgrasp.logs import read_episodes
+    from hybridgrasp.logs.records import clutter_metrics
+    from hybridgrasp.sim import SceneConfig, SimConfig
+
+    sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
+    assert EvaluateConfig(sim=sim).trials == (100,)
+    cfg = EvaluateConfig(policy=("heuristic",), trials=(2,), seeds=2, out=tmp_path / "e", progress=False, sim=sim)
+    result = evaluate(cfg)
+    (cell,) = result["cells"]
+    by_seed = [clutter_metrics(read_episodes(tmp_path / "e" / "logs" / f"heuristic-n2-seed{s}.mcap"))
+               for s in cfg.seed_values(2)]
+    assert cell["clutter"]["gsr"]["per_seed"] == [m["gsr"] for m in by_seed]
+    assert cell["clutter"]["dr"]["per_seed"] == [m["dr"] for m in by_seed]
+    assert cell["clutter"]["rounds"] == 4 and cell["clutter"]["placed"] == sum(m["placed"] for m in by_seed)
+    assert "| heuristic | 2 |" in result["table_markdown"] and "GSR" in result["table_markdown"]

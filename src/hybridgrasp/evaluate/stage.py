@@ -16,6 +16,8 @@ from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stats import mean_std, wilson
+from hybridgrasp.logs.reader import read_episodes
+from hybridgrasp.logs.records import clutter_metrics
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -47,7 +49,8 @@ class EvaluateConfig(Validated, BackendOptions):
     """A method, repeatable: --policy heuristic --policy ggcnn=runs/ggcnn (NAME, NAME=RUN_DIR or
     LABEL:NAME=RUN_DIR); default heuristic."""
     trials: Annotated[tuple[int, ...], UseAppendAction] = ()
-    """Grasps per seed, repeatable, one table column each: --trials 50 --trials 100 (the default, the paper's)."""
+    """Grasps per seed, repeatable, one table column each: --trials 50 --trials 100 (the default, the paper's);
+    with --sim.scene.layout pile|packed, rounds per seed (default 100)."""
     seeds: int = 5
     """Environment seeds per n (paper: 5)."""
     seed_base: int = EVAL_SEED_BASE
@@ -69,8 +72,8 @@ class EvaluateConfig(Validated, BackendOptions):
     def __post_init__(self) -> None:
         if not self.policy:
             object.__setattr__(self, "policy", ("heuristic",))
-        if not self.trials:
-            object.__setattr__(self, "trials", (50, 100))
+        if not self.trials:  # Table 1's n = 50 and 100; clutter's 100 rounds (VGN, GIGA)
+            object.__setattr__(self, "trials", (50, 100) if self.sim.scene.layout == "single" else (100,))
         super().__post_init__()
 
     def validate(self) -> None:
@@ -132,13 +135,15 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     cells: dict = {}
     for m in methods:
         for n in cfg.trials:
-            per_seed, per_object = [], defaultdict(lambda: [0, 0])
+            per_seed, per_object, rounds = [], defaultdict(lambda: [0, 0]), []
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
                     collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, episodes=n,
                                           objects=cfg.objects, seed=seed, workers=cfg.workers, resume=log.exists(),
                                           progress=cfg.progress, sim=cfg.sim, **backend_fields(cfg)))
+                if cfg.sim.scene.layout != "single":
+                    rounds.append(clutter_metrics(read_episodes(log, images=False)))
                 outcomes = log_outcomes(log)
                 per_seed.append(sum(ok for _, ok in outcomes) / len(outcomes))
                 for name, ok in outcomes:
@@ -152,7 +157,24 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                                    "std": std, "successes": wins, "trials": total, "ci95": wilson(wins, total),
                                    "per_object": {k: {"successes": s, "trials": t, "rate": s / t}
                                                   for k, (s, t) in sorted(per_object.items())}}
+            if rounds:
+                cells[(m.label, n)]["clutter"] = clutter_cell(rounds)
     return _report(cfg, methods, cells)
+
+
+def clutter_cell(per_seed: list[dict]) -> dict:
+    """GSR and DR over seeds (mean ± std, the per-seed values) with 95 % Wilson intervals on the pooled
+    attempts and placed objects; attempts per cleared object."""
+    attempts = sum(r["attempts"] for r in per_seed)
+    successes = round(sum(r["gsr"] * r["attempts"] for r in per_seed))
+    cleared, placed = sum(r["cleared"] for r in per_seed), sum(r["placed"] for r in per_seed)
+    out = {"rounds": sum(r["rounds"] for r in per_seed), "attempts": attempts, "cleared": cleared, "placed": placed,
+           "lost": sum(r["lost"] for r in per_seed),
+           "attempts_per_cleared": attempts / cleared if cleared else float("nan")}
+    for key, (wins, total) in (("gsr", (successes, attempts)), ("dr", (cleared, placed))):
+        mean, std = mean_std([r[key] for r in per_seed])
+        out[key] = {"mean": mean, "std": std, "per_seed": [r[key] for r in per_seed], "ci95": wilson(wins, total)}
+    return out
 
 
 def log_outcomes(log: Path) -> list[tuple[str, bool]]:
@@ -178,6 +200,21 @@ PAPER_TABLE1 = {"Heuristic": {50: (36.40, 7.12), 100: (36.67, 8.49)}, "GGCNN": {
                 "Vanilla-PG": {50: (38.80, 5.31), 100: (31.40, 2.94)}, "H-PG": {50: (40.40, 4.27), 100: (40.80, 4.53)}}
 
 
+def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> str:
+    """GSR and DR per method and round count: mean ± std over seeds and the pooled 95 % interval."""
+    lines = [f"Clutter rounds ({cfg.sim.scene.layout}, {cfg.sim.scene.num_objects} objects, at most "
+             f"{cfg.sim.scene.max_failures} consecutive failures); % over {cfg.seeds} seeds.", "",
+             "| method | rounds | GSR | GSR 95 % CI | DR | DR 95 % CI | attempts per cleared object |",
+             "| --- | --- | --- | --- | --- | --- | --- |"]
+    for m in methods:
+        for n in cfg.trials:
+            c = cells[(m.label, n)]["clutter"]
+            cell = [f"{100 * c[k]['mean']:.1f} ± {100 * c[k]['std']:.1f} | "
+                    f"{100 * c[k]['ci95'][0]:.1f}-{100 * c[k]['ci95'][1]:.1f}" for k in ("gsr", "dr")]
+            lines.append(f"| {m.label} | {n} | {cell[0]} | {cell[1]} | {c['attempts_per_cleared']:.2f} |")
+    return "\n".join(lines)
+
+
 def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
     ns = list(cfg.trials)
     header = "| method | " + " | ".join(f"n={n}" for n in ns) + " |"
@@ -186,6 +223,8 @@ def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
         row = [f"{100 * cells[(m.label, n)]['mean']:.2f} ± {100 * cells[(m.label, n)]['std']:.2f}" for n in ns]
         lines.append(f"| {m.label} | " + " | ".join(row) + " |")
     table = "\n".join(lines)
+    if any("clutter" in c for c in cells.values()):
+        table = _clutter_table(cfg, methods, cells)
     objects = sorted({o for c in cells.values() for o in c["per_object"]})
     obj_lines = ["| method | n | " + " | ".join(objects) + " | all (95 % CI) |", "|" + " --- |" * (len(objects) + 3)]
     for (label, n), c in cells.items():
