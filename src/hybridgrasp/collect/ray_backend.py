@@ -140,8 +140,6 @@ class _Actor:
 class RayRunner:
     """``EpisodeRunner``'s interface on ``workers`` Ray actors (one CPU each, wherever the cluster has one)."""
 
-    in_process = False
-
     def __init__(self, spec: RolloutSpec, workers: int, address: str | None) -> None:
         self.ray = connect(address)
         self.workers = workers

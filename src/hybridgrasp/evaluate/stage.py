@@ -142,9 +142,10 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                     collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, episodes=n,
                                           objects=cfg.objects, seed=seed, workers=cfg.workers, resume=log.exists(),
                                           progress=cfg.progress, sim=cfg.sim, **backend_fields(cfg)))
+                episodes = list(read_episodes(log, images=False))  # read once for both tallies
                 if cfg.sim.scene.layout != "single":
-                    rounds.append(clutter_metrics(read_episodes(log, images=False)))
-                outcomes = log_outcomes(log)
+                    rounds.append(clutter_metrics(episodes))
+                outcomes = [o for e in episodes for o in e.outcomes()]
                 per_seed.append(sum(ok for _, ok in outcomes) / len(outcomes))
                 for name, ok in outcomes:
                     per_object[name][0] += ok
@@ -179,8 +180,6 @@ def clutter_cell(per_seed: list[dict]) -> dict:
 
 def log_outcomes(log: Path) -> list[tuple[str, bool]]:
     """(object, success) of every grasp in an evaluation log: the numbers the report is made of."""
-    from hybridgrasp.logs.reader import read_episodes
-
     return [o for e in read_episodes(log, images=False) for o in e.outcomes()]
 
 

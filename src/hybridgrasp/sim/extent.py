@@ -107,15 +107,21 @@ def _faces(points: np.ndarray):
         yield np.array(equation[:3]), equation[3], points[sorted(set(indices))]
 
 
+def _plane_basis(normal: np.ndarray) -> np.ndarray:
+    """(3, 2): two unit vectors spanning the plane of ``normal``, as columns."""
+    u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
+    u /= np.linalg.norm(u)
+    return np.c_[u, np.cross(normal, u)]
+
+
 def _in_face(p: np.ndarray, normal: np.ndarray, face: np.ndarray) -> bool:
     """Whether ``p`` (on the face's plane) lies within the face's polygon, edges included."""
     import cv2
 
-    u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
-    u /= np.linalg.norm(u)
-    v = np.cross(normal, u)
-    polygon = cv2.convexHull((face @ np.c_[u, v]).astype(np.float32))
-    return cv2.pointPolygonTest(polygon, (float(p @ u), float(p @ v)), True) >= -1e-5
+    basis = _plane_basis(normal)
+    polygon = cv2.convexHull((face @ basis).astype(np.float32))
+    pu, pv = p @ basis
+    return cv2.pointPolygonTest(polygon, (float(pu), float(pv)), True) >= -1e-5
 
 
 def resting_face(points: np.ndarray, com: np.ndarray) -> np.ndarray:
@@ -134,9 +140,7 @@ def resting_size(points: np.ndarray, com: np.ndarray) -> RestingSize:
     import cv2
 
     normal = resting_face(points, com)
-    u = np.cross(normal, [1.0, 0, 0] if abs(normal[0]) < 0.9 else [0, 1.0, 0])
-    u /= np.linalg.norm(u)
-    flat = (points @ np.c_[u, np.cross(normal, u)]).astype(np.float32)
+    flat = (points @ _plane_basis(normal)).astype(np.float32)
     _, (a, b), _ = cv2.minAreaRect(flat)
     up = -(points @ normal)
     return RestingSize(float(max(a, b)), float(min(a, b)), float(up.max() - up.min()))

@@ -178,11 +178,12 @@ class BinWorld:
     def remove_lost(self) -> list[str]:
         """Take out the objects that left the bin or came to rest outside the grasp area; their names."""
         s = self.config.scene
+        if s.layout == "single":  # the paper's scenes take nothing out
+            return []
         lost = []
         for i in reversed(range(len(self.bodies))):
             x, y, z = self.p.getBasePositionAndOrientation(self.bodies[i])[0]
-            out_of_bin = max(abs(x), abs(y)) > s.bin_size / 2 or z < -0.02
-            if s.layout != "single" and (out_of_bin or max(abs(x), abs(y)) > s.grasp_half_extent + 0.02):
+            if z < -0.02 or max(abs(x), abs(y)) > min(s.bin_size / 2, s.grasp_half_extent + 0.02):
                 lost.append(self.names[i])
                 self.remove(i)
         return lost[::-1]
