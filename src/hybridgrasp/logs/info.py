@@ -50,7 +50,8 @@ def file_info(path: str | Path) -> tuple[dict, list[tuple[str, bool]]]:
             planners.add(episode.planner)
             outcomes += episode.outcomes()
             angles += [s.grasp.angle for s in episode.steps]
-            rounds.append(episode)
+            if episode.env.get("scene", {}).get("layout", "single") != "single":
+                rounds.append(episode)  # only clutter rounds are kept: a long single-object log stays small
     size = storage.size(path)
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),
             "bytes": size, "bytes_per_episode": size / episodes if episodes else None,
