@@ -50,7 +50,7 @@ def file_info(path: str | Path) -> tuple[dict, list[tuple[str, bool]]]:
             planners.add(episode.planner)
             outcomes += episode.outcomes()
             angles += [s.grasp.angle for s in episode.steps]
-            if episode.env.get("scene", {}).get("layout", "single") != "single":
+            if episode.layout != "single":
                 rounds.append(episode)  # only clutter rounds are kept: a long single-object log stays small
     size = storage.size(path)
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),

@@ -66,6 +66,11 @@ class Episode:
     """Packed objects that found no room in the bin."""
 
     @property
+    def layout(self) -> str:
+        """The scene's layout as logged: single (the paper's), pile or packed (a clutter round)."""
+        return self.env.get("scene", {}).get("layout", "single")
+
+    @property
     def placed(self) -> int:
         """Objects that started the round in the bin."""
         return len(self.objects) - len(self.left_out)
@@ -102,7 +107,7 @@ def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     """Grasp success rate GSR (successful grasps / attempts), declutter rate DR (objects removed by successful
     grasps / objects placed) and attempts per cleared object over the pile and packed rounds among
     ``episodes``; None when there are none."""
-    rounds = [e for e in episodes if e.env.get("scene", {}).get("layout", "single") != "single"]
+    rounds = [e for e in episodes if e.layout != "single"]
     if not rounds:
         return None
     attempts = sum(len(e.steps) for e in rounds)

@@ -23,7 +23,7 @@ EPISODE_AFTER_NS = 1_000  # /episode follows the episode's last step by 1 us
 
 def _round(record: Episode) -> dict:
     """A clutter round's outcome for ``/episode`` (single-object episodes carry none: their bytes unchanged)."""
-    if record.env.get("scene", {}).get("layout", "single") == "single":
+    if record.layout == "single":
         return {}
     return {"cleared": list(record.cleared), "lost": list(record.lost), "left_out": list(record.left_out)}
 
