@@ -134,3 +134,24 @@ def test_highest_point_grasps_the_top_across_its_long_axis(scene):
     plan = make_planner("highest", PlannerContext(env.camera, env.config.gripper)).plan(depth, np.random.default_rng(0))
     assert 40 <= plan.grasp.v < 44 and 20 <= plan.grasp.u < 50
     assert abs(abs(plan.grasp.angle) - math.pi / 2) < math.radians(5)
+
+
+def test_the_clutter_oracle_takes_the_object_on_top_not_the_largest():
+    """Two objects: a large one partly under a small one lying on it. The oracle picks the small one (its edge
+    borders nothing higher); with the small one gone it picks the large one."""
+    from hybridgrasp.policies.reference import occluded_fraction
+    from hybridgrasp.sim.world import make_camera
+
+    camera = make_camera(SimConfig())
+    depth = np.full((128, 128), 0.62, np.float32)
+    seg = np.full((128, 128), -1, np.int32)
+    depth[30:90, 30:90], seg[30:90, 30:90] = 0.58, 0  # large, low
+    depth[50:70, 80:100], seg[50:70, 80:100] = 0.54, 1  # small, lying over the large one's right edge
+    assert occluded_fraction(seg, depth, 1) == 0.0 < occluded_fraction(seg, depth, 0)
+    oracle = make_planner("oracle", PlannerContext(camera, SimConfig().gripper))
+    plan = oracle.plan(depth, np.random.default_rng(0), segmentation=seg)
+    assert seg[plan.grasp.v, plan.grasp.u] == 1
+    seg[seg == 1], depth[50:70, 80:100] = -1, 0.62
+    seg[50:70, 80:90], depth[50:70, 80:90] = 0, 0.58
+    plan = oracle.plan(depth, np.random.default_rng(0), segmentation=seg)
+    assert seg[plan.grasp.v, plan.grasp.u] == 0

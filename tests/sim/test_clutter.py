@@ -26,6 +26,7 @@ def test_a_seed_fixes_the_whole_scene_and_seeds_differ(layout):
         c, _ = env.reset(seed=4)
         assert np.array_equal(a, b) and not np.array_equal(a, c)
         assert len(info["objects"]) + len(info["lost"]) + len(info["left_out"]) == 5
+        assert set(info["outside"]) <= set(info["objects"])  # counted, still in play
     finally:
         env.close()
 
@@ -84,11 +85,23 @@ def test_an_empty_bin_ends_the_round_and_a_knocked_out_object_is_lost(monkeypatc
         env.close()
 
 
+def test_an_object_at_rest_outside_the_grasp_area_is_counted_and_stays_in_play():
+    env = GraspEnv("builtin", SimConfig(scene=SceneConfig(image_size=48, layout="packed", num_objects=2)))
+    try:
+        env.reset(seed=5)
+        world = env.world
+        world.p.resetBasePositionAndOrientation(world.bodies[0], [0.21, 0.0, 0.05], [0, 0, 0, 1])  # by a wall
+        world._settle()
+        assert world.remove_lost() == [] and world.outside_grasp_area() == [world.names[0]]
+    finally:
+        env.close()
+
+
 def test_gsr_and_dr_against_hand_counted_rounds():
     """Two rounds: 5 placed, 3 cleared in 4 attempts; 4 placed (1 left out of 5), 1 cleared in 3 attempts,
     1 lost: GSR 4/7, DR 4/9, 7/4 attempts per cleared object; a single-object episode does not count."""
     from hybridgrasp.logs import Episode, Step
-    from hybridgrasp.logs.records import clutter_metrics
+    from hybridgrasp.logs.records import clutter_metrics, clutter_per_object
     from hybridgrasp.sim import Grasp
 
     def steps(outcomes):
@@ -105,6 +118,9 @@ def test_gsr_and_dr_against_hand_counted_rounds():
     assert m["gsr"] == pytest.approx(4 / 7) and m["dr"] == pytest.approx(4 / 9)
     assert m["attempts_per_cleared"] == pytest.approx(7 / 4)
     assert clutter_metrics(rounds[2:]) is None
+    rows = clutter_per_object(rounds)
+    assert rows["a"]["placed"] == 1 and rows["a"]["cleared"] == 1 and rows["e"]["dr"] == 0.0
+    assert rows["(none)"]["attempts"] == 7 and rows["(none)"]["gsr"] == pytest.approx(4 / 7)
 
 
 @pytest.mark.parametrize(("flag", "value", "field"), [("--sim.scene.num-objects", "0", "num_objects"),

@@ -81,7 +81,8 @@ class Roller:
             done, t = terminated or truncated, t + 1
         return Episode(episode, scene, env.episode_objects, tuple(steps), planner=spec.policy,
                        object_set=env.object_set.source, checkpoint=self._checkpoint, env=self._env,
-                       cleared=info["cleared"], lost=info["lost"], left_out=info["left_out"])
+                       cleared=info["cleared"], lost=info["lost"], left_out=info["left_out"],
+                       outside=info["outside"])
 
     def close(self) -> None:
         self.env.close()

@@ -17,7 +17,7 @@ from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
-from hybridgrasp.logs.records import clutter_metrics
+from hybridgrasp.logs.records import clutter_metrics, clutter_per_object
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -135,7 +135,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     cells: dict = {}
     for m in methods:
         for n in cfg.trials:
-            per_seed, per_object, rounds = [], defaultdict(lambda: [0, 0]), []
+            per_seed, per_object, rounds, logged = [], defaultdict(lambda: [0, 0]), [], []
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
@@ -145,6 +145,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                 episodes = list(read_episodes(log, images=False))  # read once for both tallies
                 if cfg.sim.scene.layout != "single":
                     rounds.append(clutter_metrics(episodes))
+                    logged += episodes
                 outcomes = [o for e in episodes for o in e.outcomes()]
                 per_seed.append(sum(ok for _, ok in outcomes) / len(outcomes))
                 for name, ok in outcomes:
@@ -159,7 +160,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                                    "per_object": {k: {"successes": s, "trials": t, "rate": s / t}
                                                   for k, (s, t) in sorted(per_object.items())}}
             if rounds:
-                cells[(m.label, n)]["clutter"] = clutter_cell(rounds)
+                cells[(m.label, n)]["clutter"] = clutter_cell(rounds) | {"per_object": clutter_per_object(logged)}
     return _report(cfg, methods, cells)
 
 
@@ -170,7 +171,7 @@ def clutter_cell(per_seed: list[dict]) -> dict:
     successes = round(sum(r["gsr"] * r["attempts"] for r in per_seed))
     cleared, placed = sum(r["cleared"] for r in per_seed), sum(r["placed"] for r in per_seed)
     out = {"rounds": sum(r["rounds"] for r in per_seed), "attempts": attempts, "cleared": cleared, "placed": placed,
-           "lost": sum(r["lost"] for r in per_seed),
+           "lost": sum(r["lost"] for r in per_seed), "outside": sum(r["outside"] for r in per_seed),
            "attempts_per_cleared": attempts / cleared if cleared else float("nan")}
     for key, (wins, total) in (("gsr", (successes, attempts)), ("dr", (cleared, placed))):
         mean, std = mean_std([r[key] for r in per_seed])
@@ -203,7 +204,7 @@ def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> s
     """GSR and DR per method and round count: mean ± std over seeds and the pooled 95 % interval."""
     lines = [f"Clutter rounds ({cfg.sim.scene.layout}, {cfg.sim.scene.num_objects} objects, at most "
              f"{cfg.sim.scene.max_failures} consecutive failures); % over {cfg.seeds} seeds.", "",
-             "| method | rounds | GSR | GSR 95 % CI | DR | DR 95 % CI | attempts per cleared object |",
+             "| method | rounds per seed | GSR | GSR 95 % CI | DR | DR 95 % CI | attempts per cleared object |",
              "| --- | --- | --- | --- | --- | --- | --- |"]
     for m in methods:
         for n in cfg.trials:
@@ -214,37 +215,85 @@ def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> s
     return "\n".join(lines)
 
 
-def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
-    ns = list(cfg.trials)
-    header = "| method | " + " | ".join(f"n={n}" for n in ns) + " |"
-    lines = [header, "|" + " --- |" * (len(ns) + 1)]
-    for m in methods:
-        row = [f"{100 * cells[(m.label, n)]['mean']:.2f} ± {100 * cells[(m.label, n)]['std']:.2f}" for n in ns]
-        lines.append(f"| {m.label} | " + " | ".join(row) + " |")
-    table = "\n".join(lines)
-    if any("clutter" in c for c in cells.values()):
-        table = _clutter_table(cfg, methods, cells)
+def _clutter_objects(cells: dict) -> list[str]:
+    """Per object, pooled over seeds: DR (cleared of placed) and GSR of the grasps that touched it."""
+    objects = sorted({o for c in cells.values() for o in c["clutter"]["per_object"]} - {"(none)"})
+    lines = ["DR: rounds it was cleared in / rounds it was placed in; GSR: successes / attempts whose jaws touched it. "
+             "(none): attempts that touched nothing.", "",
+             "| method | rounds per seed | " + " | ".join(f"{o} DR / GSR" for o in objects) + " | (none) attempts |",
+             "|" + " --- |" * (len(objects) + 3)]
+    for (label, n), c in cells.items():
+        rows = c["clutter"]["per_object"]
+        pct = [" / ".join("-" if rows.get(o, {}).get(k) is None else f"{100 * rows[o][k]:.0f}" for k in ("dr", "gsr"))
+               for o in objects]
+        lines.append(f"| {label} | {n} | " + " | ".join(pct) + f" | {rows.get('(none)', {}).get('attempts', 0)} |")
+    return "\n".join(lines)
+
+
+def _single_objects(cells: dict) -> str:
     objects = sorted({o for c in cells.values() for o in c["per_object"]})
-    obj_lines = ["| method | n | " + " | ".join(objects) + " | all (95 % CI) |", "|" + " --- |" * (len(objects) + 3)]
+    lines = ["| method | n | " + " | ".join(objects) + " | all (95 % CI) |", "|" + " --- |" * (len(objects) + 3)]
     for (label, n), c in cells.items():
         rates = [f"{100 * c['per_object'][o]['rate']:.0f}" if o in c["per_object"] else "-" for o in objects]
         lo, hi = c["ci95"]
-        obj_lines.append(f"| {label} | {n} | " + " | ".join(rates)
-                         + f" | {100 * c['successes'] / c['trials']:.1f} ({100 * lo:.1f}-{100 * hi:.1f}) |")
-    seeds = {n: cfg.seed_values(n) for n in ns}
-    text = (f"# Evaluation (paper Table 1 protocol)\n\nObjects: {cfg.objects}. Success rate in %, mean ± std over "
-            f"{cfg.seeds} seeds of n single-object grasps.\n\n{table}\n\n## Per object (pooled over seeds)\n\n"
-            + "\n".join(obj_lines) + "\n\n## Seeds\n\n"
-            + "\n".join(f"- n={n}: base seeds {v}" for n, v in seeds.items())
-            + "\n\nEpisode i of base seed b is the scene SeedSequence([b, i]); no base seed was used in training.\n")
-    (cfg.out / "table.md").write_text(text)
+        lines.append(f"| {label} | {n} | " + " | ".join(rates)
+                     + f" | {100 * c['successes'] / c['trials']:.1f} ({100 * lo:.1f}-{100 * hi:.1f}) |")
+    return "\n".join(lines)
+
+
+CLUTTER_COLUMNS = ("rounds", "attempts", "cleared", "placed", "lost", "outside", "attempts_per_cleared")
+
+
+def _write_csv(cfg: EvaluateConfig, cells: dict, clutter: bool) -> None:
     with open(cfg.out / "table.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["method", "policy", "n", "mean", "std", "successes", "trials", "ci95_low", "ci95_high",
-                    *[f"seed_{s}" for s in range(cfg.seeds)]])
+        seeds = [f"seed_{s}" for s in range(cfg.seeds)]
+        if clutter:
+            w.writerow(["method", "policy", "rounds_per_seed", "gsr_mean", "gsr_std", "gsr_ci95_low", "gsr_ci95_high",
+                        "dr_mean", "dr_std", "dr_ci95_low", "dr_ci95_high", *CLUTTER_COLUMNS,
+                        *[f"gsr_{s}" for s in seeds], *[f"dr_{s}" for s in seeds]])
+            for c in cells.values():
+                k = c["clutter"]
+                w.writerow([c["method"], c["policy"], c["n"], k["gsr"]["mean"], k["gsr"]["std"], *k["gsr"]["ci95"],
+                            k["dr"]["mean"], k["dr"]["std"], *k["dr"]["ci95"], *[k[col] for col in CLUTTER_COLUMNS],
+                            *k["gsr"]["per_seed"], *k["dr"]["per_seed"]])
+            return
+        w.writerow(["method", "policy", "n", "mean", "std", "successes", "trials", "ci95_low", "ci95_high", *seeds])
         for c in cells.values():
             w.writerow([c["method"], c["policy"], c["n"], c["mean"], c["std"], c["successes"], c["trials"],
                         *c["ci95"], *c["per_seed"]])
+
+
+def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
+    ns = list(cfg.trials)
+    clutter = any("clutter" in c for c in cells.values())
+    seeds = {n: cfg.seed_values(n) for n in ns}
+    if clutter:
+        s = cfg.sim.scene
+        table = _clutter_table(cfg, methods, cells)
+        head = (f"# Evaluation (clutter: bin clearing)\n\nObjects: {cfg.objects}. Each round places "
+                f"{s.num_objects} objects ({s.layout}) and ends on an empty bin, after {s.max_failures} consecutive "
+                f"failed grasps or after {s.max_steps} attempts. GSR: successful grasps / attempts; DR: objects "
+                f"cleared / objects placed; lost: objects that left the bin; outside: objects that came to rest "
+                f"outside the grasp area (left in play).\n\n{table}\n\n## Per object (pooled over seeds)\n\n"
+                + _clutter_objects(cells))
+        unit = "round"
+    else:
+        header = "| method | " + " | ".join(f"n={n}" for n in ns) + " |"
+        lines = [header, "|" + " --- |" * (len(ns) + 1)]
+        for m in methods:
+            row = [f"{100 * cells[(m.label, n)]['mean']:.2f} ± {100 * cells[(m.label, n)]['std']:.2f}" for n in ns]
+            lines.append(f"| {m.label} | " + " | ".join(row) + " |")
+        table = "\n".join(lines)
+        head = (f"# Evaluation (paper Table 1 protocol)\n\nObjects: {cfg.objects}. Success rate in %, mean ± std "
+                f"over {cfg.seeds} seeds of n single-object grasps.\n\n{table}\n\n## Per object (pooled over "
+                f"seeds)\n\n" + _single_objects(cells))
+        unit = "episode"
+    text = (head + "\n\n## Seeds\n\n" + "\n".join(f"- n={n}: base seeds {v}" for n, v in seeds.items())
+            + f"\n\n{unit.capitalize()} i of base seed b is the scene SeedSequence([b, i]); no base seed was used in "
+              "training.\n")
+    (cfg.out / "table.md").write_text(text)
+    _write_csv(cfg, cells, clutter)
     results = {"objects": cfg.objects, "trials": ns, "seeds": seeds, "cells": list(cells.values()),
                "config": to_jsonable(cfg), "table_markdown": table}
     (cfg.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")

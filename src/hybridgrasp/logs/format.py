@@ -75,8 +75,10 @@ EPISODE_SCHEMA = {
         "env": {"type": "object", "description": "the resolved simulator config"},
         "cleared": {"type": "array", "items": {"type": "string"}, "description": "a pile or packed round's objects "
                     "taken by successful grasps"},
-        "lost": {"type": "array", "items": {"type": "string"}, "description": "objects that left the bin or the "
-                 "grasp area (taken out, not cleared)"},
+        "lost": {"type": "array", "items": {"type": "string"}, "description": "objects that left the bin (taken "
+                 "out, not cleared)"},
+        "outside": {"type": "array", "items": {"type": "string"}, "description": "objects that came to rest in the "
+                    "bin outside the grasp area (left in play)"},
         "left_out": {"type": "array", "items": {"type": "string"}, "description": "packed objects with no room"},
     },
     "required": ["episode", "seed", "object_set", "objects", "planner", "steps", "successes", "env"],

@@ -133,7 +133,7 @@ class _Assembler:
                        objects=tuple(meta["objects"]), planner=meta["planner"], checkpoint=meta.get("checkpoint"),
                        iteration=meta.get("iteration"), env=meta.get("env", {}), steps=steps, path=self.path,
                        cleared=tuple(meta.get("cleared", ())), lost=tuple(meta.get("lost", ())),
-                       left_out=tuple(meta.get("left_out", ())))
+                       left_out=tuple(meta.get("left_out", ())), outside=tuple(meta.get("outside", ())))
 
     def lost(self) -> int:
         """Messages of an unfinished episode."""

@@ -61,9 +61,11 @@ class Episode:
     cleared: tuple[str, ...] = ()
     """A clutter round's objects taken by successful grasps."""
     lost: tuple[str, ...] = ()
-    """A clutter round's objects that left the bin or the grasp area (taken out, not cleared)."""
+    """A clutter round's objects that left the bin (taken out, not cleared)."""
     left_out: tuple[str, ...] = ()
     """Packed objects that found no room in the bin."""
+    outside: tuple[str, ...] = ()
+    """A clutter round's objects that came to rest in the bin but outside the grasp area (left in play)."""
 
     @property
     def layout(self) -> str:
@@ -115,8 +117,34 @@ def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     cleared, placed = sum(len(e.cleared) for e in rounds), sum(e.placed for e in rounds)
     return {"rounds": len(rounds), "attempts": attempts, "gsr": successes / attempts if attempts else float("nan"),
             "dr": cleared / placed if placed else float("nan"), "cleared": cleared, "placed": placed,
-            "lost": sum(len(e.lost) for e in rounds),
+            "lost": sum(len(e.lost) for e in rounds), "outside": sum(len(e.outside) for e in rounds),
             "attempts_per_cleared": attempts / cleared if cleared else float("nan")}
+
+
+def clutter_per_object(episodes: Iterable[Episode]) -> dict[str, dict]:
+    """Per object over the clutter rounds: placed, cleared and DR; the attempts whose jaws touched it (the
+    simulator names the object a grasp took or touched), their successes and GSR. A grasp that touched nothing
+    belongs to no object: it is counted under ``(none)``."""
+    rows: dict[str, dict] = defaultdict(lambda: {"placed": 0, "cleared": 0, "attempts": 0, "successes": 0})
+    for e in episodes:
+        if e.layout == "single":
+            continue
+        left = list(e.left_out)
+        for name in e.objects:
+            if name in left:
+                left.remove(name)
+            else:
+                rows[name]["placed"] += 1
+        for name in e.cleared:
+            rows[name]["cleared"] += 1
+        for s in e.steps:
+            row = rows[s.object_name or "(none)"]
+            row["attempts"] += 1
+            row["successes"] += s.success
+    for row in rows.values():
+        row["dr"] = row["cleared"] / row["placed"] if row["placed"] else None
+        row["gsr"] = row["successes"] / row["attempts"] if row["attempts"] else None
+    return dict(sorted(rows.items()))
 
 
 def per_object_lines(per_object: dict) -> list[str]:

@@ -25,7 +25,8 @@ def _round(record: Episode) -> dict:
     """A clutter round's outcome for ``/episode`` (single-object episodes carry none: their bytes unchanged)."""
     if record.layout == "single":
         return {}
-    return {"cleared": list(record.cleared), "lost": list(record.lost), "left_out": list(record.left_out)}
+    return {"cleared": list(record.cleared), "lost": list(record.lost), "left_out": list(record.left_out),
+            "outside": list(record.outside)}
 
 
 class LogWriter:

@@ -36,9 +36,31 @@ def principal_angle(us: np.ndarray, vs: np.ndarray) -> float:
     return math.atan2(major[1], major[0])
 
 
+OCCLUSION_STEP = 0.005
+"""``oracle``: a neighbouring object's pixel this many metres nearer the camera than an object's edge pixel
+counts as lying on top of it there."""
+
+
+def occluded_fraction(segmentation: np.ndarray, depth: np.ndarray, index: int) -> float:
+    """Of the edge pixels of object ``index``'s visible mask, the fraction that border another object lying
+    higher there: 0 for an object on top of its neighbours, near 1 for one buried under them."""
+    import cv2
+
+    mask = segmentation == index
+    edge = mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8), borderValue=0).astype(bool)
+    others = (segmentation >= 0) & ~mask
+    above = np.zeros_like(mask)
+    for dv, du in ((-1, 0), (1, 0), (0, -1), (0, 1)):
+        seg_n = np.roll(segmentation >= 0, (dv, du), axis=(0, 1)) & np.roll(others, (dv, du), axis=(0, 1))
+        above |= seg_n & (np.roll(depth, (dv, du), axis=(0, 1)) < depth - OCCLUSION_STEP)
+    return float((edge & above).sum() / max(int(edge.sum()), 1))
+
+
 class OraclePlanner(Planner):
-    """Privileged: reads the segmentation mask, grasps the mask pixel nearest the centroid of the largest
-    visible object, with the jaws closing across its principal axis."""
+    """Privileged: reads the segmentation mask and picks the least occluded visible object (the one whose
+    edge borders the fewest pixels of a higher neighbour; the largest among equals; with one object in the
+    bin, that object), grasps its mask pixel nearest its centroid with the jaws closing across its principal
+    axis."""
 
     name = "oracle"
 
@@ -53,7 +75,12 @@ class OraclePlanner(Planner):
         if len(ids) == 0:
             h, w = depth.shape
             return GraspPlan(Grasp(w // 2, h // 2, 0.0))
-        mask = segmentation == ids[np.argmax(counts)]
+        if len(ids) == 1:
+            pick = ids[0]
+        else:
+            occluded = [occluded_fraction(segmentation, depth, int(i)) for i in ids]
+            pick = ids[min(range(len(ids)), key=lambda k: (round(occluded[k], 2), -counts[k]))]
+        mask = segmentation == pick
         vs, us = np.nonzero(mask)
         cu, cv = us.mean(), vs.mean()
         k = int(np.argmin((us - cu) ** 2 + (vs - cv) ** 2))

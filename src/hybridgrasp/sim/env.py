@@ -85,16 +85,17 @@ class GraspEnv(gym.Env):
         self.episode_objects = tuple(names)
         self.world.reset(self.np_random, self.episode_objects)
         self.steps, self.failures = 0, 0
-        self.cleared, self.lost = [], list(self.world.outside)
+        self.cleared, self.lost = [], list(self.world.fell_out)
         self.frame = self.world.render(self.np_random)
         return self.frame.depth.copy(), self._info()
 
     def _info(self) -> dict[str, Any]:
         """``objects`` in the bin now; for a round, ``cleared`` (taken by successful grasps), ``lost`` (out of
-        the bin or the grasp area, taken out) and ``left_out`` (packed objects that found no room)."""
+        the bin, taken out), ``left_out`` (packed objects that found no room) and ``outside`` (at the start,
+        at rest in the bin but outside the grasp area: still in play)."""
         return {"objects": tuple(self.world.names), "segmentation": self.frame.segmentation.copy(),
                 "settle_time": self.world.settle_time, "cleared": tuple(self.cleared), "lost": tuple(self.lost),
-                "left_out": tuple(self.world.left_out)}
+                "left_out": tuple(self.world.left_out), "outside": tuple(self.world.outside)}
 
     def step(self, action):
         if self.frame is None:

@@ -72,7 +72,10 @@ class BinWorld:
         self.left_out: list[str] = []
         """Packed objects that found no room in the last scene."""
         self.outside: list[str] = []
-        """Objects of the last scene that settled outside the grasp area or the bin (taken out, counted)."""
+        """Objects of the last scene that came to rest in the bin but outside the grasp area (left in play,
+        counted: the camera sees the whole bin floor)."""
+        self.fell_out: list[str] = []
+        """Objects of the last scene that came to rest out of the bin (taken out, counted as lost)."""
         self._steps = 0
 
     @property
@@ -158,7 +161,8 @@ class BinWorld:
         else:
             self._place(layout, names, rng)
         self._settle()
-        self.outside = self.remove_lost()
+        self.fell_out = self.remove_lost()
+        self.outside = self.outside_grasp_area()
 
     def _place(self, layout: str, names: tuple[str, ...], rng: np.random.Generator) -> None:
         """A pile or a packed scene; packed objects that found no room are left out (see ``left_out``)."""
@@ -176,17 +180,26 @@ class BinWorld:
                 self.names.append(spec.name)
 
     def remove_lost(self) -> list[str]:
-        """Take out the objects that left the bin or came to rest outside the grasp area; their names."""
+        """Take out the objects that left the bin (over a wall or through the floor); their names."""
         s = self.config.scene
         if s.layout == "single":  # the paper's scenes take nothing out
             return []
         lost = []
         for i in reversed(range(len(self.bodies))):
             x, y, z = self.p.getBasePositionAndOrientation(self.bodies[i])[0]
-            if z < -0.02 or max(abs(x), abs(y)) > min(s.bin_size / 2, s.grasp_half_extent + 0.02):
+            if z < -0.02 or max(abs(x), abs(y)) > s.bin_size / 2:
                 lost.append(self.names[i])
                 self.remove(i)
         return lost[::-1]
+
+    def outside_grasp_area(self) -> list[str]:
+        """Objects of a pile or packed scene whose base rests outside the grasp area (still in the bin)."""
+        s = self.config.scene
+        if s.layout == "single":
+            return []
+        positions = self.object_positions()
+        return [n for n, (x, y, _) in zip(self.names, positions, strict=True)
+                if max(abs(x), abs(y)) > s.grasp_half_extent]
 
     def _make_gripper(self) -> FloatingGripper | ArmGripper:
         g = self.config
