@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -59,7 +60,8 @@ def test_evaluation_seeds_used_in_training_are_refused(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "train_config.json").write_text(json.dumps({"seed": 20_000 + 3000, "eval_seed": 7}))
-    cfg = EvaluateConfig(policy=(f"hpg={run}",), trials=(3,), seeds=1, out=tmp_path / "ev", progress=False, sim=SMALL)
+    cfg = EvaluateConfig(policy=(f"hpg={run}",), trials=(3,), seeds=1, out=tmp_path / "ev", progress=False, sim=SMALL,
+                         allow_seen_objects=True)
     with pytest.raises(UserError, match="used to train"):
         evaluate(cfg)
     # ... also when the seed is that of a log behind the batches its first phase read (--pretrain-batches)
@@ -126,3 +128,52 @@ def test_clutter_evaluation_reports_gsr_and_dr_recomputed_from_its_logs(tmp_path
     assert cell["clutter"]["dr"]["per_seed"] == [m["dr"] for m in by_seed]
     assert cell["clutter"]["rounds"] == 4 and cell["clutter"]["placed"] == sum(m["placed"] for m in by_seed)
     assert "| heuristic | 2 |" in result["table_markdown"] and "GSR" in result["table_markdown"]
+
+
+def test_a_method_is_not_reported_on_the_objects_it_was_trained_on(tmp_path, capsys):
+    """A run whose dataset held builtin objects is refused on builtin (one line, exit 2), accepted with
+    --allow-seen-objects, and accepted on a set it never saw; a directory split's two sides are disjoint."""
+    from hybridgrasp.cli import main
+    from hybridgrasp.sim.objects import load_object_set, object_files
+    from hybridgrasp.train.run import SEEN_OBJECTS, seen_objects
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "dataset.json").write_text(json.dumps({"object_sets": {"builtin": ["duck", "mug"]}}))
+    (run / "train_config.json").write_text(json.dumps({"data": str(tmp_path / "data"), "seed": 1}))
+    assert seen_objects(json.loads((run / "train_config.json").read_text())) == {"builtin": ["duck", "mug"]}
+    cfg = EvaluateConfig(policy=(f"hpg={run}",), trials=(1,), seeds=1, out=tmp_path / "ev", progress=False, sim=SMALL)
+    with pytest.raises(UserError, match="trained on 2 of the 8 objects of builtin .duck, mug.*allow-seen-objects"):
+        evaluate(cfg)
+    assert main(["evaluate", "--policy", f"hpg={run}", "--trials", "1", "--seeds", "1",
+                 "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err
+    assert "--allow-seen-objects" in err and err.count("\n") == 1
+    from hybridgrasp.evaluate.stage import check_unseen_objects, parse_method
+
+    check_unseen_objects(EvaluateConfig(policy=(f"hpg={run}",), allow_seen_objects=True), [parse_method(f"hpg={run}")])
+    check_unseen_objects(EvaluateConfig(policy=(f"hpg={run}",), objects="random-test"), [parse_method(f"hpg={run}")])
+    # the record a run writes wins over what its config implies
+    (run / SEEN_OBJECTS).write_text(json.dumps({"random-train": None}))
+    check_unseen_objects(EvaluateConfig(policy=(f"hpg={run}",)), [parse_method(f"hpg={run}")])
+    with pytest.raises(UserError, match="trained on 900 of the 900"):
+        check_unseen_objects(EvaluateConfig(policy=(f"hpg={run}",), objects="random-train"),
+                             [parse_method(f"hpg={run}")])
+    # a directory's own split: DIR:train and DIR:test
+    from hybridgrasp.sim._bullet import pybullet_data_path
+
+    objects = tmp_path / "objs"
+    data = Path(pybullet_data_path())
+    for name in ("a", "b", "c"):
+        (objects / name).mkdir(parents=True)
+        urdf = (data / "cube_small.urdf").read_text().replace("cube.obj", str(data / "cube.obj"))
+        (objects / name / "model.urdf").write_text(urdf)
+    (objects / "split.json").write_text(json.dumps({"train": ["a", "b"], "test": ["c"]}))
+    train, test = load_object_set(f"{objects}:train"), load_object_set(f"{objects}:test")
+    assert train.names == ("a", "b") and test.names == ("c",) and test.source.endswith(":test")
+    assert not object_files(train.source) & object_files(test.source)
+    assert object_files(test.source) <= object_files(str(objects))
+    (objects / "split.json").write_text(json.dumps({"train": ["a"], "test": ["a"]}))
+    with pytest.raises(UserError, match="both sides"):
+        load_object_set(f"{objects}:test")

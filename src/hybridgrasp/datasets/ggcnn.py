@@ -84,11 +84,11 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     """Write the Parquet files and dataset.json; returns the dataset card."""
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
-    sources = sources_of(cfg.logs)
+    sources, seen = sources_of(cfg.logs), {}
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken = None, 0, 0
-    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn"):
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen):
         if taken >= cfg.max_successes:
             break  # the rest of the logs would be read for nothing
         episodes += 1
@@ -123,7 +123,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
             "per_object": {k: dict(sorted(v.items())) for k, v in counts.items()},
             "columns": COLUMNS,
             "config": to_jsonable(cfg)}
-    return write_card(cfg.out, card, start)
+    return write_card(cfg.out, card, start, seen)
 
 
 @dataclass(frozen=True)

@@ -68,9 +68,10 @@ def _write(rows: dict[str, list], out: Path, name: str) -> None:
     tmp.replace(out / name)
 
 
-def logged_episodes(sources: list[dict], progress: bool, desc: str):
+def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[str, set[str]] | None = None):
     """(source, episode) for every episode of the source logs in order, depth images read; a progress bar
-    (episodes read and per second) on stderr."""
+    (episodes read and per second) on stderr. ``seen`` gathers each object set's objects the episodes held (the
+    card's ``object_sets``: what a model trained on the dataset has seen)."""
     from tqdm import tqdm
 
     from hybridgrasp.logs.format import DEPTH
@@ -80,6 +81,8 @@ def logged_episodes(sources: list[dict], progress: bool, desc: str):
         for source in sources:
             for episode in read_episodes(source["path"], images=(DEPTH,)):
                 bar.update()
+                if seen is not None:
+                    seen.setdefault(episode.object_set, set()).update(episode.objects)
                 yield source, episode
 
 
@@ -102,11 +105,13 @@ def sources_of(logs) -> list[dict]:
     return out
 
 
-def write_card(out: Path, card: dict, start: float) -> dict:
-    """Write ``dataset.json`` beside the Parquet files; the card plus build time and episodes per second."""
+def write_card(out: Path, card: dict, start: float, seen: dict[str, set[str]]) -> dict:
+    """Write ``dataset.json`` beside the Parquet files (with ``object_sets``: the objects of each set the
+    episodes read held); the card plus build time and episodes per second."""
     import json
     import time
 
+    card = {**card, "object_sets": {k: sorted(v) for k, v in sorted(seen.items())}}
     (out / "dataset.json").write_text(json.dumps(card, indent=2) + "\n")
     elapsed = time.perf_counter() - start
     episodes = card["episodes_read"]

@@ -43,9 +43,9 @@ class PGDatasetConfig(Validated):
 def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
-    sources = sources_of(cfg.logs)
+    sources, seen = sources_of(cfg.logs), {}
     shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
-    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg"):
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen):
         episodes += 1
         togo = reward_to_go([s.reward for s in episode.steps])
         for step, ret in zip(episode.steps, togo, strict=True):
@@ -67,7 +67,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     card = {"kind": "pg", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
             "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
             "config": to_jsonable(cfg)}
-    return write_card(cfg.out, card, start)
+    return write_card(cfg.out, card, start, seen)
 
 
 def read_pg_rows(directory: str | Path, columns: tuple[str, ...] = ("pixel", "angle", "reward", "episode")) -> dict:

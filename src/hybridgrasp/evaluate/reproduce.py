@@ -172,8 +172,8 @@ def _stages(cfg: ReproduceConfig) -> dict:
         results[algo] = _stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
     methods = ("random", "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
     results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
-        policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, out=out / "evaluate",
-        workers=cfg.workers, progress=cfg.progress, sim=sim, **backend_fields(cfg))))
+        policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, allow_seen_objects=True,
+        out=out / "evaluate", workers=cfg.workers, progress=cfg.progress, sim=sim, **backend_fields(cfg))))
     return results
 
 
@@ -245,7 +245,9 @@ Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --obje
 {chr(10).join(lines)}
 
 Our simulator is not the paper's (a floating Robotiq-like gripper, our physics), so absolute rates differ;
-random and oracle bound what a planner can do here. The numbers are the evaluate stage's
+random and oracle bound what a planner can do here. As in the paper, the learned methods are trained and
+tested on the same objects (on fresh scenes: no evaluation seed was trained on); held-out objects are the
+clutter benchmark's question (`evaluate --objects random-test`). The numbers are the evaluate stage's
 (`evaluate/table.md`, `evaluate/results.json`, every grasp in `evaluate/logs/*.mcap`).
 
 ## Figure 3: evaluation success while training (H-PG and Vanilla-PG)

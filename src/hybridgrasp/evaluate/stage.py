@@ -56,8 +56,12 @@ class EvaluateConfig(Validated, BackendOptions):
     seed_base: int = EVAL_SEED_BASE
     """Evaluation seed s of column n is seed_base + 1000 * n + s; training runs use other seeds (checked)."""
     objects: str = "builtin"
-    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
-    out as <name>/model.urdf."""
+    """Object set: builtin, random-train, random-test (pybullet's procedural objects, split), a directory laid
+    out as <name>/model.urdf, or DIR:train / DIR:test (the split in DIR/split.json)."""
+    allow_seen_objects: bool = False
+    """Report learned methods on objects they were trained on (refused otherwise: generalisation is measured on
+    held-out objects). The paper's Table 1 trains and tests on the same eight YCB objects, so its protocol
+    passes this."""
     out: Path = Path("runs/evaluate")
     """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
     workers: int = 1
@@ -106,6 +110,33 @@ def training_seeds(method: Method) -> set[int]:
     return seeds
 
 
+def check_unseen_objects(cfg: EvaluateConfig, methods: list[Method]) -> None:
+    """Refuse (a UserError) to report a learned method on objects it learned from, unless allowed."""
+    if cfg.allow_seen_objects or not any(m.checkpoint for m in methods):
+        return
+    from hybridgrasp.sim.objects import load_object_set, object_files
+    from hybridgrasp.train.run import SEEN_OBJECTS, TRAIN_CONFIG, seen_objects
+
+    evaluated = load_object_set(cfg.objects)
+    keys = object_files(evaluated.source)
+    for m in methods:
+        if m.checkpoint is None:
+            continue
+        record, config = m.checkpoint / SEEN_OBJECTS, m.checkpoint / TRAIN_CONFIG
+        if record.is_file():
+            seen = json.loads(record.read_text())
+        elif config.is_file():  # a run from before the record
+            seen = seen_objects(json.loads(config.read_text()))
+        else:
+            continue
+        both = set().union(*(object_files(src, names) for src, names in seen.items())) & keys
+        if both:
+            names = sorted(o.name for o in evaluated.objects if str(o.urdf.resolve()) in both)
+            raise UserError(f"{m.label} was trained on {len(both)} of the {len(keys)} objects of {cfg.objects} "
+                            f"({', '.join(names[:3])}{', ...' if len(names) > 3 else ''}): evaluate on held-out "
+                            "objects, or pass --allow-seen-objects (as the paper's Table 1 protocol does)")
+
+
 def _log_seeds(path: Path) -> set[int]:
     from hybridgrasp.logs.reader import LogScan, scan_log
 
@@ -124,6 +155,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     methods = [parse_method(t) for t in cfg.policy]
     if len({m.label for m in methods}) != len(methods):
         raise UserError("two methods share a label: name them LABEL:NAME=RUN")
+    check_unseen_objects(cfg, methods)
     used = {s for n in cfg.trials for s in cfg.seed_values(n)}
     for m in methods:
         overlap = used & training_seeds(m)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,14 +86,11 @@ def _check_urdf(path: Path) -> None:
         raise UserError(f"malformed object file {path}: expected a URDF <robot> with a <link>")
 
 
-def load_object_set(objects: str | Path) -> ObjectSet:
-    """The object set named ``builtin``, ``random-train`` or ``random-test``, or found in a directory laid out as
-    ``<name>/model.urdf``."""
-    if str(objects) == "builtin":
-        return builtin_objects()
-    if str(objects) in RANDOM_SETS:
-        return random_objects(str(objects))
-    root = Path(objects).expanduser()
+SPLITS = ("train", "test")
+SPLIT_FILE = "split.json"
+
+
+def _directory_set(root: Path) -> ObjectSet:
     if not root.is_dir():
         raise UserError(f"object directory {root} does not exist (expected builtin or a folder laid out as {LAYOUT})")
     specs = []
@@ -104,3 +102,52 @@ def load_object_set(objects: str | Path) -> ObjectSet:
     if not specs:
         raise UserError(f"object directory {root} holds no objects (expected the layout {LAYOUT})")
     return ObjectSet(str(root.resolve()), tuple(specs))
+
+
+def _split_set(root: Path, part: str) -> ObjectSet:
+    """``DIR:train`` or ``DIR:test``: the objects that ``DIR/split.json`` ({"train": [...], "test": [...]}) puts
+    on that side."""
+    import json
+
+    whole = _directory_set(root)
+    file = root / SPLIT_FILE
+    try:
+        split = json.loads(file.read_text())
+        names = split[part]
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise TypeError
+    except FileNotFoundError:
+        raise UserError(f"--objects {root}:{part} needs {file} ({{\"train\": [names], \"test\": [names]}})") from None
+    except (ValueError, KeyError, TypeError):
+        raise UserError(f"{file} is not a split: expected {{\"train\": [names], \"test\": [names]}}") from None
+    if set(split.get("train", [])) & set(split.get("test", [])):
+        raise UserError(f"{file} puts {sorted(set(split['train']) & set(split['test']))[0]!r} on both sides")
+    unknown = sorted(set(names) - set(whole.names))
+    if unknown:
+        raise UserError(f"{file} names {unknown[0]!r}, which is not an object in {root}")
+    return ObjectSet(f"{whole.source}:{part}", tuple(o for o in whole.objects if o.name in set(names)))
+
+
+def load_object_set(objects: str | Path) -> ObjectSet:
+    """The object set named ``builtin``, ``random-train`` or ``random-test``, or found in a directory laid out as
+    ``<name>/model.urdf``; ``DIR:train`` / ``DIR:test``: one side of the split in ``DIR/split.json``."""
+    if str(objects) == "builtin":
+        return builtin_objects()
+    if str(objects) in RANDOM_SETS:
+        return random_objects(str(objects))
+    text = str(objects)
+    base, _, part = text.rpartition(":")
+    if base and part in SPLITS:
+        return _split_set(Path(base).expanduser(), part)
+    return _directory_set(Path(objects).expanduser())
+
+
+def object_files(source: str, names: Iterable[str] | None = None) -> set[str]:
+    """What identifies the objects of a set (or of the named ones among them): their URDF files, resolved. A set
+    that no longer loads (a folder moved away) is identified by its source string alone."""
+    try:
+        objects = load_object_set(source).objects
+    except UserError:
+        return {source}
+    keep = None if names is None else set(names)
+    return {str(Path(o.urdf).resolve()) for o in objects if keep is None or o.name in keep}

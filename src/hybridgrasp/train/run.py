@@ -21,6 +21,8 @@ OPTIMIZER = "optimizer.safetensors"
 STATE = "state.json"
 METRICS = "metrics.jsonl"
 TRAIN_CONFIG = "train_config.json"
+SEEN_OBJECTS = "objects.json"
+"""In a run directory: {object set: the objects of it the run learned from (null: all of them)}."""
 
 
 def optimizer_tensors(optimizer: torch.optim.Optimizer) -> tuple[dict[str, torch.Tensor], dict]:
@@ -114,6 +116,49 @@ def check_same_settings(cfg, saved: dict, may_change: tuple[str, ...], action: s
                             f"the run was started with {before.get(key, default.get(key))!r}")
 
 
+def _log_object_set(path: str) -> str | None:
+    """The object set a log's collect (or training) command drew from, as its metadata records it."""
+    from hybridgrasp.logs.reader import LogScan, scan_log
+
+    try:
+        scan = LogScan(path)
+        for _ in scan_log(path, images=False, scan=scan):
+            break
+        return json.loads(scan.metadata.get("config", "{}")).get("objects")
+    except (UserError, OSError, ValueError):
+        return None
+
+
+def seen_objects(config: dict) -> dict[str, list[str] | None]:
+    """The objects a training run (its ``train_config.json``) learned from: those its dataset's episodes held
+    (the card's ``object_sets``, or for an older card the object set of each source log), the set its online
+    rollouts draw from, and what the run it branched from saw."""
+    from hybridgrasp.sim.objects import load_object_set
+
+    seen: dict[str, list[str] | None] = {}
+    for key in ("data", "pretrain_batches"):
+        if not config.get(key):
+            continue
+        card_path = Path(config[key]) / "dataset.json"
+        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+        if "object_sets" in card:
+            seen.update(card["object_sets"])
+        for source in card.get("sources", []) if "object_sets" not in card else []:
+            name = _log_object_set(source["path"])
+            if name is not None:
+                seen.setdefault(name, None)
+    if config.get("objects") and "iterations" in config:  # a policy-gradient run also rolls out online
+        try:
+            seen[load_object_set(config["objects"]).source] = None
+        except UserError:
+            seen[config["objects"]] = None
+    if config.get("branch_from"):
+        parent = Path(config["branch_from"]) / SEEN_OBJECTS
+        if parent.is_file():
+            seen.update(json.loads(parent.read_text()))
+    return seen
+
+
 class RunDir:
     """A training run's directory: weights and optimizer at each checkpoint, the metrics up to it, and the
     rollout logs (``rollouts-<first step>.mcap``) of each interval, so that a killed run resumes exactly."""
@@ -156,6 +201,8 @@ class RunDir:
     def prepare(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
         write_config(self.cfg, self.out / TRAIN_CONFIG)
+        seen = seen_objects(json.loads((self.out / TRAIN_CONFIG).read_text()))
+        (self.out / SEEN_OBJECTS).write_text(json.dumps(seen, indent=2) + "\n")
 
     @property
     def checkpointed(self) -> bool:
