@@ -119,15 +119,28 @@ def test_clutter_evaluation_reports_gsr_and_dr_recomputed_from_its_logs(tmp_path
 
     sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
     assert EvaluateConfig(sim=sim).trials == (100,)
-    cfg = EvaluateConfig(policy=("heuristic",), trials=(2,), seeds=2, out=tmp_path / "e", progress=False, sim=sim)
+    cfg = EvaluateConfig(policy=("heuristic", "random"), trials=(2,), seeds=2, out=tmp_path / "e", progress=False,
+                         sim=sim)
     result = evaluate(cfg)
-    (cell,) = result["cells"]
+    cell = result["cells"][0]
     by_seed = [clutter_metrics(read_episodes(tmp_path / "e" / "logs" / f"heuristic-n2-seed{s}.mcap"))
                for s in cfg.seed_values(2)]
     assert cell["clutter"]["gsr"]["per_seed"] == [m["gsr"] for m in by_seed]
     assert cell["clutter"]["dr"]["per_seed"] == [m["dr"] for m in by_seed]
     assert cell["clutter"]["rounds"] == 4 and cell["clutter"]["placed"] == sum(m["placed"] for m in by_seed)
     assert "| heuristic | 2 |" in result["table_markdown"] and "GSR" in result["table_markdown"]
+    objects = cell["clutter"]["per_object"]
+    assert sum(r["placed"] for r in objects.values()) == cell["clutter"]["placed"]
+    assert sum(r["attempts"] for r in objects.values()) == cell["clutter"]["attempts"]
+    header = (tmp_path / "e" / "table.csv").read_text().splitlines()[0]
+    assert header.startswith("method,policy,rounds_per_seed,gsr_mean") and "dr_seed_1" in header
+    # evaluate paired on clutter logs goes round by round
+    from hybridgrasp.evaluate.paired import PairedConfig, run
+
+    paired, text = run(PairedConfig((f"{tmp_path / 'e'}:heuristic", f"{tmp_path / 'e'}:random"), trials=2))
+    assert paired["rounds"] == 4 and paired["a_more"] + paired["b_more"] + paired["ties"] == 4
+    c = cell["clutter"]
+    assert "Wilcoxon" in text and paired["a"]["dr"] == pytest.approx(c["cleared"] / c["placed"])
 
 
 def test_a_method_is_not_reported_on_the_objects_it_was_trained_on(tmp_path, capsys):
@@ -177,3 +190,25 @@ def test_a_method_is_not_reported_on_the_objects_it_was_trained_on(tmp_path, cap
     (objects / "split.json").write_text(json.dumps({"train": ["a"], "test": ["a"]}))
     with pytest.raises(UserError, match="both sides"):
         load_object_set(f"{objects}:test")
+
+
+def test_clutter_rounds_are_paired_round_by_round():
+    """Three rounds of the same scenes: A clears 3, 2, 1 of 3 objects, B 1, 2, 0: A more in two rounds, a tie in
+    one; A alone empties the bin once; per object, the rounds only one of them cleared it in."""
+    from hybridgrasp.evaluate.paired import Outcomes, Round, compare_rounds
+
+    objs = ("x", "y", "z")
+
+    def outcomes(label, cleared):
+        return Outcomes(label, Path(label), {}, {s: Round(objs, 3, c, 4, len(c)) for s, c in enumerate(cleared)})
+
+    a = outcomes("a", [("x", "y", "z"), ("x", "y"), ("z",)])
+    b = outcomes("b", [("x",), ("y", "x"), ()])
+    r = compare_rounds(a, b)
+    assert (r["rounds"], r["a_more"], r["b_more"], r["ties"]) == (3, 2, 0, 1)
+    assert r["only_a_emptied"] == 1 and r["only_b_emptied"] == 0
+    assert r["a"]["dr"] == pytest.approx(6 / 9) and r["b"]["dr"] == pytest.approx(3 / 9)
+    assert r["objects"]["z"] == {"rounds": 3, "only_a": 2, "only_b": 0, "a": 2 / 3, "b": 0.0, "p": 0.5}
+    assert r["objects"]["x"]["only_a"] == 0 and r["objects"]["y"]["only_a"] == 1
+    with pytest.raises(UserError, match="starts with"):
+        compare_rounds(a, Outcomes("c", Path("c"), {}, {0: Round(("x", "y", "w"), 3, (), 2, 0)}))

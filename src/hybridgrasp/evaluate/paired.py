@@ -3,6 +3,10 @@
 Table 1's means over five seeds hide how much two methods differ on the same scenes. The evaluation logs
 hold every grasp with its scene's seed, so the comparison can be paired: the grasps only one method won
 decide it, and the exact McNemar test says how likely so lopsided a split is if the two were equal.
+
+Clutter rounds are compared round by round instead (after the first grasp two methods no longer see the same
+bin): the objects each cleared from the same starting scene, with the Wilcoxon signed-rank test on the
+differences; per object, the rounds in which only one of the two cleared it (McNemar again).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ class PairedConfig(Validated):
     methods: Positional[tuple[str, str]]
     """A and B: each an `evaluate --out` directory, DIR:LABEL where it holds several methods."""
     trials: int = 100
-    """The table column (grasps per seed) to compare."""
+    """The table column (grasps per seed; for clutter, rounds per seed) to compare."""
     json: bool = False
     """Print the results as one JSON object on stdout."""
 
@@ -37,11 +41,24 @@ class PairedConfig(Validated):
 
 
 @dataclass(frozen=True)
+class Round:
+    """One clutter round's outcome."""
+
+    objects: tuple[str, ...]
+    placed: int
+    cleared: tuple[str, ...]
+    attempts: int
+    successes: int
+
+
+@dataclass(frozen=True)
 class Outcomes:
     label: str
     directory: Path
     grasps: dict[tuple[int, int], tuple[str, bool, Grasp]]
     """(scene seed, step) -> (object, success, grasp)."""
+    rounds: dict[int, Round]
+    """Scene seed -> the round (clutter logs only; empty for single-object episodes)."""
 
 
 def read_outcomes(spec: str, n: int) -> Outcomes:
@@ -58,12 +75,81 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
         raise UserError(f"{directory} has no n={n} logs{f' for {label!r}' if label else ''}")
     if len(labels) > 1:
         raise UserError(f"{directory} holds {', '.join(labels)}: name one as {directory}:LABEL")
-    grasps = {}
+    grasps, rounds = {}, {}
     for f in files:
         for episode in read_episodes(f, images=False):
             for s in episode.steps:
                 grasps[(episode.seed, s.step)] = (s.object_name or episode.objects[0], s.success, s.grasp)
-    return Outcomes(labels[0], Path(directory), grasps)
+            if episode.layout != "single":
+                rounds[episode.seed] = Round(episode.objects, episode.placed, episode.cleared, len(episode.steps),
+                                             episode.successes)
+    return Outcomes(labels[0], Path(directory), grasps, rounds)
+
+
+def compare_rounds(a: Outcomes, b: Outcomes) -> dict:
+    """Round by round on the starting scenes both saw: objects cleared, the Wilcoxon signed-rank test on the
+    per-round differences, bins emptied (McNemar), and per object the rounds only one of the two cleared it in."""
+    from scipy.stats import wilcoxon
+
+    common = sorted(set(a.rounds) & set(b.rounds))
+    if not common:
+        raise UserError(f"{a.directory} and {b.directory} share no round: evaluate both on the same seeds")
+    diffs, emptied = [], [0, 0]
+    per_object = defaultdict(lambda: [0, 0, 0, 0])  # both, only a, only b, neither (rounds it was placed in)
+    for seed in common:
+        ra, rb = a.rounds[seed], b.rounds[seed]
+        if ra.objects != rb.objects:
+            raise UserError(f"round {seed} starts with {', '.join(ra.objects)} for {a.label} but "
+                            f"{', '.join(rb.objects)} for {b.label}: not the same object set or simulator settings")
+        diffs.append(len(ra.cleared) - len(rb.cleared))
+        full_a, full_b = len(ra.cleared) == ra.placed, len(rb.cleared) == rb.placed
+        if full_a != full_b:
+            emptied[0 if full_a else 1] += 1
+        left_a, left_b = list(ra.cleared), list(rb.cleared)
+        for name in ra.objects:  # an object can be placed twice: match each copy once
+            ok_a, ok_b = name in left_a, name in left_b
+            if ok_a:
+                left_a.remove(name)
+            if ok_b:
+                left_b.remove(name)
+            per_object[name][0 if ok_a and ok_b else 1 if ok_a else 2 if ok_b else 3] += 1
+    d = np.asarray(diffs)
+    p = float(wilcoxon(d, zero_method="wilcox").pvalue) if np.any(d != 0) else 1.0
+
+    def totals(o: Outcomes) -> dict:
+        rs = [o.rounds[s] for s in common]
+        attempts, placed = sum(r.attempts for r in rs), sum(r.placed for r in rs)
+        return {"label": o.label, "directory": str(o.directory), "rounds": len(o.rounds),
+                "dr": sum(len(r.cleared) for r in rs) / placed, "gsr": sum(r.successes for r in rs) / attempts,
+                "emptied": sum(len(r.cleared) == r.placed for r in rs)}
+
+    objects = {name: {"rounds": sum(c), "only_a": c[1], "only_b": c[2], "a": (c[0] + c[1]) / sum(c),
+                      "b": (c[0] + c[2]) / sum(c), "p": mcnemar_exact(c[1], c[2])}
+               for name, c in sorted(per_object.items())}
+    return {"a": totals(a), "b": totals(b), "rounds": len(common), "a_more": int((d > 0).sum()),
+            "b_more": int((d < 0).sum()), "ties": int((d == 0).sum()), "mean_difference": float(d.mean()),
+            "p": p, "only_a_emptied": emptied[0], "only_b_emptied": emptied[1],
+            "emptied_p": mcnemar_exact(*emptied), "objects": objects}
+
+
+def _rounds_text(result: dict) -> str:
+    a, b = result["a"], result["b"]
+    lines = [f"paired on {result['rounds']} common rounds: A = {a['label']} ({a['directory']}), "
+             f"B = {b['label']} ({b['directory']})",
+             f"  DR  A {100 * a['dr']:.1f} %  B {100 * b['dr']:.1f} %   GSR  A {100 * a['gsr']:.1f} %  "
+             f"B {100 * b['gsr']:.1f} %",
+             f"  objects cleared: A more in {result['a_more']} rounds, B more in {result['b_more']}, "
+             f"equal in {result['ties']}; mean A - B {result['mean_difference']:+.2f} per round; "
+             f"Wilcoxon signed-rank p = {result['p']:.2g}",
+             f"  bin emptied: A {a['emptied']}, B {b['emptied']}; only A {result['only_a_emptied']}, "
+             f"only B {result['only_b_emptied']}, McNemar p = {result['emptied_p']:.2g}",
+             f"  {'object':<14} {'rounds':>6} {'A %':>6} {'B %':>6} {'only A':>7} {'only B':>7} {'p':>9}"]
+    for name, r in result["objects"].items():
+        lines.append(f"  {name:<14} {r['rounds']:6d} {100 * r['a']:6.1f} {100 * r['b']:6.1f} {r['only_a']:7d} "
+                     f"{r['only_b']:7d} {r['p']:9.2g}")
+    lines.append("  per object: the rounds it was placed in, cleared by A / B, and those only one of them cleared "
+                 "it in")
+    return "\n".join(lines)
 
 
 def _apart(x: Grasp, y: Grasp) -> tuple[float, float]:
@@ -113,6 +199,9 @@ def _text(result: dict) -> str:
 
 
 def run(cfg: PairedConfig) -> tuple[dict, str]:
-    result = compare(*(read_outcomes(spec, cfg.trials) for spec in cfg.methods))
+    a, b = (read_outcomes(spec, cfg.trials) for spec in cfg.methods)
+    if bool(a.rounds) != bool(b.rounds):
+        raise UserError("one of the two evaluations is of clutter rounds and the other of single-object grasps")
+    result = compare_rounds(a, b) if a.rounds else compare(a, b)
     result["trials"] = cfg.trials
-    return result, _text(result)
+    return result, (_rounds_text if a.rounds else _text)(result)

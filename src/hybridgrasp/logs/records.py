@@ -82,8 +82,10 @@ class Episode:
         return sum(s.success for s in self.steps)
 
     def outcomes(self) -> list[tuple[str, bool]]:
-        """(object, success) of each grasp."""
-        return [(s.object_name or self.objects[0], s.success) for s in self.steps]
+        """(object, success) of each grasp: the object its jaws took or touched; a single-object episode's one
+        object when they touched nothing, ``(none)`` in a clutter round."""
+        missed = self.objects[0] if self.layout == "single" else "(none)"
+        return [(s.object_name or missed, s.success) for s in self.steps]
 
 
 def reward_to_go(rewards: np.ndarray | list[float]) -> np.ndarray:
