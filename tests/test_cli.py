@@ -52,6 +52,17 @@ def test_bench_sim_json_reports_rates_for_each_worker_count(capsys):
     assert result["success_rate"] == sum(e.successes for e in run_episodes(spec, [0, 1, 2, 3])) / 4
 
 
+@pytest.mark.slow
+def test_bench_sim_on_clutter_reports_rounds_and_the_cost_against_single_trials(capsys):
+    assert main(["bench", "sim", "--policy", "heuristic", "--episodes", "2", "--repeats", "1", "--workers", "1",
+                 "--sim.scene.image-size", "48", "--sim.scene.layout", "pile", "--sim.scene.num-objects", "3",
+                 "--no-writer", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    attempts, rounds = result["trials_per_second"]["1"], result["rounds_per_second"]["1"]
+    assert 0 < rounds < attempts  # a round is at least one attempt
+    assert result["attempt_cost_over_single"] == pytest.approx(result["single_trials_per_second"] / attempts)
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -1,4 +1,5 @@
-"""``hybridgrasp bench sim``: complete grasp trials per second (reset, settle, render, execute, judge)."""
+"""``hybridgrasp bench sim``: complete grasp trials per second (reset, settle, render, execute, judge); for a
+clutter layout, attempts and rounds per second and what an attempt costs against a single-object trial."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ class BenchSimConfig(Validated):
     """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
     out as <name>/model.urdf."""
     episodes: int = 200
-    """Trials per run."""
+    """Trials per run (with --sim.scene.layout pile|packed: rounds per run)."""
     workers: tuple[int, ...] = (1, 2)
     """Worker-process counts to measure, each in this same run."""
     backend: tuple[str, ...] = ("local",)
@@ -52,22 +53,26 @@ class BenchSimConfig(Validated):
             BackendOptions(b, self.ray_address if b == "ray" else None).validate_backend()
 
 
-def _rates(cfg: BenchSimConfig, spec, backend: str) -> tuple[dict[int, list[float]], float]:
-    """Trials per second of each run at each worker count, and the success rate, on one backend."""
+def _rates(cfg: BenchSimConfig, spec, backend: str, workers_list=None, episodes=None):
+    """Trials (attempts) per second of each run at each worker count, episodes (rounds) per second, and the
+    success rate, on one backend."""
     from hybridgrasp.collect.backends import make_runner
     from hybridgrasp.collect.rollout import timed
 
     runs: dict[int, list[float]] = {}
+    rounds: dict[int, list[float]] = {}
     success = float("nan")
+    episodes = episodes or cfg.episodes
     options = BackendOptions(backend, cfg.ray_address if backend == "ray" else None)
-    for workers in cfg.workers:
+    for workers in workers_list or cfg.workers:
         with make_runner(spec, workers, options) as runner:  # started and warmed up before the clock runs
             for _ in range(cfg.repeats):
-                records, throughput = timed(runner.run(list(range(cfg.episodes))))
+                records, throughput = timed(runner.run(list(range(episodes))))
                 runs.setdefault(workers, []).append(throughput.per_second)
+                rounds.setdefault(workers, []).append(len(records) / throughput.seconds)
                 trials = [s for r in records for s in r.steps]
                 success = sum(s.success for s in trials) / len(trials)
-    return runs, success
+    return runs, rounds, success
 
 
 def writer_rate(cfg: BenchSimConfig, spec) -> float:
@@ -100,10 +105,11 @@ def bench_sim(cfg: BenchSimConfig) -> dict:
 
     object_set = load_object_set(cfg.objects)
     spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, keep_images=False)
-    by_backend, success = {}, None
+    by_backend, success, rounds = {}, None, None
     for backend in cfg.backend:
-        runs, success = _rates(cfg, spec, backend)
+        runs, per_round, success = _rates(cfg, spec, backend)
         by_backend[backend] = runs
+        rounds = rounds or per_round
     first = by_backend[cfg.backend[0]]
     medians = {w: statistics.median(v) for w, v in first.items()}
     base = medians[cfg.workers[0]]
@@ -118,9 +124,26 @@ def bench_sim(cfg: BenchSimConfig) -> dict:
     if {"local", "ray"} <= set(by_backend):
         result["ray_over_local"] = {w: result["by_backend"]["ray"][w] / result["by_backend"]["local"][w]
                                     for w in result["by_backend"]["local"]}
+    if cfg.sim.scene.layout != "single":
+        result |= _clutter_figures(cfg, spec, rounds, medians)
     if cfg.writer:
         result["writer_episodes_per_second"] = writer_rate(cfg, spec)
     return result
+
+
+def _clutter_figures(cfg: BenchSimConfig, spec, rounds: dict, attempts: dict) -> dict:
+    """Rounds per second, and single-object trials of the same planner and objects measured in this run, for
+    the cost of a clutter attempt against one of the paper's trials (settling a pile is the extra)."""
+    from dataclasses import replace
+
+    scene = replace(cfg.sim.scene, layout="single", num_objects=1, max_steps=None)  # the paper's trial
+    single = replace(spec, config=replace(cfg.sim, scene=scene))
+    w = cfg.workers[0]
+    runs, _, _ = _rates(cfg, single, cfg.backend[0], (w,), max(cfg.episodes, 50))
+    single_rate = statistics.median(runs[w])
+    return {"rounds_per_second": {str(k): statistics.median(v) for k, v in rounds.items()},
+            "single_trials_per_second": single_rate,
+            "attempt_cost_over_single": single_rate / attempts[w]}
 
 
 def run(cfg: BenchSimConfig) -> tuple[dict, str]:
@@ -137,6 +160,12 @@ def format_bench_sim(result: dict) -> str:
             lines.append(f"  {backend:<5} {w} worker(s): {tps:6.2f} trials/s (median), x{tps / base:.2f}")
     for w, ratio in result.get("ray_over_local", {}).items():
         lines.append(f"  ray / local at {w} worker(s): x{ratio:.2f}")
+    if "rounds_per_second" in result:
+        for w, rps in result["rounds_per_second"].items():
+            lines.append(f"  {w} worker(s): {rps:6.2f} rounds/s (median)")
+        w = next(iter(result["rounds_per_second"]))
+        lines.append(f"  a clutter attempt costs x{result['attempt_cost_over_single']:.2f} a single-object trial "
+                     f"({result['single_trials_per_second']:.2f} trials/s at {w} worker(s), measured in this run)")
     if "writer_episodes_per_second" in result:
         lines.append(f"  the driver's MCAP writer: {result['writer_episodes_per_second']:.0f} episodes/s (images "
                      "included): the ceiling of one collect, however many workers")
