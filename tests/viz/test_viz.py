@@ -119,3 +119,26 @@ def test_the_depth_colour_range_runs_from_the_tallest_object_to_the_floor():
     assert depth_range(depth, env) == pytest.approx((0.575, 0.625))
     assert depth_range(np.full((64, 64), 0.625, np.float32), env) == pytest.approx((0.615, 0.625))
     assert depth_range(depth) == pytest.approx((0.575, 0.625))  # without the config: the median floor
+
+
+def test_a_clutter_round_replays_attempt_by_attempt_and_draws_as_a_strip(tmp_path):
+    """Rerun: each attempt on the step timeline (and its place in the round on ``attempt``), the grasp labelled
+    with the object it took, the objects left as a curve; --png: one strip per round."""
+    sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
+    collect(CollectConfig(out=tmp_path / "pile.mcap", policy="heuristic", episodes=2, seed=4, progress=False, sim=sim))
+    from hybridgrasp.logs import read_episodes
+
+    rounds = list(read_episodes(tmp_path / "pile.mcap"))
+    attempts = sum(len(e.steps) for e in rounds)
+    result, _ = run(VizConfig(logs=(str(tmp_path / "pile.mcap"),), save=tmp_path / "p.rrd", png=tmp_path / "png"))
+    assert result["steps"] == attempts
+    assert [p.rsplit("/", 1)[1] for p in result["png"]] == ["round-00000.png", "round-00001.png"]
+    counts = rows_per_entity(tmp_path / "p.rrd")
+    assert counts["/heuristic/camera/grasp|LineStrips2D:labels"] == attempts
+    assert counts["/metrics/heuristic/objects_left|Scalars:scalars"] == attempts
+    labels = []
+    for chunk in RrdReader(tmp_path / "p.rrd").stream():
+        if chunk.entity_path == "/heuristic/camera/grasp" and not chunk.is_static:
+            batch = chunk.to_record_batch()
+            labels += [v[2] for v in batch.column("LineStrips2D:labels").to_pylist() if v is not None]
+    assert labels == [s.object_name or "nothing" for e in rounds for s in e.steps]

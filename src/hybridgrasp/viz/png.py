@@ -43,12 +43,53 @@ def draw_step(axes, label: str, episode, step) -> None:
         ax.set_yticks([])
 
 
+def _took(step) -> str:
+    if step.success:
+        return f"took {step.object_name}"
+    return f"{step.failure}" + (f" ({step.object_name})" if step.object_name else "")
+
+
+def round_strip(columns: dict[str, list], row: tuple, path: Path) -> Path:
+    """A clutter round as a strip: per label, the depth and planned grasp of each attempt left to right, each
+    titled with what the grasp took (or why it failed), the round's outcome on the row."""
+    plt = _matplotlib()
+    width = max(len(e.steps) for e in row)
+    fig, axes = plt.subplots(len(row), width, figsize=(2.3 * width, 2.7 * len(row)), squeeze=False)
+    for ax_row, (label, episode) in zip(axes, zip(columns, row, strict=True), strict=True):
+        half_open, pad = jaw_sizes(episode.env)
+        for k, ax in enumerate(ax_row):
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if k >= len(episode.steps):
+                ax.axis("off")
+                continue
+            step = episode.steps[k]
+            lo, hi = depth_range(step.depth, episode.env)
+            ax.imshow(step.depth, cmap="viridis_r", vmin=lo, vmax=hi)
+            color = "lime" if step.success else "red"
+            for strip in jaw_strips(step.grasp, half_open, pad):
+                ax.plot(strip[:, 0] - 0.5, strip[:, 1] - 0.5, color=color, linewidth=2)
+            ax.set_title(f"{k + 1}: {_took(step)}", fontsize=7)
+        ax_row[0].set_ylabel(f"{label}\ncleared {len(episode.cleared)}/{episode.placed}"
+                             + (f", lost {len(episode.lost)}" if episode.lost else ""), fontsize=8)
+    first = row[0]
+    fig.suptitle(f"round {first.episode} (seed {first.seed}): {', '.join(first.objects)}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def write_pngs(columns: dict[str, list], out: Path) -> list[Path]:
-    """One PNG per episode row: for each label, its three panels of the episode's first step."""
+    """One PNG per episode row and step: for each label, its three panels of that step; a clutter round is one
+    strip per round instead (``round_strip``)."""
     plt = _matplotlib()
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     for row in zip(*columns.values(), strict=True):
+        if row[0].layout != "single":
+            paths.append(round_strip(columns, row, out / f"round-{row[0].episode:05d}.png"))
+            continue
         for k in range(max(len(e.steps) for e in row)):
             fig, axes = plt.subplots(len(row), 3, figsize=(9, 3.1 * len(row)), squeeze=False)
             for ax_row, (label, episode) in zip(axes, zip(columns, row, strict=True), strict=True):

@@ -39,8 +39,11 @@ def log_step(rec, label: str, episode, step) -> None:
     color = OK if step.success else FAIL
     rec.log(f"/{label}/camera/depth", rr.DepthImage(step.depth, meter=1.0, colormap="viridis",
                                                      depth_range=depth_range(step.depth, episode.env)))
+    clutter = episode.layout != "single"
+    took = (step.object_name or "nothing") if clutter else None
     rec.log(f"/{label}/camera/grasp", rr.LineStrips2D(jaw_strips(step.grasp, half_open, pad), colors=color,
-                                                       radii=0.6))
+                                                       radii=0.6, labels=["", "", took] if clutter else None,
+                                                       show_labels=clutter))
     rec.log(f"/{label}/camera/grasp_centre", rr.Points2D([[step.grasp.u + 0.5, step.grasp.v + 0.5]], colors=color,
                                                           radii=1.2))
     if step.position_probability is not None:
@@ -50,11 +53,19 @@ def log_step(rec, label: str, episode, step) -> None:
     rec.log(f"/metrics/{label}/success", rr.Scalars(float(step.success)))
     rec.log(f"/metrics/{label}/reward", rr.Scalars(step.reward))
     outcome = "success" if step.success else f"failure ({step.failure})"
-    rec.log(f"/info/{label}", rr.TextDocument(
-        f"**{label}**: planner `{episode.planner}`, episode {episode.episode} (seed {episode.seed})\n\n"
-        f"objects: {', '.join(episode.objects)}\n\n"
-        f"grasp u={step.grasp.u} v={step.grasp.v} phi={np.degrees(step.grasp.angle):.1f} deg "
-        f"({step.source}): {outcome}", media_type="text/markdown"))
+    text = (f"**{label}**: planner `{episode.planner}`, episode {episode.episode} (seed {episode.seed})\n\n"
+            f"objects: {', '.join(episode.objects)}\n\n"
+            f"grasp u={step.grasp.u} v={step.grasp.v} phi={np.degrees(step.grasp.angle):.1f} deg "
+            f"({step.source}): {outcome}")
+    if clutter:
+        rec.log(f"/metrics/{label}/objects_left", rr.Scalars(float(len(step.objects) - step.success)))
+        text += (f"\n\nattempt {step.step + 1} of the round; in the bin: {', '.join(step.objects)}; "
+                 f"{'took' if step.success else 'touched'}: {step.object_name or 'nothing'}")
+        if step is episode.steps[-1]:
+            text += (f"\n\nround over: cleared {', '.join(episode.cleared) or 'none'} "
+                     f"({len(episode.cleared)} of {episode.placed})"
+                     + (f"; lost {', '.join(episode.lost)}" if episode.lost else ""))
+    rec.log(f"/info/{label}", rr.TextDocument(text, media_type="text/markdown"))
 
 
 def record(columns: dict[str, list], sink) -> int:
@@ -70,6 +81,7 @@ def record(columns: dict[str, list], sink) -> int:
         for k in range(max(len(e.steps) for e in row)):
             rec.set_time("episode", sequence=row[0].episode)
             rec.set_time("step", sequence=tick)
+            rec.set_time("attempt", sequence=k)
             for label, episode in zip(labels, row, strict=True):
                 if k < len(episode.steps):
                     log_step(rec, label, episode, episode.steps[k])
