@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -12,7 +13,7 @@ from pathlib import Path
 from hybridgrasp.collect.backends import BackendOptions, make_runner
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
-from hybridgrasp.logs.records import per_object_lines, summarize
+from hybridgrasp.logs.records import clutter_metrics, per_object_lines, summarize
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -114,6 +115,7 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
     write_config(cfg, cfg.out.with_suffix(".config.json"))
     todo = [i for i in range(cfg.episodes) if i not in done]
     outcomes: list[tuple[str, bool]] = []
+    rounds = []  # a clutter round's figures without its images
     start = time.perf_counter()
     bar = tqdm(total=len(todo), unit="ep", disable=not cfg.progress, dynamic_ncols=True, desc="collect",
                mininterval=0.5)
@@ -121,6 +123,9 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
         for record in runner.run(todo):
             writer.write(record)
             outcomes += record.outcomes()
+            if record.layout != "single":
+                rounds.append(dataclasses.replace(record, steps=tuple(
+                    dataclasses.replace(s, depth=None, position_probability=None, angle=None) for s in record.steps)))
             elapsed = time.perf_counter() - start
             bar.set_postfix(trials_s=f"{len(outcomes) / elapsed:.1f}",
                             success=f"{sum(o for _, o in outcomes) / len(outcomes):.1%}")
@@ -136,7 +141,7 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
             "ray_nodes": getattr(runner, "nodes", None), "ray_replaced_actors": getattr(runner, "replaced", None),
             "seconds": elapsed, "trials_per_second": len(outcomes) / elapsed if elapsed else float("nan"),
             "recording_seconds": writer.seconds, "recording_fraction": writer.seconds / elapsed if elapsed else 0.0,
-            "bytes": size, "bytes_per_episode": size / cfg.episodes}
+            "bytes": size, "bytes_per_episode": size / cfg.episodes, "clutter": clutter_metrics(rounds)}
 
 
 def format_summary(result: dict) -> str:
@@ -144,6 +149,11 @@ def format_summary(result: dict) -> str:
              f"  success {result['success_rate']:.1%} overall; {result['trials_per_second']:.2f} trials/s with "
              f"{result['workers']} worker(s); recording {result['recording_fraction']:.1%} of the time; "
              f"{result['bytes_per_episode'] / 1000:.1f} kB/episode"]
+    c = result.get("clutter")
+    if c:
+        lines.append(f"  clutter: {c['rounds']} rounds this run, GSR {c['gsr']:.1%}, DR {c['dr']:.1%} "
+                     f"({c['cleared']} of {c['placed']} placed cleared, {c['lost']} lost), "
+                     f"{c['attempts_per_cleared']:.2f} attempts per cleared object")
     return "\n".join(lines + per_object_lines(result["per_object"]))
 
 
