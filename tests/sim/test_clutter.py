@@ -91,7 +91,7 @@ def test_an_object_at_rest_outside_the_grasp_area_is_counted_and_stays_in_play()
         env.reset(seed=5)
         world = env.world
         world.p.resetBasePositionAndOrientation(world.bodies[0], [0.21, 0.0, 0.05], [0, 0, 0, 1])  # by a wall
-        world._settle()
+        world.settle()
         assert world.remove_lost() == [] and world.outside_grasp_area() == [world.names[0]]
     finally:
         env.close()

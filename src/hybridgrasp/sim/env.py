@@ -108,6 +108,8 @@ class GraspEnv(gym.Env):
         if outcome.success and scene.num_objects > 1:
             self.world.remove(self.world.names.index(outcome.object_name))
             self.cleared.append(outcome.object_name)
+        if scene.layout != "single":  # what the attempt disturbed (a slipped object, a nudged pile) comes to rest
+            self.world.settle()  # before the next image is taken
         self.lost += self.world.remove_lost()  # knocked out of the bin: removed, not cleared (clutter layouts)
         self.failures = 0 if outcome.success else self.failures + 1
         single = scene.num_objects == 1

@@ -128,15 +128,16 @@ class BinWorld:
         except pb.error:
             raise UserError(f"PyBullet could not load object {spec.name!r} from {spec.urdf}") from None
 
-    def _settle(self) -> None:
+    def settle(self) -> float:
+        """Simulate until every object is at rest (checked every 8 steps, at most settle_max_time); the seconds
+        it took."""
         phys = self.config.physics
         steps = int(phys.settle_max_time / phys.time_step)
         for i in range(steps):
             self.step()
             if i % 8 == 7 and self._at_rest():
-                self.settle_time = (i + 1) * phys.time_step
-                return
-        self.settle_time = steps * phys.time_step
+                return (i + 1) * phys.time_step
+        return steps * phys.time_step
 
     def _at_rest(self) -> bool:
         limit = self.config.physics.rest_speed
@@ -160,7 +161,7 @@ class BinWorld:
                 self.names.append(name)
         else:
             self._place(layout, names, rng)
-        self._settle()
+        self.settle_time = self.settle()
         self.fell_out = self.remove_lost()
         self.outside = self.outside_grasp_area()
 
