@@ -497,3 +497,53 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
     assert main(["train", "hpg", "--recipe", "ours", "--out", str(tmp_path / "b")]) == 2
     assert "--pretrain-batches" in capsys.readouterr().err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_round_level_advantages_and_discounted_returns_by_hand():
+    """A round of 4 attempts (fail, success, fail, success) and a single grasp: reward-to-go over the round's
+    remaining attempts (Eq. 6), discounted with gamma = 0.5, centred in the frozen phase (Eq. 7)."""
+    from hybridgrasp.train.hpg import episode_returns
+
+    batch = Batch(np.zeros((5, 2, 2), np.float32), np.zeros(5, int), np.zeros(5), np.array([0.0, 1, 0, 1, 1]),
+                  np.array([7, 7, 7, 7, 8]))
+    assert advantages(batch, PRETRAIN).tolist() == [2.0, 2.0, 1.0, 1.0, 1.0]
+    assert advantages(batch, PRETRAIN, gamma=0.5).tolist() == [0.625, 1.25, 0.5, 1.0, 1.0]
+    assert advantages(batch, FROZEN).tolist() == pytest.approx([0.6, 0.6, -0.4, -0.4, -0.4])
+    # logged rows drawn at random: each row's return over its whole episode, two logs with the same episode ids
+    source = np.array(["b", "a", "a", "b", "a", "a"])
+    episode = np.array([3, 3, 3, 3, 3, 4])
+    step = np.array([1, 2, 0, 0, 1, 0])
+    reward = np.array([1.0, 1, 0, 0, 1, 1])
+    assert episode_returns(source, episode, step, reward, 1.0).tolist() == [1, 1, 2, 1, 2, 1]
+    assert episode_returns(source, episode, step, reward, 0.5).tolist() == [1, 1, 0.75, 0.5, 1.5, 1]
+    assert advantages(Batch(*[np.zeros(2)] * 4, np.array([0, 0]), returns=np.array([3.0, 1.0])), PRETRAIN).tolist() \
+        == [3.0, 1.0]  # the rows' own returns, not the batch's partial episodes
+
+
+@pytest.mark.slow
+def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exactly(tmp_path, monkeypatch):
+    """train hpg --sim.scene.layout pile: each iteration's episodes are whole rounds (several attempts), and a
+    run killed while collecting an iteration's rounds resumes to the weights of an uninterrupted run."""
+    from hybridgrasp.logs.reader import read_episodes
+    from hybridgrasp.train import hpg
+
+    pile = SimConfig(scene=SceneConfig(image_size=32, layout="pile", num_objects=3))
+    train_pg(tiny(tmp_path / "b", sim=pile, gamma=0.9), "hpg")
+    rounds = [e for f in sorted((tmp_path / "b").glob("rollouts-*.mcap")) for e in read_episodes(f, images=False)
+              if e.planner == "hpg"]
+    assert len(rounds) == 4 * 2 and any(len(e.steps) > 1 for e in rounds) and all(e.layout == "pile" for e in rounds)
+    calls, real = [], hpg.Batch.of
+
+    def interrupted(episodes):
+        calls.append(1)
+        if len(calls) == 3:  # iteration 2's rounds are in, its update not yet made
+            raise KeyboardInterrupt
+        return real(episodes)
+
+    monkeypatch.setattr(hpg.Batch, "of", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train_pg(tiny(tmp_path / "a", sim=pile, gamma=0.9), "hpg")
+    monkeypatch.setattr(hpg.Batch, "of", real)
+    train_pg(tiny(tmp_path / "a", sim=pile, gamma=0.9, resume=True), "hpg")
+    resumed, straight = weights(tmp_path / "a"), weights(tmp_path / "b")
+    assert all(torch.equal(resumed[k], straight[k]) for k in straight)

@@ -88,10 +88,17 @@ class Episode:
         return [(s.object_name or missed, s.success) for s in self.steps]
 
 
-def reward_to_go(rewards: np.ndarray | list[float]) -> np.ndarray:
-    """The paper's return (Eq. 6): R_t = sum_{t' >= t} r_t' within one episode."""
+def reward_to_go(rewards: np.ndarray | list[float], gamma: float = 1.0) -> np.ndarray:
+    """The paper's return (Eq. 6): R_t = sum_{t' >= t} r_t' within one episode (a round's remaining steps);
+    with ``gamma`` < 1 the discounted variant, sum_{t' >= t} gamma^(t' - t) r_t'."""
     r = np.asarray(rewards, dtype=np.float64)
-    return np.cumsum(r[::-1])[::-1].copy()
+    if gamma == 1.0:
+        return np.cumsum(r[::-1])[::-1].copy()
+    out, running = np.zeros_like(r), 0.0
+    for t in range(len(r) - 1, -1, -1):
+        running = r[t] + gamma * running
+        out[t] = running
+    return out
 
 
 def summarize(outcomes: Iterable[tuple[str, bool]]) -> dict:

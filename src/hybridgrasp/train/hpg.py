@@ -84,6 +84,9 @@ class Batch:
     """(N,) reward of each grasp."""
     episode: np.ndarray
     """(N,) episode of each grasp, in time order within an episode."""
+    returns: np.ndarray | None = None
+    """(N,) each grasp's return, where the batch does not hold its whole episode (logged rows drawn at random:
+    computed over the whole episode when the rows were read); None: from ``reward`` within the batch."""
 
     @classmethod
     def of(cls, episodes) -> Batch:
@@ -100,13 +103,31 @@ def centred(advantages: np.ndarray | list[float]) -> np.ndarray:
     return a - a.mean() if a.size else a
 
 
-def advantages(batch: Batch, phase: str) -> np.ndarray:
-    """Eq. 6 (reward-to-go within each episode); in the frozen phase, Eq. 7 (centred on the batch mean)."""
-    out = np.zeros(len(batch.reward))
-    for episode in np.unique(batch.episode):
-        idx = np.nonzero(batch.episode == episode)[0]
-        out[idx] = reward_to_go(batch.reward[idx])
+def advantages(batch: Batch, phase: str, gamma: float = 1.0) -> np.ndarray:
+    """Eq. 6 (reward-to-go within each episode, discounted by ``gamma``); in the frozen phase, Eq. 7 (centred
+    on the batch mean)."""
+    if batch.returns is not None:
+        out = np.asarray(batch.returns, dtype=np.float64)
+    else:
+        out = np.zeros(len(batch.reward))
+        for episode in np.unique(batch.episode):
+            idx = np.nonzero(batch.episode == episode)[0]
+            out[idx] = reward_to_go(batch.reward[idx], gamma)
     return centred(out) if phase == FROZEN else out
+
+
+def episode_returns(source: np.ndarray, episode: np.ndarray, step: np.ndarray, reward: np.ndarray,
+                    gamma: float) -> np.ndarray:
+    """Each logged row's return over its whole episode (rows of one episode share source and episode, ordered
+    by step)."""
+    out = np.zeros(len(reward))
+    order = np.lexsort((step, episode, source))
+    keys = np.stack([np.unique(source, return_inverse=True)[1][order], episode[order]], axis=1)
+    starts = np.flatnonzero(np.r_[True, np.any(keys[1:] != keys[:-1], axis=1)])
+    for a, b in zip(starts, np.r_[starts[1:], len(order)], strict=True):
+        rows = order[a:b]
+        out[rows] = reward_to_go(reward[rows], gamma)
+    return out
 
 
 # 3. The update ---------------------------------------------------------------------------------------------
@@ -160,9 +181,9 @@ class AngleTerm:
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, angle: AngleTerm = AngleTerm()) -> dict:
+            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0) -> dict:
     """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
-    adv_all = advantages(batch, phase)
+    adv_all = advantages(batch, phase, gamma)
     # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
     keep = np.flatnonzero(adv_all != 0)
@@ -224,7 +245,9 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
     seeded order, so that a batch is a function of the iteration alone (resumable)."""
     from hybridgrasp.datasets.pg import read_pg_rows
 
-    rows, size = read_pg_rows(directory), cfg.pretrain_batch or cfg.batch
+    rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
+    rows["returns"] = episode_returns(rows["source"], rows["episode"], rows["step"], rows["reward"], cfg.gamma)
+    size = cfg.pretrain_batch or cfg.batch
     h, w = rows["depth"].shape[1:]
     image = cfg.sim.scene.image_size
     if (h, w) != (image, image):
@@ -235,7 +258,7 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
         pos = np.arange(size) + iteration * size
         orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
-        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode")))
+        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns")))
 
     return batch
 
@@ -308,7 +331,7 @@ class Trainer:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term)
+        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma)
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:

@@ -70,9 +70,13 @@ class PGConfig(Validated, BackendOptions):
     iterations: int = 1500
     """Policy-gradient iterations (paper: 1500)."""
     batch: int = 16
-    """Grasps collected per iteration (the paper does not say; ours)."""
+    """Episodes collected per iteration (the paper does not say; ours): one grasp each on single objects, a
+    whole round each with --sim.scene.layout pile|packed."""
     lr: float = 3e-4
     """Adam learning rate (the paper does not say; ours)."""
+    gamma: float = 1.0
+    """Discount of the return over a clutter round's remaining attempts: 1 is the paper's undiscounted
+    reward-to-go (section 3); below 1 the discounted variant. Single-object episodes have one step: no effect."""
     objects: str = "builtin"
     """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
     out as <name>/model.urdf."""
@@ -133,6 +137,8 @@ class PGConfig(Validated, BackendOptions):
         require_choice("angle_step", self.angle_step, ANGLE_STEPS)
         require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
         require_choice("upsample", self.upsample, UPSAMPLING)
+        if not 0.0 < self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
             require_int(name, getattr(self, name), 1)
         require_int("workers", self.workers, 1, 64)
