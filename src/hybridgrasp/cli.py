@@ -45,6 +45,8 @@ COMMANDS: tuple[Command, ...] = (
             "hybridgrasp.train.recipes:preset"),
     Command(("train", "vpg"), "hybridgrasp.train.recipes:TrainVPGConfig", "hybridgrasp.train.hpg:run_vpg",
             "train the hybrid policy with Vanilla-PG (Eq. 6 throughout)", "hybridgrasp.train.recipes:preset"),
+    Command(("train", "hac"), "hybridgrasp.train.hac:TrainHACConfig", "hybridgrasp.train.hac:run",
+            "train the hybrid actor-critic off-policy from logged grasps (every attempt, failures included)"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("train", "agreement"), "hybridgrasp.train.agreement:AgreementConfig", "hybridgrasp.train.agreement:run",

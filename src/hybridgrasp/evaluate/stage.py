@@ -102,7 +102,8 @@ def training_seeds(method: Method) -> set[int]:
     if cfg_path.is_file():
         cfg = json.loads(cfg_path.read_text())
         seeds.update(int(cfg[k]) for k in ("seed", "eval_seed") if k in cfg)
-        for data in filter(None, (cfg.get(k) for k in ("data", "from_batches", "pretrain_batches"))):
+        datasets = [cfg.get(k) for k in ("data", "from_batches", "pretrain_batches")] + list(cfg.get("batches") or ())
+        for data in filter(None, datasets):
             card = Path(data) / "dataset.json"
             if card.is_file():
                 for source in json.loads(card.read_text()).get("sources", []):

@@ -96,6 +96,7 @@ _BUILTIN: dict[str, str] = {
     "hpg": "hybridgrasp.policies.hpg",
     "vpg": "hybridgrasp.policies.hpg",
     "hpg-explore": "hybridgrasp.policies.hpg",
+    "hac": "hybridgrasp.policies.hac",
 }
 
 

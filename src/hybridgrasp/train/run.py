@@ -136,10 +136,9 @@ def seen_objects(config: dict) -> dict[str, list[str] | None]:
     from hybridgrasp.sim.objects import load_object_set
 
     seen: dict[str, list[str] | None] = {}
-    for key in ("data", "pretrain_batches"):
-        if not config.get(key):
-            continue
-        card_path = Path(config[key]) / "dataset.json"
+    datasets = [config[k] for k in ("data", "pretrain_batches") if config.get(k)] + list(config.get("batches") or ())
+    for directory in datasets:
+        card_path = Path(directory) / "dataset.json"
         card = json.loads(card_path.read_text()) if card_path.is_file() else {}
         if "object_sets" in card:
             seen.update(card["object_sets"])
@@ -147,7 +146,8 @@ def seen_objects(config: dict) -> dict[str, list[str] | None]:
             name = _log_object_set(source["path"])
             if name is not None:
                 seen.setdefault(name, None)
-    if config.get("objects") and "iterations" in config:  # a policy-gradient run also rolls out online
+    online = config.get("online_iterations", 1) if "batches" in config else "iterations" in config
+    if config.get("objects") and online:  # a policy-gradient run (or an online actor-critic) learns online too
         try:
             seen[load_object_set(config["objects"]).source] = None
         except UserError:

@@ -1,0 +1,386 @@
+"""``hybridgrasp train hac``: the hybrid actor-critic (``policies.hac``), off-policy from logged grasps.
+
+1. Replay: every row of the `dataset pg` directories (every logged attempt, failures included, from any
+   planner), each with the index of its next attempt in the same round (-1 at a round's end); online rounds
+   are appended as they are collected, and read back from the run's own MCAP logs when it resumes.
+2. The critic: Q(s, p, phi) regresses the one-step target r + gamma max_p' Q'(s', p', x'_p'(s')) (r alone at a
+   round's end, so a single-object attempt regresses its reward), Q' a Polyak-averaged target network;
+   binary cross-entropy on target / Q_max against the critic's sigmoid.
+3. The actor: x ascends Q(s, p, x_p(s)) at the logged pixels (deterministic policy gradient), the critic's
+   weights held fixed and the features detached: the encoder learns from the critic alone.
+4. The loop: --iterations offline steps, then --online-iterations of collecting rounds (epsilon: the
+   heuristic's grasp; otherwise the greedy pixel, the angle perturbed by sigma), each followed by
+   --updates-per-iteration steps on the whole replay; evaluations, checkpoints (with the target network and
+   the optimizer), curves and the Rerun stream as ``train hpg``'s.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import torch
+from tyro.conf import UseAppendAction
+
+from hybridgrasp.collect.backends import BackendOptions
+from hybridgrasp.config import Validated, require_int, require_positive, to_jsonable
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.base import PlannerSettings
+from hybridgrasp.policies.checkpoint import load_weights, save_weights
+from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic, angle_code, q_max_for
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.sim.config import SimConfig
+from hybridgrasp.train.run import RunDir, SegmentLogs, training_stream, write_eval_curve
+
+TARGET = "target.safetensors"
+OFFLINE, ONLINE = "offline", "online"
+RESUME_MAY_CHANGE = ("out", "resume", "stop_after", "workers", "backend", "ray_address", "progress", "json", "rerun")
+
+
+@dataclass(frozen=True)
+class TrainHACConfig(Validated, BackendOptions):
+    """Train the hybrid actor-critic off-policy from logged grasps (`dataset pg` directories), then online;
+    checkpoints, curves and MCAP logs in --out."""
+
+    batches: Annotated[tuple[str, ...], UseAppendAction] = ()
+    """`dataset pg` directories (paths or URLs), repeatable: every attempt they hold is replay data."""
+    out: Path = Path("runs/hac")
+    """Run directory."""
+    iterations: int = 2000
+    """Offline gradient steps on the logged rows."""
+    online_iterations: int = 0
+    """Then this many online iterations: collect --online-episodes rounds, take --updates-per-iteration steps."""
+    online_episodes: int = 16
+    """Episodes (single grasps, or clutter rounds) collected per online iteration."""
+    updates_per_iteration: int = 16
+    """Gradient steps after each online iteration's collection, on the whole replay."""
+    batch: int = 32
+    """Rows per gradient step."""
+    lr: float = 3e-4
+    """Adam learning rate, for all weights."""
+    gamma: float = 0.9
+    """Discount of the critic's one-step target across a clutter round (a single-object attempt ends its
+    episode: no effect there). Below 1 so that Q is bounded by 1 / (1 - gamma) (docs/hac.md)."""
+    tau: float = 0.01
+    """Polyak rate of the target network: Q' <- (1 - tau) Q' + tau Q after every step."""
+    epsilon: float = 0.2
+    """Online: the heuristic plans the grasp with this probability."""
+    sigma: float = 0.1
+    """Online: standard deviation (radians) of the noise on the greedy angle."""
+    successes_only: bool = False
+    """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
+    upsample: str = "resize"
+    """Encoder upsampling (H-PG's `--upsample`): 'resize' (our default for H-PG too) or 'transposed'."""
+    objects: str = "builtin"
+    """Object set of the online rounds and the evaluations."""
+    seed: int = 0
+    """Seed of initialisation, mini-batches and the online rounds."""
+    eval_every: int = 250
+    """Evaluate the greedy policy every this many iterations (offline steps and online iterations alike)."""
+    eval_episodes: int = 32
+    """Evaluation episodes each time, on fixed seeds disjoint from the training seeds."""
+    eval_seed: int = 1_000_003
+    """Base seed of the evaluation scenes."""
+    checkpoint_every: int = 250
+    """Checkpoint every this many iterations: a kill loses at most this many."""
+    workers: int = 1
+    """Worker processes for the online rounds and the evaluations."""
+    resume: bool = False
+    """Continue from the last checkpoint of --out."""
+    stop_after: int | None = None
+    """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
+    rerun: bool = False
+    """Also stream the curves and sample Q and angle maps to <out>/training.rrd."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the final figures as one JSON object on stdout."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator parameters (the online rounds and the evaluations)."""
+
+    def validate(self) -> None:
+        from hybridgrasp.policies.hpg import UPSAMPLING
+
+        if not self.batches:
+            raise ValueError("batches must name at least one `dataset pg` directory (--batches DIR)")
+        for name in ("iterations", "online_episodes", "updates_per_iteration", "batch", "eval_every",
+                     "eval_episodes", "checkpoint_every"):
+            require_int(name, getattr(self, name), 1)
+        require_int("online_iterations", self.online_iterations, 0)
+        require_int("workers", self.workers, 1, 64)
+        require_int("seed", self.seed, 0)
+        for name in ("lr", "tau"):
+            require_positive(name, getattr(self, name))
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma must be in (0, 1), got {self.gamma}")
+        for name in ("epsilon", "tau"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.sigma < 0:
+            raise ValueError(f"sigma must be non-negative, got {self.sigma}")
+        if self.upsample not in UPSAMPLING:
+            raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
+        if self.stop_after is not None:
+            require_int("stop_after", self.stop_after, 1)
+        if self.eval_seed == self.seed:
+            raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
+        self.validate_backend()
+
+    @property
+    def total(self) -> int:
+        return self.iterations + self.online_iterations
+
+
+# 1. Replay -------------------------------------------------------------------------------------------------
+
+class Replay:
+    """Attempts in memory: depth, pixel, angle, reward, and ``next``: the row of the same round's next attempt
+    (-1 where the round ended)."""
+
+    def __init__(self) -> None:
+        self.depth = np.zeros((0, 1, 1), np.float32)
+        self.pixel = np.zeros(0, np.int64)
+        self.angle = np.zeros(0, np.float32)
+        self.reward = np.zeros(0, np.float32)
+        self.next = np.zeros(0, np.int64)
+
+    def __len__(self) -> int:
+        return len(self.reward)
+
+    def add(self, depth, pixel, angle, reward, keys: list[tuple], steps) -> None:
+        """Rows with their round keys (source, episode) and steps; links each to its round's next step among
+        the rows added together."""
+        base = len(self)
+        index = {(k, int(s)): base + i for i, (k, s) in enumerate(zip(keys, steps, strict=True))}
+        nxt = np.array([index.get((k, int(s) + 1), -1) for k, s in zip(keys, steps, strict=True)], np.int64)
+        self.depth = np.concatenate([self.depth, depth]) if base else np.asarray(depth, np.float32)
+        self.pixel = np.concatenate([self.pixel, np.asarray(pixel, np.int64)])
+        self.angle = np.concatenate([self.angle, np.asarray(angle, np.float32)])
+        self.reward = np.concatenate([self.reward, np.asarray(reward, np.float32)])
+        self.next = np.concatenate([self.next, nxt])
+
+    def add_episodes(self, episodes, tag: str) -> None:
+        steps = [(e.episode, s) for e in episodes for s in e.steps]
+        if not steps:
+            return
+        self.add(np.stack([s.depth for _, s in steps]), [s.grasp.index(s.depth.shape[1]) for _, s in steps],
+                 [s.grasp.angle for _, s in steps], [s.reward for _, s in steps],
+                 [(tag, e) for e, _ in steps], [s.step for _, s in steps])
+
+    def keep_successes(self) -> None:
+        keep = self.reward > 0
+        self.depth, self.pixel, self.angle, self.reward = (a[keep] for a in (self.depth, self.pixel, self.angle,
+                                                                              self.reward))
+        self.next = np.full(int(keep.sum()), -1, np.int64)  # a success's next attempt is gone with the failures
+
+
+def read_replay(cfg: TrainHACConfig) -> Replay:
+    from hybridgrasp.datasets.pg import read_pg_rows
+
+    replay = Replay()
+    image = cfg.sim.scene.image_size
+    for directory in cfg.batches:
+        rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
+        if rows["depth"].shape[1:] != (image, image):
+            h, w = rows["depth"].shape[1:]
+            raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {image}x{image}")
+        keys = [(directory, str(s), int(e)) for s, e in zip(rows["source"], rows["episode"], strict=True)]
+        replay.add(rows["depth"], rows["pixel"], rows["angle"], rows["reward"], keys, rows["step"])
+    if cfg.successes_only:
+        replay.keep_successes()
+    if len(replay) == 0:
+        raise UserError(f"{', '.join(cfg.batches)} hold no rows to learn from")
+    return replay
+
+
+# 2-3. The update -------------------------------------------------------------------------------------------
+
+def critic_targets(model: HybridCritic, target: HybridCritic, replay: Replay, idx: np.ndarray,
+                   gamma: float) -> torch.Tensor:
+    """r + gamma max_p' Q'(s', p', x'_p'(s')) for rows with a next attempt, r where the round ended."""
+    reward = torch.as_tensor(replay.reward[idx], dtype=torch.float32)
+    nxt = replay.next[idx]
+    out = reward.clone()
+    has = np.flatnonzero(nxt >= 0)
+    if has.size:
+        with torch.no_grad():
+            q, _ = target.grid(target.features(preprocess(replay.depth[nxt[has]])))
+            out[has] = reward[has] + gamma * q.max(dim=1).values
+    return out
+
+
+def actor_objective(model: HybridCritic, points: torch.Tensor) -> torch.Tensor:
+    """Q(s, p, x_p(s)) at the given pixel features, as the actor sees it: the gradient reaches the actor alone
+    (the features detached: the encoder learns from the critic; the critic's weights held fixed)."""
+    held = points.detach()
+    fixed = {k: v.detach() for k, v in model.critic.named_parameters()}
+    z = torch.func.functional_call(model.critic, fixed, (torch.cat([held, angle_code(model.angle_of(held))], -1),))
+    return model.q_max * torch.sigmoid(z[..., 0])
+
+
+def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.Optimizer, replay: Replay,
+             idx: np.ndarray, gamma: float, tau: float) -> dict:
+    """One step: the critic's cross-entropy against its target and the actor's -Q at the logged pixels; then
+    the target network's Polyak update."""
+    depth = replay.depth[idx]
+    y = critic_targets(model, target, replay, idx, gamma)
+    features = model.features(preprocess(depth))
+    points = model.at(features, torch.as_tensor(replay.pixel[idx]), depth.shape[-2:])
+    logit = model.q_logit(points, torch.as_tensor(replay.angle[idx]))
+    critic_loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, (y / model.q_max).clamp(0, 1))
+    actor_q = actor_objective(model, points)
+    optimizer.zero_grad(set_to_none=True)
+    (critic_loss - actor_q.mean()).backward()
+    optimizer.step()
+    with torch.no_grad():
+        for p, q in zip(target.parameters(), model.parameters(), strict=True):
+            p.mul_(1 - tau).add_(q, alpha=tau)
+        return {"loss": critic_loss.item(), "actor_q": actor_q.mean().item(),
+                "q_logged": (model.q_max * torch.sigmoid(logit)).mean().item(), "target": y.mean().item()}
+
+
+def minibatch(cfg: TrainHACConfig, step: int, size: int) -> np.ndarray:
+    """A mini-batch drawn uniformly from the replay, a function of the step alone (resumable)."""
+    return np.random.default_rng([cfg.seed, 7, step]).integers(size, size=cfg.batch)
+
+
+# 4. The loop -----------------------------------------------------------------------------------------------
+
+class HACTrainer:
+    def __init__(self, cfg: TrainHACConfig) -> None:
+        from hybridgrasp.sim.world import check_robot
+
+        check_robot(cfg.sim)
+        self.cfg = cfg
+        self.replay = read_replay(cfg)
+        torch.manual_seed(cfg.seed)
+        q_max = q_max_for(cfg.gamma) if cfg.sim.scene.layout != "single" else 1.0
+        self.model = HybridCritic(upsample=cfg.upsample, q_max=q_max)
+        self.target = HybridCritic(upsample=cfg.upsample, q_max=q_max)
+        self.target.load_state_dict(self.model.state_dict())
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.run = RunDir(cfg, "hac", "iteration", RESUME_MAY_CHANGE)
+        self.meta = {"architecture": ARCHITECTURE, "hidden": 64, "upsample": cfg.upsample, "q_max": q_max}
+        self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": "train hac"})
+        self.stream = None
+        self.steps = 0
+
+    def start(self) -> int:
+        start = self.run.start(self.model, self.optimizer) or 0
+        if start:
+            load_weights(self.cfg.out, self.target, TARGET)
+            self._replay_logged_rounds()
+        self.run.prepare()
+        if not self.run.checkpointed:
+            self.checkpoint(start)
+        self.steps = self._steps_before(start)
+        self.stream = training_stream(self.cfg.rerun, "hac", self.cfg.out, "iteration")
+        return start
+
+    def _steps_before(self, it: int) -> int:
+        cfg = self.cfg
+        return min(it, cfg.iterations) + max(0, it - cfg.iterations) * cfg.updates_per_iteration
+
+    def _replay_logged_rounds(self) -> None:
+        """A resumed run's online rounds, from its own logs (those before the checkpoint are kept)."""
+        from hybridgrasp.logs.reader import read_episodes
+
+        for seg in sorted(self.cfg.out.glob("rollouts-*.mcap")):
+            episodes = [e for e in read_episodes(seg) if e.planner == "hac"]
+            for it in sorted({e.iteration for e in episodes}):
+                self.replay.add_episodes([e for e in episodes if e.iteration == it], f"online-{it}")
+
+    def checkpoint(self, it: int) -> None:
+        self.run.checkpoint(self.model, self.optimizer, it, self.meta)
+        save_weights(self.cfg.out, self.target.state_dict(), {**self.meta, "iteration": it}, TARGET)
+
+    def update(self, n: int) -> dict:
+        rows = []
+        self.model.train()
+        for _ in range(n):
+            rows.append(hac_step(self.model, self.target, self.optimizer, self.replay,
+                                 minibatch(self.cfg, self.steps, len(self.replay)), self.cfg.gamma, self.cfg.tau))
+            self.steps += 1
+        self.model.eval()
+        return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+
+    def collect(self, runner, it: int) -> float:
+        cfg = self.cfg
+        settings = PlannerSettings(epsilon=cfg.epsilon, sigma=cfg.sigma, weights=runner.publish(self.model.state_dict(),
+                                                                                                it))
+        first = (it - cfg.iterations) * cfg.online_episodes
+        episodes = list(runner.run(list(range(first, first + cfg.online_episodes)), settings))
+        self.logs.write(episodes, planner="hac", checkpoint=str(cfg.out), iteration=it)
+        self.replay.add_episodes(episodes, f"online-{it}")
+        trials = [s for e in episodes for s in e.steps]
+        return sum(s.success for s in trials) / len(trials)
+
+    def evaluate(self, runner, it: int) -> float:
+        settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(self.model.state_dict(), it + 1))
+        episodes = list(runner.run(list(range(self.cfg.eval_episodes)), settings, seed=self.cfg.eval_seed))
+        self.logs.write(episodes, planner="hac-eval", checkpoint=str(self.cfg.out), iteration=it)
+        first = episodes[0].steps[0]
+        self.stream.maps(it, first.depth, first.position_probability, first.angle)
+        trials = [s for e in episodes for s in e.steps]
+        return sum(s.success for s in trials) / len(trials)
+
+    def iteration(self, runner, it: int) -> dict:
+        cfg = self.cfg
+        online = it >= cfg.iterations
+        train_success = self.collect(runner, it) if online else None
+        stats = self.update(cfg.updates_per_iteration if online else 1)
+        row = {"iteration": it, "phase": ONLINE if online else OFFLINE, "epsilon": cfg.epsilon if online else None,
+               "sigma": cfg.sigma if online else None, "train_success": train_success, "replay": len(self.replay),
+               **stats, "eval_success": None}
+        if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.total:
+            row["eval_success"] = self.evaluate(runner, it)
+        self.stream.scalars(it, row)
+        self.run.append(row)
+        return row
+
+
+def train_hac(cfg: TrainHACConfig) -> dict:
+    from tqdm import tqdm
+
+    from hybridgrasp.collect.backends import make_runner
+    from hybridgrasp.collect.rollout import RolloutSpec
+    from hybridgrasp.sim.objects import load_object_set
+
+    load_object_set(cfg.objects)
+    trainer = HACTrainer(cfg)
+    start, t0 = trainer.start(), time.perf_counter()
+    end = cfg.total if cfg.stop_after is None else min(cfg.total, cfg.stop_after)
+    spec = RolloutSpec("hac", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
+    with make_runner(spec, cfg.workers, cfg) as runner:
+        trainer.logs.open(start)
+        try:
+            for it in tqdm(range(start, end), desc="train hac", unit="it", initial=start, total=cfg.total,
+                           disable=not cfg.progress, mininterval=1.0):
+                trainer.iteration(runner, it)
+                if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
+                    trainer.logs.close()
+                    trainer.checkpoint(it + 1)
+                    if it + 1 < end:
+                        trainer.logs.open(it + 1)
+        finally:
+            trainer.logs.close()
+            trainer.stream.close()
+    rows = trainer.run.metrics()
+    write_eval_curve(cfg.out, rows)
+    evals = [r for r in rows if r["eval_success"] is not None]
+    return {"out": str(cfg.out), "iterations": cfg.iterations, "online_iterations": cfg.online_iterations,
+            "replay_rows": len(trainer.replay), "seconds": time.perf_counter() - t0,
+            "final_eval_success": evals[-1]["eval_success"] if evals else None}
+
+
+def run(cfg: TrainHACConfig) -> tuple[dict, str]:
+    result = train_hac(cfg)
+    final = result["final_eval_success"]
+    return result, (f"train hac: {result['iterations']} offline + {result['online_iterations']} online iterations "
+                    f"on {result['replay_rows']} replay rows -> {result['out']} in {result['seconds']:.0f} s; last "
+                    f"evaluation success {'-' if final is None else f'{final:.1%}'}")
+

@@ -1,0 +1,148 @@
+"""The hybrid actor-critic: the critic's target, the actor's step, the target network, resume, the CLI."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from hybridgrasp.policies.hac import HybridCritic, angle_code
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.sim import SceneConfig, SimConfig
+from hybridgrasp.train.hac import Replay, TrainHACConfig, actor_objective, critic_targets, hac_step, train_hac
+
+TINY = SimConfig(scene=SceneConfig(image_size=32))
+
+
+def two_step_replay() -> Replay:
+    """A round of two attempts (a failure, then a success that ends it) and a lone single-object success."""
+    rng = np.random.default_rng(0)
+    replay = Replay()
+    replay.add(rng.random((3, 32, 32), dtype=np.float32) * 0.05 + 0.55, [40, 300, 500], [0.1, -0.4, 1.0],
+               [0.0, 1.0, 1.0], [("a", 1), ("a", 1), ("b", 1)], [0, 1, 0])
+    return replay
+
+
+def test_the_critics_target_on_a_hand_built_two_step_transition():
+    replay = two_step_replay()
+    assert replay.next.tolist() == [1, -1, -1]  # the failure's next attempt is row 1; the others end a round
+    torch.manual_seed(0)
+    model, target = HybridCritic(q_max=10.0), HybridCritic(q_max=10.0)
+    y = critic_targets(model, target, replay, np.array([0, 1, 2]), gamma=0.9)
+    with torch.no_grad():  # the max over the target's own feature grid, by hand, pixel by pixel
+        features = target.features(preprocess(replay.depth[1]))[0]
+        c, h, w = features.shape
+        best = max(target.q_max * torch.sigmoid(target.critic(torch.cat([f, angle_code(target.angle_of(f))])))[0]
+                   for f in (features[:, i, j] for i in range(h) for j in range(w)))
+    assert float(y[0]) == pytest.approx(0.0 + 0.9 * float(best), rel=1e-5)
+    assert y[1:].tolist() == [1.0, 1.0]
+    # the target network gives it, not the network being trained
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(1.0)
+    assert torch.equal(critic_targets(model, target, replay, np.array([0, 1, 2]), 0.9), y)
+
+
+def test_the_actors_step_moves_the_angle_toward_a_higher_q_on_a_toy_critic():
+    """A critic that reads only the angle, Q = sigmoid(cos 2(phi - 0.6)): the actor's gradient step turns x
+    toward 0.6 at every pixel, and leaves the critic and the encoder alone."""
+    torch.manual_seed(1)
+    model = HybridCritic(q_max=1.0)
+    with torch.no_grad():
+        last = model.critic[-1]
+        for layer in model.critic:
+            if isinstance(layer, torch.nn.Linear):
+                layer.weight.zero_()
+                layer.bias.zero_()
+        first = model.critic[0]
+        first.weight[0, 128], first.weight[0, 129] = math.cos(1.2), math.sin(1.2)  # relu(cos 2(phi - 0.6))
+        first.weight[1, 128], first.weight[1, 129] = -math.cos(1.2), -math.sin(1.2)
+        model.critic[2].weight[0, 0], model.critic[2].weight[1, 1] = 1.0, 1.0
+        last.weight[0, 0], last.weight[0, 1] = 1.0, -1.0
+    depth = torch.rand(2, 1, 32, 32) * 0.05
+    points = model.at(model.features(depth), torch.tensor([100, 700]), (32, 32))
+    before = model.angle_of(points).detach()
+    critic = {k: v.clone() for k, v in model.critic.state_dict().items()}
+    encoder = {k: v.clone() for k, v in model.encoder.state_dict().items()}
+    sgd = torch.optim.SGD(model.parameters(), lr=0.5)
+    for _ in range(30):
+        sgd.zero_grad()
+        (-actor_objective(model, points).mean()).backward()
+        sgd.step()
+    after = model.angle_of(points).detach()
+    gap = lambda a: torch.abs(torch.remainder(a - 0.6 + math.pi / 2, math.pi) - math.pi / 2)  # noqa: E731
+    assert torch.all(gap(after) < gap(before)) and torch.all(gap(after) < 0.2)
+    assert all(torch.equal(critic[k], v) for k, v in model.critic.state_dict().items())
+    assert all(torch.equal(encoder[k], v) for k, v in model.encoder.state_dict().items())
+
+
+def test_the_target_network_follows_by_polyak_averaging_only():
+    replay = two_step_replay()
+    torch.manual_seed(0)
+    model, target = HybridCritic(q_max=10.0), HybridCritic(q_max=10.0)
+    old = {k: v.clone() for k, v in target.state_dict().items()}
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    hac_step(model, target, optimizer, replay, np.array([0, 1, 2]), 0.9, tau=0.25)
+    new = model.state_dict()
+    for k, v in target.state_dict().items():
+        assert torch.allclose(v, 0.75 * old[k] + 0.25 * new[k], atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def batches(tmp_path_factory):
+    from hybridgrasp.collect.stage import CollectConfig, collect
+    from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
+
+    root = tmp_path_factory.mktemp("hac")
+    collect(CollectConfig(out=root / "h.mcap", episodes=12, seed=5, progress=False, sim=TINY))
+    build_pg_dataset(PGDatasetConfig(logs=(str(root / "h.mcap"),), out=root / "pg", progress=False))
+    return root / "pg"
+
+
+def tiny(out, batches, **kw):
+    return TrainHACConfig(**{**dict(batches=(str(batches),), out=out, iterations=3, online_iterations=3,
+                                    online_episodes=2, updates_per_iteration=2, batch=4, eval_every=3,
+                                    eval_episodes=2, checkpoint_every=2, progress=False, sim=TINY), **kw})
+
+
+@pytest.mark.slow
+def test_resume_mid_online_phase_gives_the_weights_of_an_uninterrupted_run(batches, tmp_path):
+    """Stopped after 4 of 6 iterations (one online iteration in), resumed: the same weights, target network and
+    metrics as a run straight through; the online rounds come back from the run's own logs."""
+    train_hac(tiny(tmp_path / "a", batches, stop_after=4))
+    result = train_hac(tiny(tmp_path / "a", batches, resume=True))
+    train_hac(tiny(tmp_path / "b", batches))
+    for name in ("model.safetensors", "target.safetensors"):
+        a, b = load_file(str(tmp_path / "a" / name)), load_file(str(tmp_path / "b" / name))
+        assert all(torch.equal(a[k], b[k]) for k in b)
+    rows = [[json.loads(line)["loss"] for line in (tmp_path / r / "metrics.jsonl").read_text().splitlines()]
+            for r in "ab"]
+    assert rows[0] == rows[1] and len(rows[0]) == 6
+    assert result["replay_rows"] > 12  # the logged rows and the online rounds
+
+
+@pytest.mark.slow
+def test_train_hac_from_the_cli_then_evaluate_it_and_bad_checkpoints_are_one_line(batches, tmp_path, capsys):
+    from hybridgrasp.cli import main
+
+    run = tmp_path / "run"
+    assert main(["train", "hac", "--batches", str(batches), "--iterations", "2", "--eval-every", "2",
+                 "--eval-episodes", "2", "--batch", "4", "--sim.scene.image-size", "32", "--out", str(run),
+                 "--no-progress", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["final_eval_success"] is not None and (run / "curve.png").is_file()
+    assert json.loads((run / "objects.json").read_text()) == {"builtin": sorted(
+        json.loads((batches / "dataset.json").read_text())["object_sets"]["builtin"])}
+    assert main(["evaluate", "--policy", f"hac={run}", "--trials", "2", "--seeds", "1", "--sim.scene.image-size",
+                 "32", "--allow-seen-objects", "--out", str(tmp_path / "ev"), "--no-progress"]) == 0
+    capsys.readouterr()
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "config.json").write_text(json.dumps({"architecture": "ggcnn"}))
+    (run / "model.safetensors").write_bytes(b"not safetensors")
+    for checkpoint, message in ((tmp_path / "bad", "holds a 'ggcnn' model"), (run, "not a readable safetensors")):
+        assert main(["collect", "--policy", "hac", "--checkpoint", str(checkpoint), "--episodes", "1",
+                     "--out", str(tmp_path / "c.mcap")]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
