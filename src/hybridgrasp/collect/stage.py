@@ -24,7 +24,7 @@ class CollectConfig(Validated, BackendOptions):
     out: Path = Path("runs/collect.mcap")
     """Output MCAP file; the resolved config is written beside it as <out>.config.json."""
     policy: str = "heuristic"
-    """Planner name (random, oracle, heuristic, ggcnn, hpg, vpg)."""
+    """Planner name (random, oracle, highest, heuristic, ggcnn, hpg, vpg, hac)."""
     checkpoint: Path | None = None
     """Run directory of a learned planner."""
     sample: bool = False
