@@ -1,1 +1,1 @@
-"""Grasp planners behind one protocol: random, oracle, highest, heuristic and the learned ones (ggcnn, hpg, vpg, hac)."""
+"""Grasp planners behind one protocol: random, oracle, highest, heuristic and the learned ggcnn, hpg, vpg, hac."""

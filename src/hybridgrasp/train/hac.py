@@ -34,7 +34,7 @@ from hybridgrasp.policies.checkpoint import load_weights, save_weights
 from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic, angle_code, q_max_for
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.config import SimConfig
-from hybridgrasp.train.run import RunDir, SegmentLogs, training_stream, write_eval_curve
+from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, training_stream, write_eval_curve
 
 TARGET = "target.safetensors"
 OFFLINE, ONLINE = "offline", "online"
@@ -320,13 +320,9 @@ class HACTrainer:
         return sum(s.success for s in trials) / len(trials)
 
     def evaluate(self, runner, it: int) -> float:
-        settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(self.model.state_dict(), it + 1))
-        episodes = list(runner.run(list(range(self.cfg.eval_episodes)), settings, seed=self.cfg.eval_seed))
-        self.logs.write(episodes, planner="hac-eval", checkpoint=str(self.cfg.out), iteration=it)
-        first = episodes[0].steps[0]
-        self.stream.maps(it, first.depth, first.position_probability, first.angle)
-        trials = [s for e in episodes for s in e.steps]
-        return sum(s.success for s in trials) / len(trials)
+        """Success of the greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too)."""
+        return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
+                               self.logs, "hac-eval", self.cfg.out, self.stream)
 
     def iteration(self, runner, it: int) -> dict:
         cfg = self.cfg

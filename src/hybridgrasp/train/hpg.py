@@ -30,7 +30,7 @@ from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, normal_log_de
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.jaws import Footprint
 from hybridgrasp.train.recipes import PGConfig, TrainHPGConfig
-from hybridgrasp.train.run import STATE, RunDir, SegmentLogs, training_stream, write_eval_curve
+from hybridgrasp.train.run import STATE, RunDir, SegmentLogs, evaluate_greedy, training_stream, write_eval_curve
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
@@ -317,13 +317,8 @@ class Trainer:
 
     def evaluate(self, runner, it: int) -> float:
         """Success of the greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too)."""
-        settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(self.model.state_dict(), it + 1))
-        episodes = list(runner.run(list(range(self.cfg.eval_episodes)), settings, seed=self.cfg.eval_seed))
-        self.logs.write(episodes, planner=f"{self.algo}-eval", checkpoint=str(self.cfg.out), iteration=it)
-        first = episodes[0].steps[0]
-        self.stream.maps(it, first.depth, first.position_probability, first.angle)
-        trials = [s for e in episodes for s in e.steps]
-        return sum(s.success for s in trials) / len(trials)
+        return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
+                               self.logs, f"{self.algo}-eval", self.cfg.out, self.stream)
 
     def iteration(self, runner, it: int) -> dict:
         cfg = self.cfg

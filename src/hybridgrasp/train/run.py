@@ -274,6 +274,21 @@ def training_stream(enabled: bool, name: str, out: Path, timeline: str):
     return TrainingStream(name, Path(out) / "training.rrd", timeline)
 
 
+def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs: SegmentLogs, planner: str,
+                    checkpoint: Path, stream) -> float:
+    """Success of a learned planner's greedy action after iteration ``it`` on the fixed evaluation scenes; the
+    rounds logged (as ``planner``), the first image's maps streamed."""
+    from hybridgrasp.policies.base import PlannerSettings
+
+    settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(state, it + 1))
+    rounds = list(runner.run(list(range(episodes)), settings, seed=seed))
+    logs.write(rounds, planner=planner, checkpoint=str(checkpoint), iteration=it)
+    first = rounds[0].steps[0]
+    stream.maps(it, first.depth, first.position_probability, first.angle)
+    trials = [s for e in rounds for s in e.steps]
+    return sum(s.success for s in trials) / len(trials)
+
+
 EVAL_COLUMNS = ("iteration", "eval_success", "train_success", "epsilon", "sigma", "phase", "loss")
 
 
