@@ -135,3 +135,27 @@ def test_pg_batches_carry_the_reward_to_go_of_multi_step_episodes(tmp_path):
     assert table["episode"].tolist() == [0, 0, 0, 0, 1, 1] and table["step"].tolist() == [0, 1, 2, 3, 0, 1]
     assert table["reward_to_go"].tolist() == [3.0, 2.0, 2.0, 1.0, 1.0, 1.0]
     assert table["pixel"].tolist()[:2] == [20 * 48 + 10, 20 * 48 + 11]
+
+
+def test_a_ggcnn_set_from_clutter_rounds_takes_every_success_with_the_image_it_was_planned_on(tmp_path):
+    """A pile round of 4 attempts (success, failure, success, success), each planned on its own image: the set
+    holds the three successes, each row the depth its grasp was planned on; the card names the objects seen."""
+    def image(t: int) -> np.ndarray:
+        return np.full((48, 48), 0.6 + 0.01 * t, np.float32)
+
+    steps = tuple(Step(step=t, grasp=Grasp(10 + t, 20, 0.1 * t), source="policy", reward=float(ok), success=ok,
+                       failure=None if ok else "slipped", object_name=name, objects=("cube", "duck", "mug")[t // 2:],
+                       world=(0.0, 0.0, 0.1, 0.0), sim_time=1.0 + t, depth=image(t))
+                  for t, (ok, name) in enumerate([(True, "cube"), (False, "duck"), (True, "duck"), (True, "mug")]))
+    pile = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
+    record = Episode(0, 7, ("cube", "duck", "mug"), steps, planner="heuristic", object_set="builtin",
+                     env={"scene": {"layout": "pile", "image_size": 48}}, cleared=("cube", "duck", "mug"))
+    with LogWriter(tmp_path / "pile.mcap", pile, {}) as writer:
+        writer.write(record)
+    card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(tmp_path / "pile.mcap",), out=tmp_path / "g", val_fraction=0.0,
+                                                  progress=False))
+    assert card["successes"] == 3 and card["object_sets"] == {"builtin": ["cube", "duck", "mug"]}
+    table = pq.read_table(sorted((tmp_path / "g").glob("train-*.parquet"))).to_pandas()
+    assert table["step"].tolist() == [0, 2, 3] and table["object"].tolist() == ["cube", "duck", "mug"]
+    for step, depth in zip(table["step"], table["depth"], strict=True):
+        assert np.array_equal(np.asarray(depth, np.float32).reshape(48, 48), image(step))
