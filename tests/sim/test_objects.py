@@ -103,12 +103,22 @@ def test_objects_list_reports_the_resting_size(tmp_path):
 
 def test_the_random_sets_are_quillens_split_of_pybullets_procedural_objects():
     """random-train and random-test: the 1000 random_urdfs objects, disjoint, 900 and 100, the test set
-    exactly the ids ending in 0 (Quillen et al. 2018)."""
+    exactly the ids ending in 0 (Quillen et al. 2018); left out, the one whose mesh is all NaN (168, a
+    training id), and no other mesh is."""
+    from pathlib import Path
+
+    from hybridgrasp.sim._bullet import pybullet_data_path
+    from hybridgrasp.sim.objects import BROKEN_RANDOM
+
     train, test = load_object_set("random-train"), load_object_set("random-test")
-    assert (len(train.objects), len(test.objects)) == (900, 100)
+    assert (len(train.objects), len(test.objects)) == (899, 100)
     assert not set(train.names) & set(test.names)
     assert all(int(n) % 10 == 0 for n in test.names) and not any(int(n) % 10 == 0 for n in train.names)
-    assert set(train.names) | set(test.names) == {f"{i:03d}" for i in range(1000)}
+    assert set(train.names) | set(test.names) | set(BROKEN_RANDOM) == {f"{i:03d}" for i in range(1000)}
+    root = Path(pybullet_data_path()) / "random_urdfs"
+    nan = {d.name for d in root.iterdir() if d.is_dir() and any(
+        "nan" in line for line in (d / f"{d.name}.obj").read_text().splitlines() if line.startswith("v "))}
+    assert nan == set(BROKEN_RANDOM)
     assert train.source == "random-train" and all(s.urdf.is_file() for s in test.objects)
 
 

@@ -53,8 +53,11 @@ class ObjectSet:
 
 RANDOM_SETS = {"random-train": False, "random-test": True}
 """The 1000 procedural objects in pybullet_data/random_urdfs, split as Quillen et al. 2018 (KukaDiverseObjectEnv):
-the ids ending in 0 are the test set (100), the rest the training set (900)."""
+the ids ending in 0 are the test set (100), the rest the training set (899: BROKEN_RANDOM's one is left out)."""
 
+
+BROKEN_RANDOM = {"168": "every vertex of its mesh is NaN: it has no collision shape and falls through the floor"}
+"""random_urdfs objects left out of the random sets, and why (a test finds them in pybullet's data)."""
 
 NAMED_SETS = ("builtin", *RANDOM_SETS)
 """Object sets named rather than found in a directory: they ship inside the pybullet package."""
@@ -66,7 +69,7 @@ def random_objects(name: str) -> ObjectSet:
     test = RANDOM_SETS[name]
     specs = tuple(ObjectSpec(d.name, d / f"{d.name}.urdf") for d in sorted(root.iterdir())
                   if d.is_dir() and d.name.isdigit() and (int(d.name) % 10 == 0) == test
-                  and (d / f"{d.name}.urdf").is_file())
+                  and (d / f"{d.name}.urdf").is_file() and d.name not in BROKEN_RANDOM)
     if not specs:
         raise UserError(f"pybullet's data has no random_urdfs objects for {name} (looked in {root})")
     return ObjectSet(name, specs)
