@@ -54,6 +54,9 @@ class GGCNNDatasetConfig(Validated):
     footprint_fraction: float = 1 / 3
     """Length of the positive quality footprint along the closing line, as a fraction of the jaw span
     (Morrison et al.: the centre third); across it, the pad width."""
+    max_episodes: int | None = None
+    """Read only the first this many episodes of the logs, in order (default: all): nested subsets of one log
+    for measuring success against data."""
     rows_per_file: int = 512
     """Rows per Parquet file; each file is written and closed on its own."""
     progress: bool = True
@@ -64,6 +67,8 @@ class GGCNNDatasetConfig(Validated):
     def validate(self) -> None:
         if not self.logs:
             raise ValueError("logs must name at least one MCAP file")
+        if self.max_episodes is not None:
+            require_int("max_episodes", self.max_episodes, 1)
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         require_int("max_successes", self.max_successes, 1)
@@ -88,7 +93,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken = None, 0, 0
-    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen):
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen, cfg.max_episodes):
         if taken >= cfg.max_successes:
             break  # the rest of the logs would be read for nothing
         episodes += 1

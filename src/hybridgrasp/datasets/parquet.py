@@ -68,18 +68,23 @@ def _write(rows: dict[str, list], out: Path, name: str) -> None:
     tmp.replace(out / name)
 
 
-def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[str, set[str]] | None = None):
-    """(source, episode) for every episode of the source logs in order, depth images read; a progress bar
-    (episodes read and per second) on stderr. ``seen`` gathers each object set's objects the episodes held (the
-    card's ``object_sets``: what a model trained on the dataset has seen)."""
+def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[str, set[str]] | None = None,
+                    limit: int | None = None):
+    """(source, episode) for every episode of the source logs in order (the first ``limit`` of them), depth
+    images read; a progress bar (episodes read and per second) on stderr. ``seen`` gathers each object set's
+    objects the episodes held (the card's ``object_sets``: what a model trained on the dataset has seen)."""
     from tqdm import tqdm
 
     from hybridgrasp.logs.format import DEPTH
     from hybridgrasp.logs.reader import read_episodes
 
+    read = 0
     with tqdm(desc=desc, unit="episode", disable=not progress, mininterval=1.0) as bar:
         for source in sources:
             for episode in read_episodes(source["path"], images=(DEPTH,)):
+                if limit is not None and read >= limit:
+                    return
+                read += 1
                 bar.update()
                 if seen is not None:
                     seen.setdefault(episode.object_set, set()).update(episode.objects)

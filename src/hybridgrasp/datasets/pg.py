@@ -27,6 +27,9 @@ class PGDatasetConfig(Validated):
     """MCAP logs (collect runs, or the rollouts a `train hpg` run recorded)."""
     out: Path = Path("runs/pg-data")
     """Output directory: batch-*.parquet and dataset.json."""
+    max_episodes: int | None = None
+    """Read only the first this many episodes of the logs, in order (default: all): nested subsets of one log
+    for measuring success against data."""
     rows_per_file: int = 512
     """Rows per Parquet file; each file is written and closed on its own."""
     progress: bool = True
@@ -37,6 +40,8 @@ class PGDatasetConfig(Validated):
     def validate(self) -> None:
         if not self.logs:
             raise ValueError("logs must name at least one MCAP file")
+        if self.max_episodes is not None:
+            require_int("max_episodes", self.max_episodes, 1)
         require_int("rows_per_file", self.rows_per_file, 1)
 
 
@@ -45,7 +50,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
     shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
-    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen):
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen, cfg.max_episodes):
         episodes += 1
         togo = reward_to_go([s.reward for s in episode.steps])
         for step, ret in zip(episode.steps, togo, strict=True):
