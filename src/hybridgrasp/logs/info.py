@@ -82,7 +82,8 @@ def format_info(result: dict) -> str:
         if f["clutter"]:
             c = f["clutter"]
             lines.append(f"  clutter: {c['rounds']} rounds, GSR {c['gsr']:.1%} ({c['attempts']} attempts), DR "
-                         f"{c['dr']:.1%} ({c['cleared']} of {c['placed']} placed cleared, {c['lost']} lost), "
+                         f"{c['dr']:.1%} ({c['cleared']} of {c['placed']} placed cleared, {c['lost']} lost, "
+                         f"{c['outside']} started outside the grasp area), "
                          f"{c['attempts_per_cleared']:.2f} attempts per cleared object")
     if result["trials"]:
         lines.append(f"overall: {result['episodes']} episodes, {result['trials']} trials, "
