@@ -258,7 +258,8 @@ class HACTrainer:
         self.cfg = cfg
         self.replay = read_replay(cfg)
         torch.manual_seed(cfg.seed)
-        q_max = q_max_for(cfg.gamma) if cfg.sim.scene.layout != "single" else 1.0
+        rounds = cfg.sim.scene.layout != "single" or bool((self.replay.next >= 0).any())
+        q_max = q_max_for(cfg.gamma) if rounds else 1.0  # a return over several attempts, or one reward
         self.model = HybridCritic(upsample=cfg.upsample, q_max=q_max)
         self.target = HybridCritic(upsample=cfg.upsample, q_max=q_max)
         self.target.load_state_dict(self.model.state_dict())
