@@ -34,7 +34,7 @@ from hybridgrasp.policies.checkpoint import load_weights, save_weights
 from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic, angle_code, q_max_for
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.config import SimConfig
-from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, training_stream, write_eval_curve
+from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream, write_eval_curve
 
 TARGET = "target.safetensors"
 OFFLINE, ONLINE = "offline", "online"
@@ -299,6 +299,13 @@ class HACTrainer:
         self.run.checkpoint(self.model, self.optimizer, it, self.meta)
         save_weights(self.cfg.out, self.target.state_dict(), {**self.meta, "iteration": it}, TARGET)
 
+    def checkpoint_after(self, it: int, end: int) -> None:
+        if (it + 1) % self.cfg.checkpoint_every == 0 or it + 1 == end:
+            self.logs.close()
+            self.checkpoint(it + 1)
+            if it + 1 < end:
+                self.logs.open(it + 1)
+
     def update(self, n: int) -> dict:
         rows = []
         self.model.train()
@@ -341,31 +348,13 @@ class HACTrainer:
 
 
 def train_hac(cfg: TrainHACConfig) -> dict:
-    from tqdm import tqdm
-
-    from hybridgrasp.collect.backends import make_runner
     from hybridgrasp.collect.rollout import RolloutSpec
     from hybridgrasp.sim.objects import load_object_set
 
     load_object_set(cfg.objects)
-    trainer = HACTrainer(cfg)
-    start, t0 = trainer.start(), time.perf_counter()
-    end = cfg.total if cfg.stop_after is None else min(cfg.total, cfg.stop_after)
+    trainer, t0 = HACTrainer(cfg), time.perf_counter()
     spec = RolloutSpec("hac", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
-    with make_runner(spec, cfg.workers, cfg) as runner:
-        trainer.logs.open(start)
-        try:
-            for it in tqdm(range(start, end), desc="train hac", unit="it", initial=start, total=cfg.total,
-                           disable=not cfg.progress, mininterval=1.0):
-                trainer.iteration(runner, it)
-                if (it + 1) % cfg.checkpoint_every == 0 or it + 1 == end:
-                    trainer.logs.close()
-                    trainer.checkpoint(it + 1)
-                    if it + 1 < end:
-                        trainer.logs.open(it + 1)
-        finally:
-            trainer.logs.close()
-            trainer.stream.close()
+    run_loop(trainer, spec, cfg, cfg.total, "train hac")
     rows = trainer.run.metrics()
     write_eval_curve(cfg.out, rows)
     evals = [r for r in rows if r["eval_success"] is not None]

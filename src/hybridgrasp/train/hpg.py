@@ -30,7 +30,15 @@ from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, normal_log_de
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.jaws import Footprint
 from hybridgrasp.train.recipes import PGConfig, TrainHPGConfig
-from hybridgrasp.train.run import STATE, RunDir, SegmentLogs, evaluate_greedy, training_stream, write_eval_curve
+from hybridgrasp.train.run import (
+    STATE,
+    RunDir,
+    SegmentLogs,
+    evaluate_greedy,
+    run_loop,
+    training_stream,
+    write_eval_curve,
+)
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
@@ -349,27 +357,13 @@ class Trainer:
 
 def train_pg(cfg: PGConfig, algo: str) -> dict:
     """Train H-PG (``algo`` "hpg", a TrainHPGConfig) or Vanilla-PG ("vpg"); the run's figures."""
-    from tqdm import tqdm
-
-    from hybridgrasp.collect.backends import make_runner
     from hybridgrasp.collect.rollout import RolloutSpec
     from hybridgrasp.sim.objects import load_object_set
 
     load_object_set(cfg.objects)
-    trainer = Trainer(cfg, algo)
-    start, t0 = trainer.start(), time.perf_counter()
-    end = cfg.iterations if cfg.stop_after is None else min(cfg.iterations, cfg.stop_after)
+    trainer, t0 = Trainer(cfg, algo), time.perf_counter()
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
-    with make_runner(spec, cfg.workers, cfg) as runner:
-        trainer.logs.open(start)
-        try:
-            for it in tqdm(range(start, end), desc=f"train {algo}", unit="it", initial=start, total=cfg.iterations,
-                           disable=not cfg.progress, mininterval=1.0):
-                trainer.iteration(runner, it)
-                trainer.checkpoint_after(it, end)
-        finally:
-            trainer.logs.close()
-            trainer.stream.close()
+    run_loop(trainer, spec, cfg, cfg.iterations, f"train {algo}")
     rows = trainer.run.metrics()
     write_eval_curve(cfg.out, rows)
     evals = [r for r in rows if r["eval_success"] is not None]

@@ -274,6 +274,29 @@ def training_stream(enabled: bool, name: str, out: Path, timeline: str):
     return TrainingStream(name, Path(out) / "training.rrd", timeline)
 
 
+def run_loop(trainer, spec, cfg, total: int, desc: str) -> int:
+    """Iterations ``trainer.start()`` to ``total`` (or --stop-after) with the rollouts of ``spec`` in
+    --workers: each ``trainer.iteration(runner, it)`` then ``trainer.checkpoint_after(it, end)``; the logs and
+    the stream closed whatever happens. Returns the first iteration run."""
+    from tqdm import tqdm
+
+    from hybridgrasp.collect.backends import make_runner
+
+    start = trainer.start()
+    end = total if cfg.stop_after is None else min(total, cfg.stop_after)
+    with make_runner(spec, cfg.workers, cfg) as runner:
+        trainer.logs.open(start)
+        try:
+            for it in tqdm(range(start, end), desc=desc, unit="it", initial=start, total=total,
+                           disable=not cfg.progress, mininterval=1.0):
+                trainer.iteration(runner, it)
+                trainer.checkpoint_after(it, end)
+        finally:
+            trainer.logs.close()
+            trainer.stream.close()
+    return start
+
+
 def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs: SegmentLogs, planner: str,
                     checkpoint: Path, stream) -> float:
     """Success of a learned planner's greedy action after iteration ``it`` on the fixed evaluation scenes; the
