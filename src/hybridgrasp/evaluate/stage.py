@@ -248,18 +248,25 @@ def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> s
     return "\n".join(lines)
 
 
-def _clutter_objects(cells: dict) -> list[str]:
-    """Per object, pooled over seeds: DR (cleared of placed) and GSR of the grasps that touched it."""
+def _clutter_objects(cells: dict) -> str:
+    """Per object (a row each, pooled over seeds), per method: DR (cleared of placed) and GSR of the grasps that
+    touched it."""
     objects = sorted({o for c in cells.values() for o in c["clutter"]["per_object"]} - {"(none)"})
-    lines = ["DR: rounds it was cleared in / rounds it was placed in; GSR: successes / attempts whose jaws touched it. "
+    labels = [f"{label} (n={n})" if len({k[1] for k in cells}) > 1 else label for label, n in cells]
+    lines = ["DR: rounds it was cleared in / rounds it was placed in; GSR: successes / attempts whose jaws touched it; "
              "(none): attempts that touched nothing.", "",
-             "| method | rounds per seed | " + " | ".join(f"{o} DR / GSR" for o in objects) + " | (none) attempts |",
-             "|" + " --- |" * (len(objects) + 3)]
-    for (label, n), c in cells.items():
-        rows = c["clutter"]["per_object"]
-        pct = [" / ".join("-" if rows.get(o, {}).get(k) is None else f"{100 * rows[o][k]:.0f}" for k in ("dr", "gsr"))
-               for o in objects]
-        lines.append(f"| {label} | {n} | " + " | ".join(pct) + f" | {rows.get('(none)', {}).get('attempts', 0)} |")
+             "| object | placed | " + " | ".join(f"{label} DR / GSR" for label in labels) + " |",
+             "|" + " --- |" * (len(labels) + 2)]
+
+    def pct(row: dict, key: str) -> str:
+        return "-" if row.get(key) is None else f"{100 * row[key]:.0f}"
+
+    for o in objects:
+        rows = [c["clutter"]["per_object"].get(o, {}) for c in cells.values()]
+        lines.append(f"| {o} | {rows[0].get('placed', 0)} | "
+                     + " | ".join(f"{pct(r, 'dr')} / {pct(r, 'gsr')}" for r in rows) + " |")
+    none = [c["clutter"]["per_object"].get("(none)", {}).get("attempts", 0) for c in cells.values()]
+    lines.append("| (none): attempts | | " + " | ".join(str(k) for k in none) + " |")
     return "\n".join(lines)
 
 
