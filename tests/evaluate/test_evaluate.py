@@ -170,7 +170,7 @@ def test_a_method_is_not_reported_on_the_objects_it_was_trained_on(tmp_path, cap
     # the record a run writes wins over what its config implies
     (run / SEEN_OBJECTS).write_text(json.dumps({"random-train": None}))
     check_unseen_objects(EvaluateConfig(policy=(f"hpg={run}",)), [parse_method(f"hpg={run}")])
-    with pytest.raises(UserError, match="trained on 900 of the 900"):
+    with pytest.raises(UserError, match="trained on 899 of the 899"):
         check_unseen_objects(EvaluateConfig(policy=(f"hpg={run}",), objects="random-train"),
                              [parse_method(f"hpg={run}")])
     # a directory's own split: DIR:train and DIR:test
