@@ -88,12 +88,18 @@ class HybridCritic(nn.Module):
     def grid(self, features: torch.Tensor, shape: tuple[int, int] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Q(s, p, x_p(s)) and x_p(s) at every pixel: (N, H*W) each. ``shape`` None: at the features' own
         resolution (the critic's target takes its max there: 16x fewer pixels, docs/hac.md)."""
+        z, phi = self.grid_logits(features, shape)
+        return self.q_max * torch.sigmoid(z), phi
+
+    def grid_logits(self, features: torch.Tensor, shape: tuple[int, int] | None = None):
+        """The critic's logit z (Q = Q_max sigmoid(z)) and x_p(s) at every pixel. The greedy pixel is the argmax
+        of z: where Q saturates in float32 (z above about 17) sigmoid ties, z does not."""
         if shape is not None:
             features = nn.functional.interpolate(features, size=shape, mode="bilinear", align_corners=False)
         n, c = features.shape[:2]
         points = features.permute(0, 2, 3, 1).reshape(n, -1, c)
         phi = self.angle_of(points)
-        return self.q_of(points, phi), phi
+        return self.q_logit(points, phi), phi
 
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, 1, H, W) zero-mean depth -> the greedy maps: Q (N, H*W) and the actor's angle (N, H*W)."""
@@ -137,18 +143,21 @@ class ActorCriticPlanner(Planner):
             self.version = weights.version
 
     @torch.inference_mode()
-    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Q(s, p, x_p(s)) and x_p(s), H x W each."""
-        q, phi = self.model(preprocess(depth))
-        return q[0].reshape(depth.shape).numpy(), phi[0].reshape(depth.shape).numpy().astype(np.float32)
+    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Q(s, p, x_p(s)), x_p(s) and the critic's logit, H x W each."""
+        x = preprocess(depth)
+        z, phi = self.model.grid_logits(self.model.features(x), tuple(x.shape[-2:]))
+        z = z[0].reshape(depth.shape)
+        q = self.model.q_max * torch.sigmoid(z)
+        return q.numpy(), phi[0].reshape(depth.shape).numpy().astype(np.float32), z.numpy()
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         if self.epsilon > 0 and rng.random() < self.epsilon:
             plan = self.explorer.plan(depth, rng)
             return GraspPlan(plan.grasp, plan.position_probability, plan.angle, source="exploration")
-        q, angles = self.maps(depth)
-        index = int(np.argmax(q))
+        q, angles, z = self.maps(depth)
+        index = int(np.argmax(z))
         angle = float(angles.reshape(-1)[index])
         if self.sigma > 0:
             angle = float(wrap(torch.tensor(angle + self.sigma * rng.standard_normal())))
