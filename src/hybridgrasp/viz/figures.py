@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -46,13 +48,24 @@ def jaw_strips(grasp: Grasp, half_open_px: float, pad_px: float) -> list[np.ndar
     return [p[0:2], p[2:4], np.stack([(p[0] + p[1]) / 2, (p[2] + p[3]) / 2])]
 
 
-def jaw_sizes(env: dict) -> tuple[float, float]:
-    """Half opening and half pad width in pixels at the table, from an episode's logged simulator config."""
+@lru_cache(maxsize=16)
+def _logged_sim(text: str):
+    """An episode's logged simulator config (its JSON text) and its camera, built once for every step."""
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
 
-    config = sim_config_from_dict(env)
-    return jaw_pixels(make_camera(config), config.gripper)
+    config = sim_config_from_dict(json.loads(text))
+    return config, make_camera(config)
+
+
+def logged_sim(env: dict):
+    return _logged_sim(json.dumps(env, sort_keys=True))
+
+
+def jaw_sizes(env: dict) -> tuple[float, float]:
+    """Half opening and half pad width in pixels at the table, from an episode's logged simulator config."""
+    config, camera = logged_sim(env)
+    return jaw_pixels(camera, config.gripper)
 
 
 def depth_range(depth: np.ndarray, env: dict | None = None) -> tuple[float, float]:
@@ -62,11 +75,8 @@ def depth_range(depth: np.ndarray, env: dict | None = None) -> tuple[float, floa
     floor fills most of a bin image) and the area its central half."""
     h, w = depth.shape
     if env:
-        from hybridgrasp.sim.config import sim_config_from_dict
-        from hybridgrasp.sim.world import make_camera
-
-        config = sim_config_from_dict(env)
-        camera, floor = make_camera(config), float(config.scene.camera_height)
+        config, camera = logged_sim(env)
+        floor = float(config.scene.camera_height)
         half = int(config.scene.grasp_half_extent / camera.metres_per_pixel(floor))
     else:
         floor, half = float(np.median(depth)), min(h, w) // 4
