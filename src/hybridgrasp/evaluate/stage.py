@@ -95,6 +95,8 @@ class EvaluateConfig(Validated, BackendOptions):
 
 def training_seeds(method: Method) -> set[int]:
     """Base seeds a learned method saw while training: its run's seeds and those of the logs behind its data."""
+    from hybridgrasp.train.run import dataset_cards
+
     seeds: set[int] = set()
     if method.checkpoint is None:
         return seeds
@@ -102,12 +104,9 @@ def training_seeds(method: Method) -> set[int]:
     if cfg_path.is_file():
         cfg = json.loads(cfg_path.read_text())
         seeds.update(int(cfg[k]) for k in ("seed", "eval_seed") if k in cfg)
-        datasets = [cfg.get(k) for k in ("data", "from_batches", "pretrain_batches")] + list(cfg.get("batches") or ())
-        for data in filter(None, datasets):
-            card = Path(data) / "dataset.json"
-            if card.is_file():
-                for source in json.loads(card.read_text()).get("sources", []):
-                    seeds.update(_log_seeds(Path(source["path"])))
+        for card in dataset_cards(cfg):
+            for source in card.get("sources", []):
+                seeds.update(_log_seeds(Path(source["path"])))
     return seeds
 
 
@@ -139,14 +138,11 @@ def check_unseen_objects(cfg: EvaluateConfig, methods: list[Method]) -> None:
 
 
 def _log_seeds(path: Path) -> set[int]:
-    from hybridgrasp.logs.reader import LogScan, scan_log
+    from hybridgrasp.logs.reader import command_config
 
     if not path.is_file():
         return set()
-    scan = LogScan(path)
-    for _ in scan_log(path, images=False, scan=scan):
-        break
-    config = json.loads(scan.metadata.get("config", "{}"))
+    config = command_config(path)
     return {int(config["seed"])} if "seed" in config else set()
 
 

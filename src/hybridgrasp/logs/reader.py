@@ -176,6 +176,16 @@ def scan_log(path: Path, images: bool | Iterable[str] = True, scan: LogScan | No
                       TruncatedLogWarning, stacklevel=2)
 
 
+def command_config(path: Path | str) -> dict:
+    """The resolved config of the command that wrote a log (its ``config`` metadata; {} if it has none)."""
+    import json
+
+    scan = LogScan(path)
+    for _ in scan_log(path, images=False, scan=scan):
+        break
+    return json.loads(scan.metadata.get("config", "{}"))
+
+
 def read_episodes(paths: Path | str | Iterable[Path | str],
                   images: bool | Iterable[str] = True) -> Iterator[Episode]:
     """Every complete episode of the given logs, file by file: paths or URLs (``s3://``, ``https://``,

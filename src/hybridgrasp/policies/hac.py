@@ -79,9 +79,6 @@ class HybridCritic(nn.Module):
         c, s = self.actor(point_features).unbind(-1)
         return 0.5 * torch.atan2(s, c)
 
-    def q_of(self, point_features: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
-        return self.q_max * torch.sigmoid(self.critic(torch.cat([point_features, angle_code(phi)], dim=-1))[..., 0])
-
     def q_logit(self, point_features: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
         return self.critic(torch.cat([point_features, angle_code(phi)], dim=-1))[..., 0]
 

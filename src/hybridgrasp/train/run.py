@@ -116,15 +116,21 @@ def check_same_settings(cfg, saved: dict, may_change: tuple[str, ...], action: s
                             f"the run was started with {before.get(key, default.get(key))!r}")
 
 
+def dataset_cards(config: dict) -> list[dict]:
+    """The ``dataset.json`` cards of the datasets a run's config (its ``train_config.json``) learned from:
+    ``--data``, ``--pretrain-batches``, ``--batches`` (and older runs' ``from_batches``); a missing card is
+    left out."""
+    names = [config.get(k) for k in ("data", "from_batches", "pretrain_batches")] + list(config.get("batches") or ())
+    cards = [Path(d) / "dataset.json" for d in names if d]
+    return [json.loads(c.read_text()) for c in cards if c.is_file()]
+
+
 def _log_object_set(path: str) -> str | None:
     """The object set a log's collect (or training) command drew from, as its metadata records it."""
-    from hybridgrasp.logs.reader import LogScan, scan_log
+    from hybridgrasp.logs.reader import command_config
 
     try:
-        scan = LogScan(path)
-        for _ in scan_log(path, images=False, scan=scan):
-            break
-        return json.loads(scan.metadata.get("config", "{}")).get("objects")
+        return command_config(path).get("objects")
     except (UserError, OSError, ValueError):
         return None
 
@@ -136,10 +142,7 @@ def seen_objects(config: dict) -> dict[str, list[str] | None]:
     from hybridgrasp.sim.objects import load_object_set
 
     seen: dict[str, list[str] | None] = {}
-    datasets = [config[k] for k in ("data", "pretrain_batches") if config.get(k)] + list(config.get("batches") or ())
-    for directory in datasets:
-        card_path = Path(directory) / "dataset.json"
-        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+    for card in dataset_cards(config):
         if "object_sets" in card:
             seen.update(card["object_sets"])
         for source in card.get("sources", []) if "object_sets" not in card else []:
