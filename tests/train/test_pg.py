@@ -509,6 +509,11 @@ def test_round_level_advantages_and_discounted_returns_by_hand():
     assert advantages(batch, PRETRAIN).tolist() == [2.0, 2.0, 1.0, 1.0, 1.0]
     assert advantages(batch, PRETRAIN, gamma=0.5).tolist() == [0.625, 1.25, 0.5, 1.0, 1.0]
     assert advantages(batch, FROZEN).tolist() == pytest.approx([0.6, 0.6, -0.4, -0.4, -0.4])
+    # --baseline step: each return less the mean at its attempt number (first attempts: 2 and 1, mean 1.5)
+    assert advantages(batch, FROZEN, baseline="step").tolist() == pytest.approx([0.5, 0, 0, 0, -0.5])
+    single = Batch(np.zeros((3, 2, 2), np.float32), np.zeros(3, int), np.zeros(3), np.array([1.0, 0, 1]),
+                   np.array([0, 1, 2]))
+    assert advantages(single, FROZEN, baseline="step").tolist() == pytest.approx(advantages(single, FROZEN).tolist())
     # logged rows drawn at random: each row's return over its whole episode, two logs with the same episode ids
     source = np.array(["b", "a", "a", "b", "a", "a"])
     episode = np.array([3, 3, 3, 3, 3, 4])

@@ -45,8 +45,9 @@ FIRST_PHASE = "first-phase"
 RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "backend", "ray_address", "progress",
                      "json", "rerun", "recipe")
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr")
-"""A branch may also set --frozen-lr: it acts only after the switch, which the first phase never saw."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline")
+"""A branch may also set --frozen-lr and --baseline: they act only after the switch, which the first phase never
+saw."""
 
 
 # 1. Schedules ----------------------------------------------------------------------------------------------
@@ -111,9 +112,31 @@ def centred(advantages: np.ndarray | list[float]) -> np.ndarray:
     return a - a.mean() if a.size else a
 
 
-def advantages(batch: Batch, phase: str, gamma: float = 1.0) -> np.ndarray:
+def step_of(episode: np.ndarray) -> np.ndarray:
+    """Each row's attempt number within its episode (rows of an episode are in time order)."""
+    out = np.zeros(len(episode), dtype=np.int64)
+    for e in np.unique(episode):
+        idx = np.flatnonzero(episode == e)
+        out[idx] = np.arange(idx.size)
+    return out
+
+
+def centred_by_step(returns: np.ndarray, episode: np.ndarray) -> np.ndarray:
+    """Each return less the batch's mean return at the same attempt number of a round: a time-dependent
+    baseline (unbiased, as any baseline that does not depend on the action). With one attempt per episode it is
+    Eq. 7 exactly; in clutter an early attempt's reward-to-go sums more remaining attempts than a late one's, so
+    Eq. 7's single mean tells the policy mainly how early in its round a grasp was."""
+    out = np.asarray(returns, dtype=np.float64).copy()
+    step = step_of(episode)
+    for k in np.unique(step):
+        idx = step == k
+        out[idx] -= out[idx].mean()
+    return out
+
+
+def advantages(batch: Batch, phase: str, gamma: float = 1.0, baseline: str = "batch") -> np.ndarray:
     """Eq. 6 (reward-to-go within each episode, discounted by ``gamma``); in the frozen phase, Eq. 7 (centred
-    on the batch mean)."""
+    on the batch mean; ``baseline`` "step": on the mean at the same attempt number of a round)."""
     if batch.returns is not None:
         out = np.asarray(batch.returns, dtype=np.float64)
     else:
@@ -121,7 +144,9 @@ def advantages(batch: Batch, phase: str, gamma: float = 1.0) -> np.ndarray:
         for episode in np.unique(batch.episode):
             idx = np.nonzero(batch.episode == episode)[0]
             out[idx] = reward_to_go(batch.reward[idx], gamma)
-    return centred(out) if phase == FROZEN else out
+    if phase != FROZEN:
+        return out
+    return centred_by_step(out, batch.episode) if baseline == "step" else centred(out)
 
 
 def episode_returns(source: np.ndarray, episode: np.ndarray, step: np.ndarray, reward: np.ndarray,
@@ -189,9 +214,9 @@ class AngleTerm:
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0) -> dict:
+            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch") -> dict:
     """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
-    adv_all = advantages(batch, phase, gamma)
+    adv_all = advantages(batch, phase, gamma, baseline)
     # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
     keep = np.flatnonzero(adv_all != 0)
@@ -334,7 +359,8 @@ class Trainer:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma)
+        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma,
+                        getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:

@@ -19,6 +19,7 @@ from hybridgrasp.sim.config import SimConfig
 
 ANGLE_STEPS = ("score", "natural")
 ANGLE_TARGETS = ("pixel", "footprint")
+BASELINES = ("batch", "step")
 
 
 @dataclass(frozen=True)
@@ -171,6 +172,10 @@ class TrainHPGConfig(PGConfig):
     frozen_lr: float | None = None
     """Learning rate of the heads after the switch (default: --lr). The second phase's centred advantages are
     noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
+    baseline: str = "batch"
+    """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
+    (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the
+    same as 'batch' on single objects)."""
     pretrain_batches: str | None = None
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
     directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
@@ -182,6 +187,7 @@ class TrainHPGConfig(PGConfig):
         super().validate()
         if not 0.0 <= self.switch_fraction <= 1.0:
             raise ValueError(f"switch_fraction must be in [0, 1], got {self.switch_fraction}")
+        require_choice("baseline", self.baseline, BASELINES)
         if self.frozen_lr is not None:
             require_positive("frozen_lr", self.frozen_lr)
         if self.pretrain_batch is not None:
