@@ -11,7 +11,15 @@ from safetensors.torch import load_file
 from hybridgrasp.policies.hac import HybridCritic, angle_code
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
-from hybridgrasp.train.hac import Replay, TrainHACConfig, actor_objective, critic_targets, hac_step, train_hac
+from hybridgrasp.train.hac import (
+    Replay,
+    TrainHACConfig,
+    actor_objective,
+    conservative_gap,
+    critic_targets,
+    hac_step,
+    train_hac,
+)
 
 TINY = SimConfig(scene=SceneConfig(image_size=32))
 
@@ -88,6 +96,37 @@ def test_the_target_network_follows_by_polyak_averaging_only():
     new = model.state_dict()
     for k, v in target.state_dict().items():
         assert torch.allclose(v, 0.75 * old[k] + 0.25 * new[k], atol=1e-6)
+
+
+def test_the_conservative_term_by_hand_and_it_lowers_the_pixels_the_logs_never_tried():
+    """CQL's gap is logsumexp over the feature grid's logits minus the logged logit; steps that weigh it push the
+    unlogged pixels down relative to the logged one, more than steps without it."""
+    replay = two_step_replay()
+    idx = np.array([0, 1, 2])
+    torch.manual_seed(0)
+    model = HybridCritic(q_max=1.0)
+    with torch.no_grad():
+        features = model.features(preprocess(replay.depth[idx]))
+        logit = torch.randn(3)
+        gap = conservative_gap(model, features, logit)
+        f = features[1].reshape(128, -1).T
+        z = model.critic(torch.cat([f, angle_code(model.angle_of(f))], -1))[:, 0]
+    assert float(gap[1]) == pytest.approx(float(torch.logsumexp(z, 0) - logit[1]), rel=1e-5)
+
+    def gap_after(alpha: float) -> float:
+        torch.manual_seed(0)
+        model, target = HybridCritic(q_max=1.0), HybridCritic(q_max=1.0)
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+        for _ in range(15):
+            stats = hac_step(model, target, optimizer, replay, idx, 0.9, 0.01, conservative=alpha)
+        with torch.no_grad():
+            features = model.features(preprocess(replay.depth[idx]))
+            points = model.at(features, torch.as_tensor(replay.pixel[idx]), (32, 32))
+            logged = model.q_logit(points, torch.as_tensor(replay.angle[idx]))
+            return float(conservative_gap(model, features, logged).mean()), stats["conservative_gap"]
+
+    (without, reported), (with_term, _) = gap_after(0.0), gap_after(1.0)
+    assert reported == 0.0 and with_term < without - 0.5
 
 
 @pytest.fixture(scope="module")

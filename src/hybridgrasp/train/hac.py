@@ -71,6 +71,12 @@ class TrainHACConfig(Validated, BackendOptions):
     """Online: the heuristic plans the grasp with this probability."""
     sigma: float = 0.1
     """Online: standard deviation (radians) of the noise on the greedy angle."""
+    conservative: float = 0.0
+    """Weight alpha of the conservative term (CQL's, Kumar et al. 2020, over the discrete part of the action):
+    alpha * (logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged)) on the critic's logits at the features'
+    resolution. It pushes down every pixel the logs never tried, relative to those they did: without it a critic
+    learnt from one planner's logs ranks unseen pixels (the background beside objects) by extrapolation
+    (docs/results.md)."""
     successes_only: bool = False
     """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
     upsample: str = "resize"
@@ -115,6 +121,8 @@ class TrainHACConfig(Validated, BackendOptions):
         require_int("seed", self.seed, 0)
         for name in ("lr", "tau"):
             require_positive(name, getattr(self, name))
+        if not self.conservative >= 0.0:
+            raise ValueError(f"conservative must be non-negative, got {self.conservative}")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma}")
         for name in ("epsilon", "tau"):
@@ -222,24 +230,34 @@ def actor_objective(model: HybridCritic, points: torch.Tensor) -> torch.Tensor:
     return model.q_max * torch.sigmoid(z[..., 0])
 
 
+def conservative_gap(model: HybridCritic, features: torch.Tensor, logit: torch.Tensor) -> torch.Tensor:
+    """CQL's term over pixels, per row: logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged), the logits at
+    the features' resolution with the actor's angles held fixed (the term trains the critic, not the actor)."""
+    n, c = features.shape[:2]
+    points = features.permute(0, 2, 3, 1).reshape(n, -1, c)
+    z = model.q_logit(points, model.angle_of(points).detach())
+    return torch.logsumexp(z, dim=1) - logit
+
+
 def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.Optimizer, replay: Replay,
-             idx: np.ndarray, gamma: float, tau: float) -> dict:
-    """One step: the critic's cross-entropy against its target and the actor's -Q at the logged pixels; then
-    the target network's Polyak update."""
+             idx: np.ndarray, gamma: float, tau: float, conservative: float = 0.0) -> dict:
+    """One step: the critic's cross-entropy against its target (plus ``conservative`` times CQL's term) and the
+    actor's -Q at the logged pixels; then the target network's Polyak update."""
     depth = replay.depth[idx]
     y = critic_targets(model, target, replay, idx, gamma)
     features = model.features(preprocess(depth))
     points = model.at(features, torch.as_tensor(replay.pixel[idx]), depth.shape[-2:])
     logit = model.q_logit(points, torch.as_tensor(replay.angle[idx]))
     critic_loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, (y / model.q_max).clamp(0, 1))
+    gap = conservative_gap(model, features, logit).mean() if conservative > 0 else torch.zeros(())
     actor_q = actor_objective(model, points)
     optimizer.zero_grad(set_to_none=True)
-    (critic_loss - actor_q.mean()).backward()
+    (critic_loss + conservative * gap - actor_q.mean()).backward()
     optimizer.step()
     with torch.no_grad():
         for p, q in zip(target.parameters(), model.parameters(), strict=True):
             p.mul_(1 - tau).add_(q, alpha=tau)
-        return {"loss": critic_loss.item(), "actor_q": actor_q.mean().item(),
+        return {"loss": critic_loss.item(), "actor_q": actor_q.mean().item(), "conservative_gap": gap.item(),
                 "q_logged": (model.q_max * torch.sigmoid(logit)).mean().item(), "target": y.mean().item()}
 
 
@@ -311,7 +329,8 @@ class HACTrainer:
         self.model.train()
         for _ in range(n):
             rows.append(hac_step(self.model, self.target, self.optimizer, self.replay,
-                                 minibatch(self.cfg, self.steps, len(self.replay)), self.cfg.gamma, self.cfg.tau))
+                                 minibatch(self.cfg, self.steps, len(self.replay)), self.cfg.gamma, self.cfg.tau,
+                                 self.cfg.conservative))
             self.steps += 1
         self.model.eval()
         return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
