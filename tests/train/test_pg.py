@@ -537,6 +537,14 @@ def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exact
     rounds = [e for f in sorted((tmp_path / "b").glob("rollouts-*.mcap")) for e in read_episodes(f, images=False)
               if e.planner == "hpg"]
     assert len(rounds) == 4 * 2 and any(len(e.steps) > 1 for e in rounds) and all(e.layout == "pile" for e in rounds)
+    # its evaluations report the GSR and the DR of the greedy rounds, recomputed here from their logs
+    evals = [json.loads(line) for line in (tmp_path / "b" / "metrics.jsonl").read_text().splitlines()]
+    evals = [r for r in evals if r["eval_success"] is not None]
+    logged = [e for f in sorted((tmp_path / "b").glob("rollouts-*.mcap")) for e in read_episodes(f, images=False)
+              if e.planner == "hpg-eval"]
+    last = [e for e in logged if e.iteration == evals[-1]["iteration"]]
+    assert evals[-1]["eval_dr"] == pytest.approx(sum(len(e.cleared) for e in last) / sum(e.placed for e in last))
+    assert evals[-1]["eval_success"] == pytest.approx(sum(e.successes for e in last) / sum(len(e.steps) for e in last))
     calls, real = [], hpg.Batch.of
 
     def interrupted(episodes):

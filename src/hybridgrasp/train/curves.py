@@ -51,13 +51,19 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
     fig, ax = plt.subplots(figsize=(7, 4))
     summary = {}
     algos = [_rows(Path(run))[0] for run in runs]
+    clutter = any(r.get("eval_dr") is not None for run in runs for r in _rows(Path(run))[1])
     for k, run in enumerate(runs):
         algo, rows, switch = _rows(Path(run))
         evals = [r for r in rows if r.get("eval_success") is not None]
         label = {"hpg": "H-PG", "vpg": "Vanilla-PG"}.get(algo, algo)
         if algos.count(algo) > 1:  # two runs of one method: tell them apart by their directories
             label = f"{label} ({Path(run).name})"
-        ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".", label=label)
+        line, = ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".",
+                        label=f"{label} GSR" if clutter else label)
+        if clutter:  # a clutter run: its declutter rate beside its grasp success rate
+            dr = [r for r in evals if r.get("eval_dr") is not None]
+            ax.plot([r["iteration"] + 1 for r in dr], [r["eval_dr"] for r in dr], marker=".", linestyle=":",
+                    color=line.get_color(), label=f"{label} DR")
         if switch is not None:
             at, mark = switch
             ax.axvline(at, linestyle="--", color="grey", alpha=0.7)
@@ -66,7 +72,8 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
         summary[str(run)] = {"algo": algo, "evaluations": len(evals),
                              "final": evals[-1]["eval_success"] if evals else None,
                              "switch": switch[0] if switch and algo == "hpg" else None}
-    ax.set(xlabel="iteration", ylabel="average evaluation reward", ylim=(0, 1), title="Success rate while training")
+    ax.set(xlabel="iteration", ylabel="evaluation GSR and DR (clutter rounds)" if clutter else
+           "average evaluation reward", ylim=(0, 1), title="Success rate while training")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

@@ -346,8 +346,9 @@ class HACTrainer:
         trials = [s for e in episodes for s in e.steps]
         return sum(s.success for s in trials) / len(trials)
 
-    def evaluate(self, runner, it: int) -> float:
-        """Success of the greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too)."""
+    def evaluate(self, runner, it: int) -> dict:
+        """The greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too): success, and in
+        clutter DR."""
         return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
                                self.logs, "hac-eval", self.cfg.out, self.stream)
 
@@ -360,7 +361,7 @@ class HACTrainer:
                "sigma": cfg.sigma if online else None, "train_success": train_success, "replay": len(self.replay),
                **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.total:
-            row["eval_success"] = self.evaluate(runner, it)
+            row.update(self.evaluate(runner, it))
         self.stream.scalars(it, row)
         self.run.append(row)
         return row

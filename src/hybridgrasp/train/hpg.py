@@ -348,8 +348,9 @@ class Trainer:
         self.logs.write(episodes, planner=self.algo, checkpoint=str(self.cfg.out), iteration=it)
         return Batch.of(episodes)
 
-    def evaluate(self, runner, it: int) -> float:
-        """Success of the greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too)."""
+    def evaluate(self, runner, it: int) -> dict:
+        """The greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too): success, and in
+        clutter DR."""
         return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
                                self.logs, f"{self.algo}-eval", self.cfg.out, self.stream)
 
@@ -364,7 +365,7 @@ class Trainer:
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
-            row["eval_success"] = self.evaluate(runner, it)
+            row.update(self.evaluate(runner, it))
         self.stream.scalars(it, row)
         self.run.append(row)
         return row

@@ -301,9 +301,11 @@ def run_loop(trainer, spec, cfg, total: int, desc: str) -> int:
 
 
 def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs: SegmentLogs, planner: str,
-                    checkpoint: Path, stream) -> float:
-    """Success of a learned planner's greedy action after iteration ``it`` on the fixed evaluation scenes; the
-    rounds logged (as ``planner``), the first image's maps streamed."""
+                    checkpoint: Path, stream) -> dict:
+    """A learned planner's greedy action after iteration ``it`` on the fixed evaluation scenes: ``eval_success``
+    (in clutter the GSR) and, in clutter, ``eval_dr``; the rounds logged (as ``planner``), the first image's maps
+    streamed."""
+    from hybridgrasp.logs.records import clutter_metrics
     from hybridgrasp.policies.base import PlannerSettings
 
     settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(state, it + 1))
@@ -312,10 +314,12 @@ def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs
     first = rounds[0].steps[0]
     stream.maps(it, first.depth, first.position_probability, first.angle)
     trials = [s for e in rounds for s in e.steps]
-    return sum(s.success for s in trials) / len(trials)
+    out = {"eval_success": sum(s.success for s in trials) / len(trials)}
+    clutter = clutter_metrics(rounds)
+    return out if clutter is None else {**out, "eval_dr": clutter["dr"]}
 
 
-EVAL_COLUMNS = ("iteration", "eval_success", "train_success", "epsilon", "sigma", "phase", "loss")
+EVAL_COLUMNS = ("iteration", "eval_success", "eval_dr", "train_success", "epsilon", "sigma", "phase", "loss")
 
 
 def write_eval_curve(run: Path, rows: list[dict]) -> None:
@@ -327,5 +331,5 @@ def write_eval_curve(run: Path, rows: list[dict]) -> None:
         w.writerow(EVAL_COLUMNS)
         for r in rows:
             if r.get("eval_success") is not None:
-                w.writerow([r[k] for k in EVAL_COLUMNS])
+                w.writerow([r.get(k) for k in EVAL_COLUMNS])
     plot_runs([run], run / "curve.png")
