@@ -84,3 +84,41 @@ def test_the_table_sets_the_papers_numbers_beside_ours_only_when_asked():
     assert beside[0] == "| method | ours n=3 | paper n=50 | paper n=100 |" and alone[0] == "| method | ours n=3 |"
     assert "| Heuristic | 50.00 ± 10.00 | 36.40 ± 7.12 | 36.67 ± 8.49 |" in beside
     assert "| Heuristic | 50.00 ± 10.00 |" in alone
+
+
+def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_and_dr_on_the_other(
+        tmp_path, monkeypatch):
+    import json
+    from dataclasses import replace
+
+    from hybridgrasp.logs.reader import read_episodes
+    from hybridgrasp.logs.records import clutter_metrics
+    from hybridgrasp.sim import SceneConfig, SimConfig
+
+    assert rp.held_out("random-train") == "random-test" and rp.held_out("/d/ycb:train") == "/d/ycb:test"
+    assert rp.held_out("builtin") == "builtin" and rp.held_out("/d/ycb") == "/d/ycb"
+    monkeypatch.setitem(rp.SCALES, "smoke", replace(TINY, pretrain_batch=4))
+    monkeypatch.setitem(rp.CLUTTER_SIZES, "smoke", {"collect_episodes": 4, "pg_iterations": 3, "pg_batch": 1,
+                                                    "eval_episodes": 1, "trials": (2,), "seeds": 1})
+    out = tmp_path / "r"
+    pile = SimConfig(scene=SceneConfig(layout="pile", num_objects=3))
+    cfg = rp.ReproduceConfig(out=out, recipe="ours", objects="random-train", workers=1, progress=False, sim=pile)
+    assert cfg.test_objects == "random-test" and cfg.sizes().collect_episodes == 4
+    result = rp.reproduce(cfg)
+    hpg = json.loads((out / "hpg" / "train_config.json").read_text())
+    assert hpg["objects"] == "random-train" and hpg["sim"]["scene"]["layout"] == "pile"
+    evaluated = json.loads((out / "evaluate" / "evaluate_config.json").read_text())
+    assert evaluated["objects"] == "random-test" and evaluated["allow_seen_objects"] is False
+    assert "highest" in evaluated["policy"]
+    report = (out / "REPORT.md").read_text()
+    assert "evaluated on `random-test`: objects no method learnt from (held out)" in report
+    assert "| H-PG |" in report and "| highest point |" in report
+    assert (out / "figure5.png").stat().st_size > 5_000 and (out / "figure3.png").stat().st_size > 5_000
+    # one cell, recomputed from its log
+    from hybridgrasp.evaluate.stage import EvaluateConfig
+
+    seed = EvaluateConfig(trials=(2,), seeds=1).seed_values(2)[0]
+    rounds = list(read_episodes(out / "evaluate" / "logs" / f"heuristic-n2-seed{seed}.mcap", images=False))
+    assert all(e.layout == "pile" and e.placed == 3 for e in rounds)
+    cell = result["table"]["heuristic n=2"]
+    assert (cell["mean"], cell["dr"]) == pytest.approx((clutter_metrics(rounds)["gsr"], clutter_metrics(rounds)["dr"]))

@@ -80,6 +80,30 @@ PIPELINES = {
 }
 
 
+CLUTTER_SIZES = {
+    # A clutter round is about five attempts, and its rollouts cost twice a single grasp's: fewer rounds.
+    "smoke": {"collect_episodes": 24, "pg_iterations": 20, "pg_batch": 2, "eval_every": 10, "eval_episodes": 4,
+              "trials": (6,), "seeds": 2},
+    "quick": {"collect_episodes": 300, "pg_iterations": 100, "pg_batch": 4, "eval_every": 25, "eval_episodes": 8,
+              "trials": (50,), "seeds": 2},
+    "paper": {"collect_episodes": 1200, "pg_iterations": 350, "pg_batch": 8, "eval_every": 50, "eval_episodes": 16,
+              "trials": (100,), "seeds": 5},
+}
+"""Per scale, the sizes that differ when the scene is a clutter round (``--sim.scene.layout pile|packed``): rounds
+collected, H-PG's iterations and rounds per online iteration, rounds per evaluation."""
+
+HELD_OUT = {"random-train": "random-test"}
+"""The evaluation side of an object set that has one (``DIR:train``'s is ``DIR:test``)."""
+
+
+def held_out(objects: str) -> str:
+    """The objects a reproduction on ``objects`` is evaluated on by default: the set's held-out side where it has
+    one, else the same set (the paper's protocol: fresh scenes of the training objects)."""
+    if objects.endswith(":train"):
+        return objects[: -len(":train")] + ":test"
+    return HELD_OUT.get(objects, objects)
+
+
 @dataclass(frozen=True)
 class ReproduceConfig(Validated, BackendOptions):
     """Collect heuristic rollouts, build the GGCNN set, train GGCNN, Vanilla-PG and H-PG, evaluate all four
@@ -95,6 +119,10 @@ class ReproduceConfig(Validated, BackendOptions):
     objects: str = "builtin"
     """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
     out as <name>/model.urdf."""
+    test_objects: str | None = None
+    """Object set of the evaluation. Default: the held-out side of --objects where it has one (random-train:
+    random-test; DIR:train: DIR:test), else --objects itself (fresh scenes of the training objects, the paper's
+    protocol, said in the report)."""
     out: Path = Path("runs/reproduce")
     """Run directory holding every stage's output and REPORT.md."""
     workers: int = 2
@@ -111,7 +139,13 @@ class ReproduceConfig(Validated, BackendOptions):
     def __post_init__(self) -> None:
         if self.recipe is None and self.scale in SCALES:
             object.__setattr__(self, "recipe", SCALES[self.scale].recipe)
+        if self.test_objects is None:
+            object.__setattr__(self, "test_objects", held_out(self.objects))
         super().__post_init__()
+
+    @property
+    def clutter(self) -> bool:
+        return self.sim.scene.layout != "single"
 
     def validate(self) -> None:
         require_choice("scale", self.scale, SCALES)
@@ -119,7 +153,8 @@ class ReproduceConfig(Validated, BackendOptions):
         self.validate_backend()
 
     def sizes(self) -> Scale:
-        return replace(SCALES[self.scale], **PIPELINES[self.recipe].sizes.get(self.scale, {}))
+        scale = replace(SCALES[self.scale], **PIPELINES[self.recipe].sizes.get(self.scale, {}))
+        return replace(scale, **CLUTTER_SIZES[self.scale]) if self.clutter else scale
 
     def resolved_sim(self) -> SimConfig:
         return replace(self.sim, scene=replace(self.sim.scene, image_size=self.sizes().image_size))
@@ -170,9 +205,11 @@ def _stages(cfg: ReproduceConfig) -> dict:
                     **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = _stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
-    methods = ("random", "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
+    methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}",
+               f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
     results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
-        policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.objects, allow_seen_objects=True,
+        policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.test_objects,
+        allow_seen_objects=cfg.test_objects == cfg.objects,
         out=out / "evaluate", workers=cfg.workers, progress=cfg.progress, sim=sim, **backend_fields(cfg))))
     return results
 
@@ -192,13 +229,31 @@ def _figures(cfg: ReproduceConfig) -> dict:
     n = s.trials[-1]
     seed = EvaluateConfig(trials=s.trials, seeds=s.seeds).seed_values(n)[0]
     logs = out / "evaluate" / "logs"
+    if cfg.clutter:  # one round (the first of the first seed) as every method played it, on the same scene
+        from hybridgrasp.viz.png import round_strip
+
+        labels = ("heuristic", "ggcnn", "vpg", "hpg")
+        row = tuple(next(iter(read_episodes(logs / f"{label}-n{n}-seed{seed}.mcap"))) for label in labels)
+        round_strip({LABELS[label]: [] for label in labels}, row, out / "figure5.png")
+        return {"figure3": "figure3.png", "figure4": "figure4.png", "figure5": "figure5.png"}
     columns = {label: list(read_episodes(logs / f"{label}-n{n}-seed{seed}.mcap")) for label in ("hpg", "ggcnn")}
     figure5({"H-PG": columns["hpg"], "GGCNN": columns["ggcnn"]}, out / "figure5.png")
     return {"figure3": "figure3.png", "figure4": "figure4.png", "figure5": "figure5.png"}
 
 
 LABELS = {"heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg": "H-PG", "random": "random",
-          "oracle": "oracle"}
+          "oracle": "oracle", "highest": "highest point"}
+
+
+def _clutter_lines(evaluated: dict) -> list[str]:
+    """GSR and DR per method in Markdown, mean ± std over seeds (the evaluate stage's clutter cells)."""
+    lines = ["| method | GSR % | DR % | attempts per cleared object |", "| --- | --- | --- | --- |"]
+    for c in evaluated["cells"]:
+        k = c["clutter"]
+        lines.append(f"| {LABELS.get(c['method'], c['method'])} | {100 * k['gsr']['mean']:.1f} ± "
+                     f"{100 * k['gsr']['std']:.1f} | {100 * k['dr']['mean']:.1f} ± {100 * k['dr']['std']:.1f} | "
+                     f"{k['attempts_per_cleared']:.2f} |")
+    return lines
 
 
 def _table_lines(evaluated: dict, s: Scale, beside_paper: bool = True) -> list[str]:
@@ -224,6 +279,8 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     s = cfg.sizes()
     from hybridgrasp.sim.objects import NAMED_SETS
 
+    if cfg.clutter:
+        return _clutter_report(cfg, results, seconds)
     beside_paper = cfg.objects not in NAMED_SETS  # the paper's numbers are for its eight YCB objects
     lines = _table_lines(results["evaluate"], s, beside_paper)
     if not beside_paper:
@@ -274,6 +331,58 @@ Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']
 """
 
 
+def _clutter_report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
+    import os
+    import platform
+
+    s, scene = cfg.sizes(), cfg.sim.scene
+    stage_times = "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
+    seen = ("the same objects the methods learnt from (fresh scenes): not a held-out result"
+            if cfg.test_objects == cfg.objects else "objects no method learnt from (held out)")
+    return f"""# hybridgrasp clutter reproduction ({cfg.scale} scale)
+
+Trained on `{cfg.objects}`, evaluated on `{cfg.test_objects}`: {seen}. Rounds of {scene.num_objects} objects
+({scene.layout}); a round ends on an empty bin, after {scene.max_failures} consecutive failures or after
+{scene.max_steps} attempts. {s.image_size} x {s.image_size} depth; {cfg.workers} workers; machine:
+{platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}. Wall time {seconds / 60:.1f} min.
+
+Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --objects {cfg.objects} --test-objects
+{cfg.test_objects} --sim.scene.layout {scene.layout} --out {cfg.out}`
+
+## Clearing a bin: GSR and DR (%), mean ± std over {s.seeds} seeds of {s.trials[-1]} rounds
+
+{chr(10).join(_clutter_lines(results["evaluate"]))}
+
+GSR: successful grasps / attempts; DR: objects cleared / objects placed. The oracle reads the segmentation (the
+least occluded object): privileged, not an upper bound. One training run per learned method: the spread between
+training runs is not in these numbers (docs/clutter.md). Per object and per seed: `evaluate/table.md`,
+`evaluate/results.json`; every attempt in `evaluate/logs/*.mcap` (`hybridgrasp evaluate paired` compares two
+methods round by round).
+
+## Training curves: GSR (solid) and DR (dotted) of the greedy policy on fixed evaluation rounds
+
+![training curves](figure3.png)
+
+## GGCNN losses
+
+![GGCNN losses](figure4.png)
+
+## One round, every learned method and the heuristic on the same scene
+
+![one round](figure5.png)
+
+## Stages
+
+| stage | seconds |
+| --- | --- |
+{stage_times}
+
+Sizes: {s.collect_episodes} heuristic rounds ({results['dataset']['successes']} successful grasps for GGCNN),
+GGCNN {s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations ({s.pg_batch} rounds per online
+iteration), {_recipe_line(cfg, s)}
+"""
+
+
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     from hybridgrasp.train.hpg import switch_iteration
     from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig
@@ -304,13 +413,18 @@ def reproduce(cfg: ReproduceConfig) -> dict:
     figures = _figures(cfg)
     seconds = time.perf_counter() - start
     (cfg.out / "REPORT.md").write_text(_report(cfg, results, seconds))
-    table = {f"{c['method']} n={c['n']}": {"mean": c["mean"], "std": c["std"]} for c in results["evaluate"]["cells"]}
+    table = {f"{c['method']} n={c['n']}": ({"mean": c["clutter"]["gsr"]["mean"], "std": c["clutter"]["gsr"]["std"],
+                                            "dr": c["clutter"]["dr"]["mean"], "dr_std": c["clutter"]["dr"]["std"]}
+                                           if cfg.clutter else {"mean": c["mean"], "std": c["std"]})
+             for c in results["evaluate"]["cells"]}
     return {"out": str(cfg.out), "scale": cfg.scale, "recipe": cfg.recipe, "seconds": seconds, "table": table,
             "figures": figures, "config": to_jsonable(cfg)}
 
 
 def run(cfg: ReproduceConfig) -> tuple[dict, str]:
     result = reproduce(cfg)
-    rows = "\n".join(f"  {k:<16} {100 * v['mean']:6.2f} ± {100 * v['std']:5.2f}" for k, v in result["table"].items())
+    rows = "\n".join(f"  {k:<16} {100 * v['mean']:6.2f} ± {100 * v['std']:5.2f}"
+                     + (f"   DR {100 * v['dr']:6.2f} ± {100 * v['dr_std']:5.2f}" if "dr" in v else "")
+                     for k, v in result["table"].items())
     minutes = result["seconds"] / 60
     return result, f"reproduce ({cfg.scale}, {cfg.recipe} recipe): {cfg.out / 'REPORT.md'} in {minutes:.1f} min\n{rows}"
