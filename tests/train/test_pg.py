@@ -281,6 +281,8 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
 
     train_pg(tiny(tmp_path / "h"), "hpg")  # the switch is at iteration 2
     assert json.loads((tmp_path / "h" / "first-phase" / "state.json").read_text())["iteration"] == 2
+    for record in ("train_config.json", "objects.json"):  # evaluate checks a kept first phase's seeds and objects
+        assert (tmp_path / "h" / "first-phase" / record).read_text() == (tmp_path / "h" / record).read_text()
     train_pg(tiny(tmp_path / "b", "vpg", branch_from=tmp_path / "h"), "vpg")
     train_pg(tiny(tmp_path / "v", "vpg"), "vpg")
     branched, straight = weights(tmp_path / "b"), weights(tmp_path / "v")

@@ -218,12 +218,15 @@ class RunDir:
                                                   "config": to_jsonable(self.cfg)})
 
     def keep(self, name: str) -> None:
-        """Copy the last checkpoint to ``out/name/`` (replaced whole, atomically), for a later ``branch``."""
+        """Copy the last checkpoint to ``out/name/`` (replaced whole, atomically), for a later ``branch``; with the
+        run's settings and objects, so that ``evaluate`` of the kept checkpoint checks its seeds and objects as the
+        run's."""
         tmp, kept = self.out / f".{name}.tmp", self.out / name
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
-        for file in (WEIGHTS, CONFIG, OPTIMIZER, STATE, METRICS):
-            shutil.copy2(self.out / file, tmp / file)
+        for file in (WEIGHTS, CONFIG, OPTIMIZER, STATE, METRICS, TRAIN_CONFIG, SEEN_OBJECTS):
+            if (self.out / file).is_file():
+                shutil.copy2(self.out / file, tmp / file)
         shutil.rmtree(kept, ignore_errors=True)
         os.replace(tmp, kept)
 
