@@ -494,6 +494,14 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
     with deferred_validation():
         plain = _config(_match(argv), ["--iterations", "7"])
     assert (plain.recipe, plain.angle, plain.switch_fraction) == ("paper", "tanh", 0.1)
+    # the scene's sizes follow the layout given beside a recipe, as without one (a bug trained 1-object "piles")
+    for recipe in ("ours", "paper"):
+        for extra, sizes in (([], (1, 10)), (["--sim.scene.layout", "pile"], (5, 10)),
+                             (["--sim.scene.layout", "pile", "--sim.scene.num-objects", "3"], (3, 6))):
+            args = [*argv[2:], "--recipe", recipe, *extra]
+            with deferred_validation():
+                scene = _config(_match(argv), args).sim.scene
+            assert (scene.num_objects, scene.max_steps) == sizes, (recipe, extra)
     assert main(["train", "hpg", "--recipe", "chef", "--out", str(tmp_path / "a")]) == 2
     assert "unknown recipe 'chef'" in capsys.readouterr().err
     assert main(["train", "hpg", "--recipe", "ours", "--out", str(tmp_path / "b")]) == 2

@@ -56,8 +56,13 @@ def recipe(name: str) -> Recipe:
 
 
 def preset(cls: type, name: str) -> Any:
-    """The CLI's defaults for ``--recipe name``."""
-    return recipe(name).applied(cls)
+    """The CLI's defaults for ``--recipe name``. The scene's sizes that follow its layout (objects per round,
+    attempts per round) are left unset, so that ``--sim.scene.layout pile`` gives 5-object rounds as it does
+    without a recipe (a built config has them resolved for the default single layout)."""
+    cfg = recipe(name).applied(cls)
+    for key in ("num_objects", "max_steps"):  # the CLI's defaults only: tyro builds a new SceneConfig from them
+        object.__setattr__(cfg.sim.scene, key, None)
+    return cfg
 
 
 @dataclass(frozen=True)
