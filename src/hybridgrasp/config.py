@@ -80,3 +80,28 @@ def to_jsonable(value: Any) -> Any:
 def write_config(config: Any, path: Path) -> None:
     """Write the resolved config as JSON (next to every output)."""
     path.write_text(json.dumps(to_jsonable(config), indent=2) + "\n")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """What every resumable training run takes beside its settings (a mixin of their configs); none of them
+    changes what the run computes, so a resumed run may give them anew."""
+
+    resume: bool = False
+    """Continue from the last checkpoint of --out."""
+    stop_after: int | None = None
+    """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
+    rerun: bool = False
+    """Also stream the curves and sample maps (the position probability or Q map, and the angle map) to
+    <out>/training.rrd (open it with `rerun`)."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the final figures as one JSON object on stdout."""
+
+    def validate_run_options(self) -> None:
+        if self.stop_after is not None:
+            require_int("stop_after", self.stop_after, 1)
+
+
+RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(RunOptions))

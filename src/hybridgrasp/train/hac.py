@@ -27,7 +27,7 @@ import torch
 from tyro.conf import UseAppendAction
 
 from hybridgrasp.collect.backends import BackendOptions
-from hybridgrasp.config import Validated, require_int, require_positive, to_jsonable
+from hybridgrasp.config import RUN_OPTIONS, RunOptions, Validated, require_int, require_positive, to_jsonable
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerSettings
 from hybridgrasp.policies.checkpoint import load_weights, save_weights
@@ -38,11 +38,11 @@ from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop
 
 TARGET = "target.safetensors"
 OFFLINE, ONLINE = "offline", "online"
-RESUME_MAY_CHANGE = ("out", "resume", "stop_after", "workers", "backend", "ray_address", "progress", "json", "rerun")
+RESUME_MAY_CHANGE = ("out", "workers", "backend", "ray_address", *RUN_OPTIONS)
 
 
 @dataclass(frozen=True)
-class TrainHACConfig(Validated, BackendOptions):
+class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Train the hybrid actor-critic off-policy from logged grasps (`dataset pg` directories), then online;
     checkpoints, curves and MCAP logs in --out."""
 
@@ -95,16 +95,6 @@ class TrainHACConfig(Validated, BackendOptions):
     """Checkpoint every this many iterations: a kill loses at most this many."""
     workers: int = 1
     """Worker processes for the online rounds and the evaluations."""
-    resume: bool = False
-    """Continue from the last checkpoint of --out."""
-    stop_after: int | None = None
-    """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
-    rerun: bool = False
-    """Also stream the curves and sample Q and angle maps to <out>/training.rrd."""
-    progress: bool = True
-    """Show a progress bar on stderr."""
-    json: bool = False
-    """Print the final figures as one JSON object on stdout."""
     sim: SimConfig = field(default_factory=SimConfig)
     """Simulator parameters (the online rounds and the evaluations)."""
 
@@ -132,8 +122,7 @@ class TrainHACConfig(Validated, BackendOptions):
             raise ValueError(f"sigma must be non-negative, got {self.sigma}")
         if self.upsample not in UPSAMPLING:
             raise ValueError(f"upsample must be one of {', '.join(UPSAMPLING)}, got {self.upsample!r}")
-        if self.stop_after is not None:
-            require_int("stop_after", self.stop_after, 1)
+        self.validate_run_options()
         if self.eval_seed == self.seed:
             raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
         self.validate_backend()

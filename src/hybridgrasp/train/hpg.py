@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hybridgrasp.config import to_jsonable
+from hybridgrasp.config import RUN_OPTIONS, to_jsonable
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import reward_to_go
 from hybridgrasp.policies.base import PlannerSettings
@@ -42,8 +42,7 @@ from hybridgrasp.train.run import (
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
-RESUME_MAY_CHANGE = ("out", "resume", "branch_from", "stop_after", "workers", "backend", "ray_address", "progress",
-                     "json", "rerun", "recipe")
+RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
 BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline")
 """A branch may also set --frozen-lr and --baseline: they act only after the switch, which the first phase never

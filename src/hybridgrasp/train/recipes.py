@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hybridgrasp.collect.backends import BackendOptions
-from hybridgrasp.config import Validated, require_choice, require_int, require_positive
+from hybridgrasp.config import RunOptions, Validated, require_choice, require_int, require_positive
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.config import SimConfig
 
@@ -66,7 +66,7 @@ def preset(cls: type, name: str) -> Any:
 
 
 @dataclass(frozen=True)
-class PGConfig(Validated, BackendOptions):
+class PGConfig(Validated, BackendOptions, RunOptions):
     """What H-PG and Vanilla-PG share: the network, the update's angle term, exploration, the run."""
 
     recipe: str = "paper"
@@ -122,16 +122,6 @@ class PGConfig(Validated, BackendOptions):
     """Start from an H-PG run's first phase (its checkpoint at the switch, kept in RUN/first-phase/) instead of
     training it again: runs branched from one first phase differ only after the switch. RUN's settings must
     be this run's."""
-    resume: bool = False
-    """Continue from the last checkpoint of --out."""
-    stop_after: int | None = None
-    """Stop after this many iterations (checkpointed) as if interrupted; --resume continues the run."""
-    rerun: bool = False
-    """Also stream the curves and sample probability maps to <out>/training.rrd (open it with `rerun`)."""
-    progress: bool = True
-    """Show a progress bar on stderr."""
-    json: bool = False
-    """Print the final figures as one JSON object on stdout."""
     sim: SimConfig = field(default_factory=SimConfig)
     """Simulator parameters."""
 
@@ -155,8 +145,7 @@ class PGConfig(Validated, BackendOptions):
         for name in ("explore_fraction", "epsilon_end"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
-        if self.stop_after is not None:
-            require_int("stop_after", self.stop_after, 1)
+        self.validate_run_options()
         if self.eval_seed == self.seed:
             raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
 
