@@ -74,7 +74,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     conservative: float = 0.0
     """Weight alpha of the conservative term (CQL's, Kumar et al. 2020, over the discrete part of the action):
     alpha * (logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged)) on the critic's logits at the features'
-    resolution. It pushes down every pixel the logs never tried, relative to those they did: without it a critic
+    resolution, the logged logit held fixed (``conservative_gap``). It pushes down every pixel the logs never tried, relative to those they did: without it a critic
     learnt from one planner's logs ranks unseen pixels (the background beside objects) by extrapolation
     (docs/results.md)."""
     successes_only: bool = False
@@ -221,11 +221,15 @@ def actor_objective(model: HybridCritic, points: torch.Tensor) -> torch.Tensor:
 
 def conservative_gap(model: HybridCritic, features: torch.Tensor, logit: torch.Tensor) -> torch.Tensor:
     """CQL's term over pixels, per row: logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged), the logits at
-    the features' resolution with the actor's angles held fixed (the term trains the critic, not the actor)."""
+    the features' resolution with the actor's angles held fixed (the term trains the critic, not the actor).
+    The logged logit is held fixed too: only the cross-entropy sets it. Its gradient, -alpha, is unbounded
+    where the cross-entropy's saturates, and a first run with it drove every logged failure's logit up without
+    limit (the gap at -53 by step 300: docs/results.md); so the term only pushes the grid down, by its softmax,
+    and the pixels the logs tried are held up by their own targets."""
     n, c = features.shape[:2]
     points = features.permute(0, 2, 3, 1).reshape(n, -1, c)
     z = model.q_logit(points, model.angle_of(points).detach())
-    return torch.logsumexp(z, dim=1) - logit
+    return torch.logsumexp(z, dim=1) - logit.detach()
 
 
 def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.Optimizer, replay: Replay,
