@@ -84,19 +84,19 @@ def _train(cfg: DataEfficiencyConfig, method: str, n: int, root: Path) -> Path:
     """The run directory of ``method`` trained on the first n episodes (trained here unless finished)."""
     from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
-    from hybridgrasp.evaluate.reproduce import _stage
+    from hybridgrasp.evaluate.reproduce import run_stage
 
     run = root / method
     if method == "ggcnn":
         from hybridgrasp.train.ggcnn import TrainGGCNNConfig, train_ggcnn
 
-        _stage(root, "ggcnn-data", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
+        run_stage(root, "ggcnn-data", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
             logs=cfg.logs, out=root / "ggcnn-data", max_episodes=n, max_successes=10 ** 9, progress=cfg.progress)))
-        _stage(root, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
+        run_stage(root, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
             data=root / "ggcnn-data", out=run, epochs=cfg.ggcnn_epochs, seed=cfg.seed, resume=run.exists(),
             progress=cfg.progress)))
         return run
-    _stage(root, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
+    run_stage(root, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
         logs=cfg.logs, out=root / "pg-data", max_episodes=n, progress=cfg.progress)))
     common = dict(out=run, objects=cfg.objects, seed=cfg.seed, resume=run.exists(), progress=cfg.progress,
                   sim=cfg.sim, **backend_fields(cfg))
@@ -104,7 +104,7 @@ def _train(cfg: DataEfficiencyConfig, method: str, n: int, root: Path) -> Path:
         from hybridgrasp.train.hac import TrainHACConfig, train_hac
 
         iterations = cfg.hac_iterations
-        _stage(root, "hac", lambda: train_hac(TrainHACConfig(
+        run_stage(root, "hac", lambda: train_hac(TrainHACConfig(
             batches=(str(root / "pg-data"),), iterations=iterations, eval_every=iterations,
             checkpoint_every=max(1, iterations // 10), **common)))
     else:
@@ -112,14 +112,14 @@ def _train(cfg: DataEfficiencyConfig, method: str, n: int, root: Path) -> Path:
         from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig
 
         iterations = cfg.hpg_iterations
-        _stage(root, "hpg", lambda: train_pg(RECIPES["ours"].applied(
+        run_stage(root, "hpg", lambda: train_pg(RECIPES["ours"].applied(
             TrainHPGConfig, pretrain_batches=str(root / "pg-data"), iterations=iterations, switch_fraction=1.0,
             eval_every=iterations, checkpoint_every=max(1, iterations // 10), **common), "hpg"))
     return run
 
 
 def data_efficiency(cfg: DataEfficiencyConfig) -> dict:
-    from hybridgrasp.evaluate.reproduce import _stage
+    from hybridgrasp.evaluate.reproduce import run_stage
     from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
 
     cfg.out.mkdir(parents=True, exist_ok=True)
@@ -129,7 +129,7 @@ def data_efficiency(cfg: DataEfficiencyConfig) -> dict:
         root = cfg.out / f"n{n}"
         root.mkdir(exist_ok=True)
         policies = tuple(f"{m}={_train(cfg, m, n, root)}" for m in cfg.methods)
-        result = _stage(root, "evaluate", lambda root=root, policies=policies: evaluate(EvaluateConfig(
+        result = run_stage(root, "evaluate", lambda root=root, policies=policies: evaluate(EvaluateConfig(
             policy=policies, trials=(cfg.trials,), seeds=cfg.seeds, seed_base=cfg.seed_base, objects=cfg.objects,
             allow_seen_objects=True, out=root / "evaluate", workers=cfg.workers, progress=cfg.progress,
             sim=cfg.sim, **backend_fields(cfg))))

@@ -160,7 +160,7 @@ class ReproduceConfig(Validated, BackendOptions):
         return replace(self.sim, scene=replace(self.sim.scene, image_size=self.sizes().image_size))
 
 
-def _stage(out: Path, name: str, fn) -> dict:
+def run_stage(out: Path, name: str, fn) -> dict:
     """Run a stage once: its result is kept in ``<name>.done.json`` and reused on reruns."""
     marker = out / f"{name}.done.json"
     if marker.is_file():
@@ -183,17 +183,17 @@ def _stages(cfg: ReproduceConfig) -> dict:
 
     s, out, sim, recipe = cfg.sizes(), cfg.out, cfg.resolved_sim(), PIPELINES[cfg.recipe]
     log = out / "heuristic.mcap"
-    results = {"collect": _stage(out, "collect", lambda: collect(CollectConfig(
+    results = {"collect": run_stage(out, "collect", lambda: collect(CollectConfig(
         out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
         workers=cfg.workers, resume=log.exists(), progress=cfg.progress, sim=sim, **backend_fields(cfg))))}
-    results["dataset"] = _stage(out, "dataset", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
+    results["dataset"] = run_stage(out, "dataset", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
         logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes, progress=cfg.progress)))
-    results["ggcnn"] = _stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
+    results["ggcnn"] = run_stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
         data=out / "ggcnn-data", out=out / "ggcnn", epochs=s.ggcnn_epochs, seed=cfg.seed,
         resume=(out / "ggcnn").exists(), progress=cfg.progress)))
     pretrain = {}
     if recipe.pretrain:
-        results["pg-data"] = _stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
+        results["pg-data"] = run_stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
             logs=(log,), out=out / "pg-data", progress=cfg.progress)))
         pretrain = {"pretrain_batches": str(out / "pg-data"), "pretrain_batch": s.pretrain_batch}
     for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
@@ -204,10 +204,10 @@ def _stages(cfg: ReproduceConfig) -> dict:
                     "eval_episodes": s.eval_episodes, "resume": run.exists(), "progress": cfg.progress, "sim": sim,
                     **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
-        results[algo] = _stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
+        results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
     methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}",
                f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
-    results["evaluate"] = _stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
+    results["evaluate"] = run_stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.test_objects,
         allow_seen_objects=cfg.test_objects == cfg.objects,
         out=out / "evaluate", workers=cfg.workers, progress=cfg.progress, sim=sim, **backend_fields(cfg))))

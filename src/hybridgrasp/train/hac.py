@@ -74,9 +74,10 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     conservative: float = 0.0
     """Weight alpha of the conservative term (CQL's, Kumar et al. 2020, over the discrete part of the action):
     alpha * (logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged)) on the critic's logits at the features'
-    resolution, the logged logit held fixed (``conservative_gap``). It pushes down every pixel the logs never tried, relative to those they did: without it a critic
-    learnt from one planner's logs ranks unseen pixels (the background beside objects) by extrapolation
-    (docs/results.md)."""
+    resolution, the logged logit held fixed (``conservative_gap``). It pushes every pixel down by its softmax
+    weight, and the pixels the logs tried are held up by their targets: without it a critic learnt from one
+    planner's logs ranks the pixels it never saw (the background beside objects) by extrapolation
+    (docs/hac.md)."""
     successes_only: bool = False
     """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
     upsample: str = "resize"
