@@ -2,6 +2,7 @@
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -15,9 +16,10 @@ from hybridgrasp.train.hac import (
     Replay,
     TrainHACConfig,
     actor_objective,
-    conservative_gap,
     critic_targets,
     hac_step,
+    random_pixel_loss,
+    random_pixels,
     train_hac,
 )
 
@@ -98,35 +100,41 @@ def test_the_target_network_follows_by_polyak_averaging_only():
         assert torch.allclose(v, 0.75 * old[k] + 0.25 * new[k], atol=1e-6)
 
 
-def test_the_conservative_term_by_hand_and_it_lowers_the_pixels_the_logs_never_tried():
-    """CQL's gap is logsumexp over the feature grid's logits minus the logged logit; steps that weigh it push the
-    unlogged pixels down relative to the logged one, more than steps without it."""
+def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_tried():
+    """--negatives: cross-entropy toward Q = 0 at random feature-grid pixels, by hand; steps that weigh it lower
+    the critic on the pixels the logs never tried and keep the logged success high; the pixels are a function of
+    the step alone."""
     replay = two_step_replay()
     idx = np.array([0, 1, 2])
     torch.manual_seed(0)
     model = HybridCritic(q_max=1.0)
+    pixels = np.array([[0, 5], [63, 7], [12, 12]])
     with torch.no_grad():
         features = model.features(preprocess(replay.depth[idx]))
-        logit = torch.randn(3)
-        gap = conservative_gap(model, features, logit)
-        f = features[1].reshape(128, -1).T
-        z = model.critic(torch.cat([f, angle_code(model.angle_of(f))], -1))[:, 0]
-    assert float(gap[1]) == pytest.approx(float(torch.logsumexp(z, 0) - logit[1]), rel=1e-5)
+        f = features.reshape(3, 128, -1)
+        z = torch.stack([model.critic(torch.cat([f[i, :, k], angle_code(model.angle_of(f[i, :, k]))]))[0]
+                         for i in range(3) for k in pixels[i]])
+        expected = torch.nn.functional.softplus(z).mean()  # -log(1 - sigmoid(z))
+        assert float(random_pixel_loss(model, features, pixels)) == pytest.approx(float(expected), rel=1e-5)
+    cfg = TrainHACConfig(batches=("x",), batch=3, negatives=1.0, sim=TINY)
+    assert np.array_equal(random_pixels(cfg, 4, replay), random_pixels(cfg, 4, replay))
+    assert random_pixels(cfg, 4, replay).max() < 64 and random_pixels(replace(cfg, negatives=0.0), 4, replay) is None
 
-    def gap_after(alpha: float) -> float:
+    def after(weight: float) -> tuple[float, float]:
         torch.manual_seed(0)
         model, target = HybridCritic(q_max=1.0), HybridCritic(q_max=1.0)
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-        for _ in range(15):
-            stats = hac_step(model, target, optimizer, replay, idx, 0.9, 0.01, conservative=alpha)
+        for step in range(30):
+            hac_step(model, target, optimizer, replay, idx, 0.9, 0.01, weight, random_pixels(cfg, step, replay))
         with torch.no_grad():
             features = model.features(preprocess(replay.depth[idx]))
-            points = model.at(features, torch.as_tensor(replay.pixel[idx]), (32, 32))
-            logged = model.q_logit(points, torch.as_tensor(replay.angle[idx]))
-            return float(conservative_gap(model, features, logged).mean()), stats["conservative_gap"]
+            q, _ = model.grid(features)
+            logged = model.at(features, torch.as_tensor(replay.pixel[idx]), (32, 32))
+            success = model.q_max * torch.sigmoid(model.q_logit(logged, torch.as_tensor(replay.angle[idx])))[2]
+            return float(q.median()), float(success)
 
-    (without, reported), (with_term, _) = gap_after(0.0), gap_after(1.0)
-    assert reported == 0.0 and with_term < without - 0.5
+    (grid_without, _), (grid_with, success_with) = after(0.0), after(1.0)
+    assert grid_with < grid_without - 0.2 and success_with > 0.8
 
 
 @pytest.fixture(scope="module")

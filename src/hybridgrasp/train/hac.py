@@ -71,13 +71,13 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Online: the heuristic plans the grasp with this probability."""
     sigma: float = 0.1
     """Online: standard deviation (radians) of the noise on the greedy angle."""
-    conservative: float = 0.0
-    """Weight alpha of the conservative term (CQL's, Kumar et al. 2020, over the discrete part of the action):
-    alpha * (logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged)) on the critic's logits at the features'
-    resolution, the logged logit held fixed (``conservative_gap``). It pushes every pixel down by its softmax
-    weight, and the pixels the logs tried are held up by their targets: without it a critic learnt from one
-    planner's logs ranks the pixels it never saw (the background beside objects) by extrapolation
-    (docs/hac.md)."""
+    negatives: float = 0.0
+    """Weight of the random-pixel prior: beside the logged rows, NEGATIVES_PER_IMAGE pixels of each image drawn
+    at random are taken as failed grasps (cross-entropy toward Q = 0, at the actor's angle). A critic learnt from
+    one planner's logs has never seen the pixels that planner does not choose (the background) and its argmax
+    finds them by extrapolation; a pixel drawn at random is a failure almost always (the random planner grasps
+    1.2 % of single YCB objects, 3 % of clutter attempts: docs/results.md), so the prior is nearly data.
+    docs/hac.md says why CQL's own term was not kept."""
     successes_only: bool = False
     """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
     upsample: str = "resize"
@@ -112,8 +112,8 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
         require_int("seed", self.seed, 0)
         for name in ("lr", "tau"):
             require_positive(name, getattr(self, name))
-        if not self.conservative >= 0.0:
-            raise ValueError(f"conservative must be non-negative, got {self.conservative}")
+        if not self.negatives >= 0.0:
+            raise ValueError(f"negatives must be non-negative, got {self.negatives}")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma}")
         for name in ("epsilon", "tau"):
@@ -220,44 +220,57 @@ def actor_objective(model: HybridCritic, points: torch.Tensor) -> torch.Tensor:
     return model.q_max * torch.sigmoid(z[..., 0])
 
 
-def conservative_gap(model: HybridCritic, features: torch.Tensor, logit: torch.Tensor) -> torch.Tensor:
-    """CQL's term over pixels, per row: logsumexp_p z(s, p, x_p(s)) - z(s, p_logged, phi_logged), the logits at
-    the features' resolution with the actor's angles held fixed (the term trains the critic, not the actor).
-    The logged logit is held fixed too: only the cross-entropy sets it. Its gradient, -alpha, is unbounded
-    where the cross-entropy's saturates, and a first run with it drove every logged failure's logit up without
-    limit (the gap at -53 by step 300: docs/results.md); so the term only pushes the grid down, by its softmax,
-    and the pixels the logs tried are held up by their own targets."""
+NEGATIVES_PER_IMAGE = 16
+"""Pixels per logged image drawn at random for ``--negatives`` (on the features' grid)."""
+
+
+def random_pixel_loss(model: HybridCritic, features: torch.Tensor, pixels: np.ndarray) -> torch.Tensor:
+    """Cross-entropy toward Q = 0 of the critic at the given feature-grid pixels (N, K) of each image, at the
+    actor's angle there (held fixed: the prior trains the critic, not the actor)."""
     n, c = features.shape[:2]
     points = features.permute(0, 2, 3, 1).reshape(n, -1, c)
+    points = torch.gather(points, 1, torch.as_tensor(pixels, dtype=torch.long)[..., None].expand(-1, -1, c))
     z = model.q_logit(points, model.angle_of(points).detach())
-    return torch.logsumexp(z, dim=1) - logit.detach()
+    return torch.nn.functional.binary_cross_entropy_with_logits(z, torch.zeros_like(z))
 
 
 def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.Optimizer, replay: Replay,
-             idx: np.ndarray, gamma: float, tau: float, conservative: float = 0.0) -> dict:
-    """One step: the critic's cross-entropy against its target (plus ``conservative`` times CQL's term) and the
-    actor's -Q at the logged pixels; then the target network's Polyak update."""
+             idx: np.ndarray, gamma: float, tau: float, negatives: float = 0.0,
+             random_pixels: np.ndarray | None = None) -> dict:
+    """One step: the critic's cross-entropy against its target (plus ``negatives`` times the random-pixel prior
+    at ``random_pixels``, feature-grid indices (N, K)) and the actor's -Q at the logged pixels; then the target
+    network's Polyak update."""
     depth = replay.depth[idx]
     y = critic_targets(model, target, replay, idx, gamma)
     features = model.features(preprocess(depth))
     points = model.at(features, torch.as_tensor(replay.pixel[idx]), depth.shape[-2:])
     logit = model.q_logit(points, torch.as_tensor(replay.angle[idx]))
     critic_loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, (y / model.q_max).clamp(0, 1))
-    gap = conservative_gap(model, features, logit).mean() if conservative > 0 else torch.zeros(())
+    prior = (random_pixel_loss(model, features, random_pixels) if negatives > 0 and random_pixels is not None
+             else torch.zeros(()))
     actor_q = actor_objective(model, points)
     optimizer.zero_grad(set_to_none=True)
-    (critic_loss + conservative * gap - actor_q.mean()).backward()
+    (critic_loss + negatives * prior - actor_q.mean()).backward()
     optimizer.step()
     with torch.no_grad():
         for p, q in zip(target.parameters(), model.parameters(), strict=True):
             p.mul_(1 - tau).add_(q, alpha=tau)
-        return {"loss": critic_loss.item(), "actor_q": actor_q.mean().item(), "conservative_gap": gap.item(),
+        return {"loss": critic_loss.item(), "actor_q": actor_q.mean().item(), "random_pixel_loss": prior.item(),
                 "q_logged": (model.q_max * torch.sigmoid(logit)).mean().item(), "target": y.mean().item()}
 
 
 def minibatch(cfg: TrainHACConfig, step: int, size: int) -> np.ndarray:
     """A mini-batch drawn uniformly from the replay, a function of the step alone (resumable)."""
     return np.random.default_rng([cfg.seed, 7, step]).integers(size, size=cfg.batch)
+
+
+def random_pixels(cfg: TrainHACConfig, step: int, replay: Replay) -> np.ndarray | None:
+    """The step's random-pixel prior: NEGATIVES_PER_IMAGE feature-grid pixels per row, a function of the step
+    alone (resumable); None without --negatives."""
+    if cfg.negatives <= 0:
+        return None
+    grid = (replay.depth.shape[-1] // 4) ** 2  # the encoder's features are a quarter of the image a side
+    return np.random.default_rng([cfg.seed, 11, step]).integers(grid, size=(cfg.batch, NEGATIVES_PER_IMAGE))
 
 
 # 4. The loop -----------------------------------------------------------------------------------------------
@@ -324,7 +337,7 @@ class HACTrainer:
         for _ in range(n):
             rows.append(hac_step(self.model, self.target, self.optimizer, self.replay,
                                  minibatch(self.cfg, self.steps, len(self.replay)), self.cfg.gamma, self.cfg.tau,
-                                 self.cfg.conservative))
+                                 self.cfg.negatives, random_pixels(self.cfg, self.steps, self.replay)))
             self.steps += 1
         self.model.eval()
         return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
