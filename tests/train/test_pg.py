@@ -523,7 +523,7 @@ def test_round_level_advantages_and_discounted_returns_by_hand():
     assert advantages(batch, FROZEN, baseline="step").tolist() == pytest.approx([0.5, 0, 0, 0, -0.5])
     single = Batch(np.zeros((3, 2, 2), np.float32), np.zeros(3, int), np.zeros(3), np.array([1.0, 0, 1]),
                    np.array([0, 1, 2]))
-    assert advantages(single, FROZEN, baseline="step").tolist() == pytest.approx(advantages(single, FROZEN).tolist())
+    assert advantages(single, FROZEN, baseline="step").tolist() == advantages(single, FROZEN).tolist()  # exactly
     # logged rows drawn at random: each row's return over its whole episode, two logs with the same episode ids
     source = np.array(["b", "a", "a", "b", "a", "a"])
     episode = np.array([3, 3, 3, 3, 3, 4])

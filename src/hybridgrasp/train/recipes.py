@@ -42,9 +42,10 @@ RECIPES = {
     "ours": Recipe(
         "ours", "docs/hpg.md's recommended recipe: the first phase (60 % of 1000 iterations) offline on logged "
                 "heuristic grasps (--pretrain-batches), the vector angle head read over the jaw footprint, the "
-                "natural angle step, resize upsampling, the heads at 3e-5 after the switch",
+                "natural angle step, resize upsampling, the heads at 3e-5 after the switch, Eq. 7's mean taken per "
+                "attempt number in clutter rounds (the same as Eq. 7 on single objects)",
         (("angle", "vector"), ("angle_target", "footprint"), ("angle_step", "natural"), ("upsample", "resize"),
-         ("frozen_lr", 3e-5), ("switch_fraction", 0.6), ("iterations", 1000), ("eval_every", 100),
+         ("frozen_lr", 3e-5), ("baseline", "step"), ("switch_fraction", 0.6), ("iterations", 1000), ("eval_every", 100),
          ("eval_episodes", 32), ("pretrain_batch", 64))),
 }
 
