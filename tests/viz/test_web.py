@@ -132,11 +132,12 @@ def test_the_web_viewer_shows_the_recording_in_a_browser(server, tmp_path):
         browser.call("Page.enable")
         browser.call("Page.navigate", url=url)
         text, png = "", b""
-        for _ in range(30):  # the viewer loads its wasm, then streams the recording from the gRPC proxy
-            time.sleep(2)
+        wanted = ("depth and planned grasp", "position probability", "episode")
+        for _ in range(45):  # the viewer loads its wasm, then streams the recording from the gRPC proxy; on a
+            time.sleep(2)    # busy machine one view's title can show before the others have loaded
             png = base64.b64decode(browser.call("Page.captureScreenshot", format="png")["data"])
             text = _ocr(png, tmp_path)
-            if "depth and planned grasp" in text:
+            if all(w in text for w in wanted):
                 break
         title = browser.call("Runtime.evaluate", expression="document.title")["result"]["value"]
     finally:
