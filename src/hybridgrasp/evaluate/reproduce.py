@@ -234,7 +234,7 @@ def _figures(cfg: ReproduceConfig) -> dict:
 
         labels = ("heuristic", "ggcnn", "vpg", "hpg")
         row = tuple(next(iter(read_episodes(logs / f"{label}-n{n}-seed{seed}.mcap"))) for label in labels)
-        round_strip({LABELS[label]: [] for label in labels}, row, out / "figure5.png")
+        round_strip([LABELS[label] for label in labels], row, out / "figure5.png")
         return {"figure3": "figure3.png", "figure4": "figure4.png", "figure5": "figure5.png"}
     columns = {label: list(read_episodes(logs / f"{label}-n{n}-seed{seed}.mcap")) for label in ("hpg", "ggcnn")}
     figure5({"H-PG": columns["hpg"], "GGCNN": columns["ggcnn"]}, out / "figure5.png")
@@ -287,7 +287,7 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
         lines.append(f"\nThe paper's Table 1 is for its eight YCB objects, not `{cfg.objects}`, so it is not beside "
                      "these; `--objects` with a folder of the YCB objects (`hybridgrasp objects prepare-ycb`) puts it "
                      "there.")
-    stage_times = "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
+    stage_times = _stage_times(results)
     return f"""# hybridgrasp reproduction ({cfg.scale} scale)
 
 Objects: `{cfg.objects}`; {s.image_size} x {s.image_size} depth; {cfg.workers} workers;
@@ -331,12 +331,17 @@ Sizes: {s.collect_episodes} heuristic episodes ({results['dataset']['successes']
 """
 
 
+def _stage_times(results: dict) -> str:
+    """The report's stage table rows: each stage's seconds."""
+    return "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
+
+
 def _clutter_report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     import os
     import platform
 
     s, scene = cfg.sizes(), cfg.sim.scene
-    stage_times = "\n".join(f"| {k} | {v.get('stage_seconds', 0):.0f} |" for k, v in results.items())
+    stage_times = _stage_times(results)
     seen = ("the same objects the methods learnt from (fresh scenes): not a held-out result"
             if cfg.test_objects == cfg.objects else "objects no method learnt from (held out)")
     return f"""# hybridgrasp clutter reproduction ({cfg.scale} scale)

@@ -75,6 +75,12 @@ class HybridCritic(nn.Module):
                                             align_corners=False)
         return sampled[:, :, 0, 0]
 
+    @staticmethod
+    def points(features: torch.Tensor) -> torch.Tensor:
+        """(N, C, h, w) features -> (N, h*w, C): every pixel of the grid as a point, row-major."""
+        n, c = features.shape[:2]
+        return features.permute(0, 2, 3, 1).reshape(n, -1, c)
+
     def angle_of(self, point_features: torch.Tensor) -> torch.Tensor:
         c, s = self.actor(point_features).unbind(-1)
         return 0.5 * torch.atan2(s, c)
@@ -93,8 +99,7 @@ class HybridCritic(nn.Module):
         of z: where Q saturates in float32 (z above about 17) sigmoid ties, z does not."""
         if shape is not None:
             features = nn.functional.interpolate(features, size=shape, mode="bilinear", align_corners=False)
-        n, c = features.shape[:2]
-        points = features.permute(0, 2, 3, 1).reshape(n, -1, c)
+        points = self.points(features)
         phi = self.angle_of(points)
         return self.q_logit(points, phi), phi
 

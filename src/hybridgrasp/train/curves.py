@@ -50,10 +50,10 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     summary = {}
-    algos = [_rows(Path(run))[0] for run in runs]
-    clutter = any(r.get("eval_dr") is not None for run in runs for r in _rows(Path(run))[1])
-    for k, run in enumerate(runs):
-        algo, rows, switch = _rows(Path(run))
+    loaded = [_rows(Path(run)) for run in runs]  # each run's metrics read once
+    algos = [algo for algo, _, _ in loaded]
+    clutter = any(r.get("eval_dr") is not None for _, rows, _ in loaded for r in rows)
+    for k, (run, (algo, rows, switch)) in enumerate(zip(runs, loaded, strict=True)):
         evals = [r for r in rows if r.get("eval_success") is not None]
         label = {"hpg": "H-PG", "vpg": "Vanilla-PG"}.get(algo, algo)
         if algos.count(algo) > 1:  # two runs of one method: tell them apart by their directories

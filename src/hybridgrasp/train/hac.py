@@ -227,9 +227,9 @@ NEGATIVES_PER_IMAGE = 16
 def random_pixel_loss(model: HybridCritic, features: torch.Tensor, pixels: np.ndarray) -> torch.Tensor:
     """Cross-entropy toward Q = 0 of the critic at the given feature-grid pixels (N, K) of each image, at the
     actor's angle there (held fixed: the prior trains the critic, not the actor)."""
-    n, c = features.shape[:2]
-    points = features.permute(0, 2, 3, 1).reshape(n, -1, c)
-    points = torch.gather(points, 1, torch.as_tensor(pixels, dtype=torch.long)[..., None].expand(-1, -1, c))
+    c = features.shape[1]
+    index = torch.as_tensor(pixels, dtype=torch.long)[..., None].expand(-1, -1, c)
+    points = torch.gather(model.points(features), 1, index)
     z = model.q_logit(points, model.angle_of(points).detach())
     return torch.nn.functional.binary_cross_entropy_with_logits(z, torch.zeros_like(z))
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from pathlib import Path
 
 from hybridgrasp.viz.figures import depth_range, jaw_sizes, jaw_strips
@@ -49,13 +50,13 @@ def _took(step) -> str:
     return f"{step.failure}" + (f" ({step.object_name})" if step.object_name else "")
 
 
-def round_strip(columns: dict[str, list], row: tuple, path: Path) -> Path:
-    """A clutter round as a strip: per label, the depth and planned grasp of each attempt left to right, each
-    titled with what the grasp took (or why it failed), the round's outcome on the row."""
+def round_strip(labels: Iterable[str], row: tuple, path: Path) -> Path:
+    """A clutter round as a strip: per label, its episode of ``row``: the depth and planned grasp of each
+    attempt left to right, each titled with what the grasp took (or why it failed), the round's outcome."""
     plt = _matplotlib()
     width = max(len(e.steps) for e in row)
     fig, axes = plt.subplots(len(row), width, figsize=(2.3 * width, 2.7 * len(row)), squeeze=False)
-    for ax_row, (label, episode) in zip(axes, zip(columns, row, strict=True), strict=True):
+    for ax_row, (label, episode) in zip(axes, zip(labels, row, strict=True), strict=True):
         half_open, pad = jaw_sizes(episode.env)
         for k, ax in enumerate(ax_row):
             ax.set_xticks([])
