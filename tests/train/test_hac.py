@@ -16,6 +16,7 @@ from hybridgrasp.train.hac import (
     Replay,
     TrainHACConfig,
     actor_objective,
+    angle_target_loss,
     critic_targets,
     hac_step,
     random_pixel_loss,
@@ -94,7 +95,7 @@ def test_the_target_network_follows_by_polyak_averaging_only():
     model, target = HybridCritic(q_max=10.0), HybridCritic(q_max=10.0)
     old = {k: v.clone() for k, v in target.state_dict().items()}
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
-    hac_step(model, target, optimizer, replay, np.array([0, 1, 2]), 0.9, tau=0.25)
+    hac_step(model, target, optimizer, replay, np.array([0, 1, 2]), TrainHACConfig(batches=("x",), tau=0.25, sim=TINY))
     new = model.state_dict()
     for k, v in target.state_dict().items():
         assert torch.allclose(v, 0.75 * old[k] + 0.25 * new[k], atol=1e-6)
@@ -121,11 +122,12 @@ def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_
     assert random_pixels(cfg, 4, replay).max() < 64 and random_pixels(replace(cfg, negatives=0.0), 4, replay) is None
 
     def after(weight: float) -> tuple[float, float]:
+        run = replace(cfg, negatives=weight)
         torch.manual_seed(0)
         model, target = HybridCritic(q_max=1.0), HybridCritic(q_max=1.0)
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
         for step in range(30):
-            hac_step(model, target, optimizer, replay, idx, 0.9, 0.01, weight, random_pixels(cfg, step, replay))
+            hac_step(model, target, optimizer, replay, idx, run, step)
         with torch.no_grad():
             features = model.features(preprocess(replay.depth[idx]))
             q, _ = model.grid(features)
@@ -135,6 +137,36 @@ def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_
 
     (grid_without, _), (grid_with, success_with) = after(0.0), after(1.0)
     assert grid_with < grid_without - 0.2 and success_with > 0.8
+
+
+def test_the_angle_target_by_hand_and_it_turns_the_actor_toward_the_successes_angles_alone():
+    """--angle-target: 1 - cos 2(x - phi) over the logged successes, by hand (the failure's angle counts for
+    nothing); steps that weigh it turn the actor's angle at the successes' pixels onto their logged angles."""
+    replay = two_step_replay()  # rewards 0, 1, 1 at angles 0.1, -0.4, 1.0
+    idx = np.array([0, 1, 2])
+    angle, reward = torch.as_tensor(replay.angle[idx]), torch.as_tensor(replay.reward[idx])
+
+    def actor_at_logged(model):
+        with torch.no_grad():
+            points = model.at(model.features(preprocess(replay.depth[idx])), torch.as_tensor(replay.pixel[idx]),
+                              (32, 32))
+            return points, model.angle_of(points)
+
+    torch.manual_seed(0)
+    model, target = HybridCritic(q_max=1.0), HybridCritic(q_max=1.0)
+    points, x = actor_at_logged(model)
+    expected = np.mean([1 - math.cos(2 * (float(x[i]) - float(angle[i]))) for i in (1, 2)])
+    with torch.no_grad():
+        assert float(angle_target_loss(model, points, angle, reward)) == pytest.approx(expected, rel=1e-5)
+        assert float(angle_target_loss(model, points, angle, torch.zeros(3))) == 0.0
+    gap = lambda a: torch.abs(torch.remainder(a - angle + math.pi / 2, math.pi) - math.pi / 2)  # noqa: E731
+    before = gap(x)
+    cfg = TrainHACConfig(batches=("x",), batch=3, angle_target=1.0, sim=TINY)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for step in range(60):
+        hac_step(model, target, optimizer, replay, idx, cfg, step)
+    after = gap(actor_at_logged(model)[1])
+    assert torch.all(after[1:] < 0.1) and torch.all(after[1:] < before[1:])
 
 
 @pytest.fixture(scope="module")

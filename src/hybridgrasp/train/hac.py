@@ -7,7 +7,8 @@
    round's end, so a single-object attempt regresses its reward), Q' a Polyak-averaged target network;
    binary cross-entropy on target / Q_max against the critic's sigmoid.
 3. The actor: x ascends Q(s, p, x_p(s)) at the logged pixels (deterministic policy gradient), the critic's
-   weights held fixed and the features detached: the encoder learns from the critic alone.
+   weights held fixed and the features detached: the encoder learns from the critic alone; with
+   --angle-target, also toward the angles of the logged successes.
 4. The loop: --iterations offline steps, then --online-iterations of collecting rounds (epsilon: the
    heuristic's grasp; otherwise the greedy pixel, the angle perturbed by sigma), each followed by
    --updates-per-iteration steps on the whole replay; evaluations, checkpoints (with the target network and
@@ -78,6 +79,11 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     finds them by extrapolation; a pixel drawn at random is a failure almost always (the random planner grasps
     1.2 % of single YCB objects, 3 % of clutter attempts: docs/results.md), so the prior is nearly data.
     docs/hac.md says why CQL's own term was not kept."""
+    angle_target: float = 0.0
+    """Weight of the actor's angle target: beside ascending Q, 1 - cos 2(x_p - phi) toward the logged angle phi
+    at the logged pixels whose attempt grasped (TD3+BC's behaviour term, Fujimoto & Gu 2021, filtered by the
+    reward). The critic learns Q's dependence on the angle only from what the logs vary, which one planner's
+    logs hardly do; the successes' angles say it directly (docs/hac.md)."""
     successes_only: bool = False
     """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
     upsample: str = "resize"
@@ -112,8 +118,9 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
         require_int("seed", self.seed, 0)
         for name in ("lr", "tau"):
             require_positive(name, getattr(self, name))
-        if not self.negatives >= 0.0:
-            raise ValueError(f"negatives must be non-negative, got {self.negatives}")
+        for name in ("negatives", "angle_target"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be non-negative, got {getattr(self, name)}")
         if not 0.0 < self.gamma < 1.0:
             raise ValueError(f"gamma must be in (0, 1), got {self.gamma}")
         for name in ("epsilon", "tau"):
@@ -234,29 +241,44 @@ def random_pixel_loss(model: HybridCritic, features: torch.Tensor, pixels: np.nd
     return torch.nn.functional.binary_cross_entropy_with_logits(z, torch.zeros_like(z))
 
 
+def angle_target_loss(model: HybridCritic, points: torch.Tensor, angle: torch.Tensor,
+                      reward: torch.Tensor) -> torch.Tensor:
+    """1 - cos 2(x_p(s) - phi) at the logged pixels whose attempt grasped (reward > 0), phi the logged angle: the
+    actor's angle target (behaviour cloning of the successful angles, filtered by the reward), on the features
+    detached (the encoder learns from the critic alone); 0 where the rows hold no success."""
+    keep = reward > 0
+    if not bool(keep.any()):
+        return torch.zeros(())
+    x = model.angle_of(points.detach()[keep])
+    return (1 - torch.cos(2 * (x - angle[keep]))).mean()
+
+
 def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.Optimizer, replay: Replay,
-             idx: np.ndarray, gamma: float, tau: float, negatives: float = 0.0,
-             random_pixels: np.ndarray | None = None) -> dict:
-    """One step: the critic's cross-entropy against its target (plus ``negatives`` times the random-pixel prior
-    at ``random_pixels``, feature-grid indices (N, K)) and the actor's -Q at the logged pixels; then the target
-    network's Polyak update."""
+             idx: np.ndarray, cfg: TrainHACConfig, step: int = 0) -> dict:
+    """One step: the critic's cross-entropy against its target (plus --negatives times the random-pixel prior at
+    the step's random pixels) and the actor's -Q at the logged pixels (plus --angle-target times the angle
+    target); then the target network's Polyak update."""
     depth = replay.depth[idx]
-    y = critic_targets(model, target, replay, idx, gamma)
+    y = critic_targets(model, target, replay, idx, cfg.gamma)
     features = model.features(preprocess(depth))
     points = model.at(features, torch.as_tensor(replay.pixel[idx]), depth.shape[-2:])
-    logit = model.q_logit(points, torch.as_tensor(replay.angle[idx]))
+    angle = torch.as_tensor(replay.angle[idx])
+    logit = model.q_logit(points, angle)
     critic_loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, (y / model.q_max).clamp(0, 1))
-    prior = (random_pixel_loss(model, features, random_pixels) if negatives > 0 and random_pixels is not None
-             else torch.zeros(()))
+    pixels = random_pixels(cfg, step, replay)
+    prior = random_pixel_loss(model, features, pixels) if pixels is not None else torch.zeros(())
     actor_q = actor_objective(model, points)
+    angle_loss = (angle_target_loss(model, points, angle, torch.as_tensor(replay.reward[idx]))
+                  if cfg.angle_target > 0 else torch.zeros(()))
     optimizer.zero_grad(set_to_none=True)
-    (critic_loss + negatives * prior - actor_q.mean()).backward()
+    (critic_loss + cfg.negatives * prior - actor_q.mean() + cfg.angle_target * angle_loss).backward()
     optimizer.step()
     with torch.no_grad():
         for p, q in zip(target.parameters(), model.parameters(), strict=True):
-            p.mul_(1 - tau).add_(q, alpha=tau)
+            p.mul_(1 - cfg.tau).add_(q, alpha=cfg.tau)
         return {"loss": critic_loss.item(), "actor_q": actor_q.mean().item(), "random_pixel_loss": prior.item(),
-                "q_logged": (model.q_max * torch.sigmoid(logit)).mean().item(), "target": y.mean().item()}
+                "angle_loss": angle_loss.item(), "q_logged": (model.q_max * torch.sigmoid(logit)).mean().item(),
+                "target": y.mean().item()}
 
 
 def minibatch(cfg: TrainHACConfig, step: int, size: int) -> np.ndarray:
@@ -336,8 +358,7 @@ class HACTrainer:
         self.model.train()
         for _ in range(n):
             rows.append(hac_step(self.model, self.target, self.optimizer, self.replay,
-                                 minibatch(self.cfg, self.steps, len(self.replay)), self.cfg.gamma, self.cfg.tau,
-                                 self.cfg.negatives, random_pixels(self.cfg, self.steps, self.replay)))
+                                 minibatch(self.cfg, self.steps, len(self.replay)), self.cfg, self.steps))
             self.steps += 1
         self.model.eval()
         return {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
