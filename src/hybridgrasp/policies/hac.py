@@ -59,10 +59,12 @@ class HybridCritic(nn.Module):
                 nn.init.zeros_(module.bias)
         for last in (self.actor[-1], self.critic[-1]):  # small outputs at the start: Q near q_max / 2
             nn.init.normal_(last.weight, std=1e-3)
+        self.memory_format = torch.channels_last  # as H-PG's actor: the encoder's convolutions run faster so
+        self.to(memory_format=self.memory_format)
 
     def features(self, depth: torch.Tensor) -> torch.Tensor:
         """(N, 1, H, W) zero-mean depth -> (N, 128, H/4, W/4) features."""
-        return self.encoder(depth * INPUT_SCALE)
+        return self.encoder((depth * INPUT_SCALE).contiguous(memory_format=self.memory_format))
 
     @staticmethod
     def at(features: torch.Tensor, pixel: torch.Tensor, shape: tuple[int, int]) -> torch.Tensor:

@@ -66,6 +66,9 @@ class Encoder(nn.Module):
     """Four downsampling layers (kernels 11, 5, 5, 5; inputs 1, 64, 64, 128; ReLU + 2x2 max-pool), two dilated
     5x5 layers (dilation 2, 4; 128 -> 128 -> 256) and two stride-2 3x3 transposed convolutions (256 -> 128 -> 128)."""
 
+    STRIDE = 4
+    """The features are this many times smaller than the image a side (four halvings, two doublings)."""
+
     def __init__(self, upsample: str = "transposed") -> None:
         super().__init__()
         require_choice("upsample", upsample, UPSAMPLING)

@@ -33,6 +33,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerSettings
 from hybridgrasp.policies.checkpoint import load_weights, save_weights
 from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic, angle_code, q_max_for
+from hybridgrasp.policies.hpg import Encoder
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream, write_eval_curve
@@ -291,7 +292,7 @@ def random_pixels(cfg: TrainHACConfig, step: int, replay: Replay) -> np.ndarray 
     alone (resumable); None without --negatives."""
     if cfg.negatives <= 0:
         return None
-    grid = (replay.depth.shape[-1] // 4) ** 2  # the encoder's features are a quarter of the image a side
+    grid = (replay.depth.shape[-1] // Encoder.STRIDE) ** 2
     return np.random.default_rng([cfg.seed, 11, step]).integers(grid, size=(cfg.batch, NEGATIVES_PER_IMAGE))
 
 
