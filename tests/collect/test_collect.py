@@ -14,9 +14,9 @@ from hybridgrasp.sim import SceneConfig, SimConfig
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 
 
-def run_collect(out, episodes=4, workers=1, seed=0, policy="heuristic", **kw):
+def run_collect(out, episodes=4, workers=1, seed=0, policy="heuristic", sim=SMALL, **kw):
     return collect(CollectConfig(out=out, policy=policy, episodes=episodes, workers=workers, seed=seed,
-                                 progress=False, sim=SMALL, **kw))
+                                 progress=False, sim=sim, **kw))
 
 
 def payloads(path):
@@ -43,13 +43,18 @@ def test_collect_records_every_topic_and_summary(tmp_path):
 
 
 @pytest.mark.slow
-def test_same_seed_gives_identical_payloads_whatever_the_worker_count(tmp_path):
-    run_collect(tmp_path / "a.mcap", episodes=4, workers=1, seed=5)
-    run_collect(tmp_path / "b.mcap", episodes=4, workers=2, seed=5)
-    run_collect(tmp_path / "c.mcap", episodes=4, workers=1, seed=6)
+@pytest.mark.parametrize("layout", ["single", "pile"])
+def test_same_seed_gives_identical_payloads_whatever_the_worker_count(tmp_path, layout):
+    """Single grasps and clutter rounds (several attempts each, the scene carried between them) alike."""
+    sim = SimConfig(scene=SceneConfig(image_size=48, layout=layout, num_objects=None if layout == "single" else 3))
+    run_collect(tmp_path / "a.mcap", episodes=4, workers=1, seed=5, sim=sim)
+    run_collect(tmp_path / "b.mcap", episodes=4, workers=2, seed=5, sim=sim)
+    run_collect(tmp_path / "c.mcap", episodes=4, workers=1, seed=6, sim=sim)
     a, b, c = (payloads(tmp_path / f"{n}.mcap") for n in "abc")
     assert a == b
     assert a != c
+    if layout == "pile":
+        assert any(len(e.steps) > 1 for e in read_episodes(tmp_path / "a.mcap"))
 
 
 def test_existing_output_is_not_overwritten(tmp_path):
