@@ -117,7 +117,7 @@ def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_
                          for i in range(3) for k in pixels[i]])
         expected = torch.nn.functional.softplus(z).mean()  # -log(1 - sigmoid(z))
         assert float(random_pixel_loss(model, features, pixels)) == pytest.approx(float(expected), rel=1e-5)
-    cfg = TrainHACConfig(batches=("x",), batch=3, negatives=1.0, sim=TINY)
+    cfg = TrainHACConfig(batches=("x",), batch=3, negatives=1.0, angle_target=0.0, sim=TINY)
     assert np.array_equal(random_pixels(cfg, 4, replay), random_pixels(cfg, 4, replay))
     assert random_pixels(cfg, 4, replay).max() < 64 and random_pixels(replace(cfg, negatives=0.0), 4, replay) is None
 
@@ -141,7 +141,8 @@ def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_
 
 def test_the_angle_target_by_hand_and_it_turns_the_actor_toward_the_successes_angles_alone():
     """--angle-target: 1 - cos 2(x - phi) over the logged successes, by hand (the failure's angle counts for
-    nothing); steps that weigh it turn the actor's angle at the successes' pixels onto their logged angles."""
+    nothing), its gradient reaching the encoder; steps that weigh it turn the actor's angle at the successes'
+    pixels onto their logged angles."""
     replay = two_step_replay()  # rewards 0, 1, 1 at angles 0.1, -0.4, 1.0
     idx = np.array([0, 1, 2])
     angle, reward = torch.as_tensor(replay.angle[idx]), torch.as_tensor(replay.reward[idx])
@@ -159,9 +160,13 @@ def test_the_angle_target_by_hand_and_it_turns_the_actor_toward_the_successes_an
     with torch.no_grad():
         assert float(angle_target_loss(model, points, angle, reward)) == pytest.approx(expected, rel=1e-5)
         assert float(angle_target_loss(model, points, angle, torch.zeros(3))) == 0.0
+    live = model.at(model.features(preprocess(replay.depth[idx])), torch.as_tensor(replay.pixel[idx]), (32, 32))
+    angle_target_loss(model, live, angle, reward).backward()  # it reaches the encoder, as H-PG's angle term
+    assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in model.encoder.parameters())
+    model.zero_grad(set_to_none=True)
     gap = lambda a: torch.abs(torch.remainder(a - angle + math.pi / 2, math.pi) - math.pi / 2)  # noqa: E731
     before = gap(x)
-    cfg = TrainHACConfig(batches=("x",), batch=3, angle_target=1.0, sim=TINY)
+    cfg = TrainHACConfig(batches=("x",), batch=3, negatives=0.0, angle_target=1.0, sim=TINY)
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     for step in range(60):
         hac_step(model, target, optimizer, replay, idx, cfg, step)

@@ -7,8 +7,8 @@
    round's end, so a single-object attempt regresses its reward), Q' a Polyak-averaged target network;
    binary cross-entropy on target / Q_max against the critic's sigmoid.
 3. The actor: x ascends Q(s, p, x_p(s)) at the logged pixels (deterministic policy gradient), the critic's
-   weights held fixed and the features detached: the encoder learns from the critic alone; with
-   --angle-target, also toward the angles of the logged successes.
+   weights held fixed and the features detached; and (--angle-target) toward the angles of the logged
+   successes, that term's gradient reaching the encoder.
 4. The loop: --iterations offline steps, then --online-iterations of collecting rounds (epsilon: the
    heuristic's grasp; otherwise the greedy pixel, the angle perturbed by sigma), each followed by
    --updates-per-iteration steps on the whole replay; evaluations, checkpoints (with the target network and
@@ -73,18 +73,18 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Online: the heuristic plans the grasp with this probability."""
     sigma: float = 0.1
     """Online: standard deviation (radians) of the noise on the greedy angle."""
-    negatives: float = 0.0
+    negatives: float = 1.0
     """Weight of the random-pixel prior: beside the logged rows, NEGATIVES_PER_IMAGE pixels of each image drawn
     at random are taken as failed grasps (cross-entropy toward Q = 0, at the actor's angle). A critic learnt from
     one planner's logs has never seen the pixels that planner does not choose (the background) and its argmax
     finds them by extrapolation; a pixel drawn at random is a failure almost always (the random planner grasps
     1.2 % of single YCB objects, 3 % of clutter attempts: docs/results.md), so the prior is nearly data.
     docs/hac.md says why CQL's own term was not kept."""
-    angle_target: float = 0.0
+    angle_target: float = 1.0
     """Weight of the actor's angle target: beside ascending Q, 1 - cos 2(x_p - phi) toward the logged angle phi
     at the logged pixels whose attempt grasped (TD3+BC's behaviour term, Fujimoto & Gu 2021, filtered by the
-    reward). The critic learns Q's dependence on the angle only from what the logs vary, which one planner's
-    logs hardly do; the successes' angles say it directly (docs/hac.md)."""
+    reward), its gradient reaching the encoder. The critic learns Q's dependence on the angle only from what the
+    logs vary, which one planner's logs hardly do; the successes' angles say it directly (docs/hac.md)."""
     successes_only: bool = False
     """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
     upsample: str = "resize"
@@ -245,12 +245,13 @@ def random_pixel_loss(model: HybridCritic, features: torch.Tensor, pixels: np.nd
 def angle_target_loss(model: HybridCritic, points: torch.Tensor, angle: torch.Tensor,
                       reward: torch.Tensor) -> torch.Tensor:
     """1 - cos 2(x_p(s) - phi) at the logged pixels whose attempt grasped (reward > 0), phi the logged angle: the
-    actor's angle target (behaviour cloning of the successful angles, filtered by the reward), on the features
-    detached (the encoder learns from the critic alone); 0 where the rows hold no success."""
+    actor's angle target (behaviour cloning of the successful angles, filtered by the reward). Its gradient
+    reaches the encoder, as H-PG's angle term does: the features the critic alone shapes do not hold the jaw
+    angle (docs/hac.md). 0 where the rows hold no success."""
     keep = reward > 0
     if not bool(keep.any()):
         return torch.zeros(())
-    x = model.angle_of(points.detach()[keep])
+    x = model.angle_of(points[keep])
     return (1 - torch.cos(2 * (x - angle[keep]))).mean()
 
 
@@ -266,7 +267,7 @@ def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.O
     angle = torch.as_tensor(replay.angle[idx])
     logit = model.q_logit(points, angle)
     critic_loss = torch.nn.functional.binary_cross_entropy_with_logits(logit, (y / model.q_max).clamp(0, 1))
-    pixels = random_pixels(cfg, step, replay)
+    pixels = random_pixels(cfg, step, replay, len(idx))
     prior = random_pixel_loss(model, features, pixels) if pixels is not None else torch.zeros(())
     actor_q = actor_objective(model, points)
     angle_loss = (angle_target_loss(model, points, angle, torch.as_tensor(replay.reward[idx]))
@@ -287,13 +288,14 @@ def minibatch(cfg: TrainHACConfig, step: int, size: int) -> np.ndarray:
     return np.random.default_rng([cfg.seed, 7, step]).integers(size, size=cfg.batch)
 
 
-def random_pixels(cfg: TrainHACConfig, step: int, replay: Replay) -> np.ndarray | None:
-    """The step's random-pixel prior: NEGATIVES_PER_IMAGE feature-grid pixels per row, a function of the step
-    alone (resumable); None without --negatives."""
+def random_pixels(cfg: TrainHACConfig, step: int, replay: Replay, rows: int | None = None) -> np.ndarray | None:
+    """The step's random-pixel prior: NEGATIVES_PER_IMAGE feature-grid pixels for each of its ``rows`` (default
+    --batch), a function of the step alone (resumable); None without --negatives."""
     if cfg.negatives <= 0:
         return None
     grid = (replay.depth.shape[-1] // Encoder.STRIDE) ** 2
-    return np.random.default_rng([cfg.seed, 11, step]).integers(grid, size=(cfg.batch, NEGATIVES_PER_IMAGE))
+    size = (cfg.batch if rows is None else rows, NEGATIVES_PER_IMAGE)
+    return np.random.default_rng([cfg.seed, 11, step]).integers(grid, size=size)
 
 
 # 4. The loop -----------------------------------------------------------------------------------------------
