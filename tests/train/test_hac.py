@@ -10,6 +10,7 @@ import torch
 from safetensors.torch import load_file
 
 from hybridgrasp.policies.hac import HybridCritic, angle_code
+from hybridgrasp.policies.hpg import wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.hac import (
@@ -83,7 +84,7 @@ def test_the_actors_step_moves_the_angle_toward_a_higher_q_on_a_toy_critic():
         (-actor_objective(model, points).mean()).backward()
         sgd.step()
     after = model.angle_of(points).detach()
-    gap = lambda a: torch.abs(torch.remainder(a - 0.6 + math.pi / 2, math.pi) - math.pi / 2)  # noqa: E731
+    gap = lambda a: wrap(a - 0.6).abs()  # noqa: E731
     assert torch.all(gap(after) < gap(before)) and torch.all(gap(after) < 0.2)
     assert all(torch.equal(critic[k], v) for k, v in model.critic.state_dict().items())
     assert all(torch.equal(encoder[k], v) for k, v in model.encoder.state_dict().items())
@@ -118,8 +119,9 @@ def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_
         expected = torch.nn.functional.softplus(z).mean()  # -log(1 - sigmoid(z))
         assert float(random_pixel_loss(model, features, pixels)) == pytest.approx(float(expected), rel=1e-5)
     cfg = TrainHACConfig(batches=("x",), batch=3, negatives=1.0, angle_target=0.0, sim=TINY)
-    assert np.array_equal(random_pixels(cfg, 4, replay), random_pixels(cfg, 4, replay))
-    assert random_pixels(cfg, 4, replay).max() < 64 and random_pixels(replace(cfg, negatives=0.0), 4, replay) is None
+    assert np.array_equal(random_pixels(cfg, 4, replay, 3), random_pixels(cfg, 4, replay, 3))
+    assert random_pixels(cfg, 4, replay, 3).max() < 64
+    assert random_pixels(replace(cfg, negatives=0.0), 4, replay, 3) is None
 
     def after(weight: float) -> tuple[float, float]:
         run = replace(cfg, negatives=weight)
@@ -147,30 +149,28 @@ def test_the_angle_target_by_hand_and_it_turns_the_actor_toward_the_successes_an
     idx = np.array([0, 1, 2])
     angle, reward = torch.as_tensor(replay.angle[idx]), torch.as_tensor(replay.reward[idx])
 
-    def actor_at_logged(model):
-        with torch.no_grad():
-            points = model.at(model.features(preprocess(replay.depth[idx])), torch.as_tensor(replay.pixel[idx]),
-                              (32, 32))
-            return points, model.angle_of(points)
+    def logged_points(model):
+        return model.at(model.features(preprocess(replay.depth[idx])), torch.as_tensor(replay.pixel[idx]), (32, 32))
 
     torch.manual_seed(0)
     model, target = HybridCritic(q_max=1.0), HybridCritic(q_max=1.0)
-    points, x = actor_at_logged(model)
-    expected = np.mean([1 - math.cos(2 * (float(x[i]) - float(angle[i]))) for i in (1, 2)])
     with torch.no_grad():
+        points = logged_points(model)
+        x = model.angle_of(points)
+        expected = np.mean([1 - math.cos(2 * (float(x[i]) - float(angle[i]))) for i in (1, 2)])
         assert float(angle_target_loss(model, points, angle, reward)) == pytest.approx(expected, rel=1e-5)
         assert float(angle_target_loss(model, points, angle, torch.zeros(3))) == 0.0
-    live = model.at(model.features(preprocess(replay.depth[idx])), torch.as_tensor(replay.pixel[idx]), (32, 32))
-    angle_target_loss(model, live, angle, reward).backward()  # it reaches the encoder, as H-PG's angle term
+    angle_target_loss(model, logged_points(model), angle, reward).backward()  # it reaches the encoder, as H-PG's
     assert any(p.grad is not None and float(p.grad.abs().sum()) > 0 for p in model.encoder.parameters())
     model.zero_grad(set_to_none=True)
-    gap = lambda a: torch.abs(torch.remainder(a - angle + math.pi / 2, math.pi) - math.pi / 2)  # noqa: E731
+    gap = lambda a: wrap(a - angle).abs()  # noqa: E731
     before = gap(x)
     cfg = TrainHACConfig(batches=("x",), batch=3, negatives=0.0, angle_target=1.0, sim=TINY)
     optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
     for step in range(60):
         hac_step(model, target, optimizer, replay, idx, cfg, step)
-    after = gap(actor_at_logged(model)[1])
+    with torch.no_grad():
+        after = gap(model.angle_of(logged_points(model)))
     assert torch.all(after[1:] < 0.1) and torch.all(after[1:] < before[1:])
 
 

@@ -288,14 +288,13 @@ def minibatch(cfg: TrainHACConfig, step: int, size: int) -> np.ndarray:
     return np.random.default_rng([cfg.seed, 7, step]).integers(size, size=cfg.batch)
 
 
-def random_pixels(cfg: TrainHACConfig, step: int, replay: Replay, rows: int | None = None) -> np.ndarray | None:
-    """The step's random-pixel prior: NEGATIVES_PER_IMAGE feature-grid pixels for each of its ``rows`` (default
-    --batch), a function of the step alone (resumable); None without --negatives."""
+def random_pixels(cfg: TrainHACConfig, step: int, replay: Replay, rows: int) -> np.ndarray | None:
+    """The step's random-pixel prior: NEGATIVES_PER_IMAGE feature-grid pixels for each of its ``rows``, a
+    function of the step alone (resumable); None without --negatives."""
     if cfg.negatives <= 0:
         return None
     grid = (replay.depth.shape[-1] // Encoder.STRIDE) ** 2
-    size = (cfg.batch if rows is None else rows, NEGATIVES_PER_IMAGE)
-    return np.random.default_rng([cfg.seed, 11, step]).integers(grid, size=size)
+    return np.random.default_rng([cfg.seed, 11, step]).integers(grid, size=(rows, NEGATIVES_PER_IMAGE))
 
 
 # 4. The loop -----------------------------------------------------------------------------------------------
