@@ -5,6 +5,8 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -47,7 +49,8 @@ def checkpoint(tmp_path_factory):
 def test_ray_logs_have_the_pools_payloads(tmp_path, checkpoint, objects, policy):
     """The same seed through the pool (2 workers) and through 2 Ray actors: every topic's payload digest
     equal, for the heuristic and for a sampling learned planner, on each object set (YCB's files shipped
-    through the object store)."""
+    through the object store); the actors' unpacked files are gone after it."""
+    leftovers = set(Path(tempfile.gettempdir()).glob("hybridgrasp-actor-*"))
     logs = {}
     for backend in ("local", "ray"):
         logs[backend] = tmp_path / f"{backend}.mcap"
@@ -55,6 +58,7 @@ def test_ray_logs_have_the_pools_payloads(tmp_path, checkpoint, objects, policy)
                               objects=objects, progress=False, sim=SMALL, sample=policy == "hpg",
                               checkpoint=checkpoint if policy == "hpg" else None))
     assert topic_digests(logs["ray"]) == topic_digests(logs["local"])
+    assert set(Path(tempfile.gettempdir()).glob("hybridgrasp-actor-*")) == leftovers
 
 
 def test_training_on_ray_gives_the_weights_of_training_in_process(tmp_path):

@@ -133,8 +133,9 @@ class _Actor:
         return dataclasses.replace(record, object_set=self.payload["object_set"],
                                    checkpoint=self.payload["checkpoint"], env=self.payload["env"])
 
-    def __del__(self) -> None:
-        shutil.rmtree(getattr(self, "root", ""), ignore_errors=True)
+    def close(self) -> None:
+        """Remove the files this actor rebuilt (``ray.kill`` ends the process without running finalisers)."""
+        shutil.rmtree(self.root, ignore_errors=True)
 
 
 class RayRunner:
@@ -206,6 +207,10 @@ class RayRunner:
         self.replaced += 1
 
     def close(self) -> None:
+        try:  # each actor removes its files; a dead one's are past reach
+            self.ray.get([a.close.remote() for a in self.actors], timeout=30)
+        except (self.ray.exceptions.RayError, TimeoutError):
+            pass
         for actor in self.actors:
             self.ray.kill(actor)
         self.actors = []
