@@ -82,10 +82,26 @@ def write_config(config: Any, path: Path) -> None:
     path.write_text(json.dumps(to_jsonable(config), indent=2) + "\n")
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class ThreadOptions:
+    """The training process's thread count (a mixin of training configs; keyword-only, so it goes beside their
+    required fields)."""
+
+    threads: int | None = None
+    """Intra-op threads of training (default: torch's, one per core or $OMP_NUM_THREADS). Weights are bit for
+    bit the same for the same seed, settings and thread count on the same kind of CPU; another count sums in
+    another order and trains other weights. The count used is recorded with each checkpoint."""
+
+    def validate_threads(self) -> None:
+        if self.threads is not None:
+            require_int("threads", self.threads, 1)
+
+
 @dataclasses.dataclass(frozen=True)
-class RunOptions:
+class RunOptions(ThreadOptions):
     """What every resumable training run takes beside its settings (a mixin of their configs); none of them
-    changes what the run computes, so a resumed run may give them anew."""
+    changes what the run computes (the thread count only how its sums round), so a resumed run may give them
+    anew."""
 
     resume: bool = False
     """Continue from the last checkpoint of --out."""
@@ -102,6 +118,7 @@ class RunOptions:
     def validate_run_options(self) -> None:
         if self.stop_after is not None:
             require_int("stop_after", self.stop_after, 1)
+        self.validate_threads()
 
 
 RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(RunOptions))

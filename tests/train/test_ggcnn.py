@@ -1,6 +1,7 @@
 """GGCNN end to end at CI size: train, save, resume, load as a planner, and the bad-checkpoint errors."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -85,6 +86,22 @@ def test_resume_gives_the_weights_of_an_uninterrupted_run(data, tmp_path):
     b = load_file(str(tmp_path / "part" / "model.safetensors"))
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert len((tmp_path / "part" / "metrics.jsonl").read_text().splitlines()) == 3
+
+
+def test_the_thread_count_is_recorded_and_a_resume_with_another_warns(data, tmp_path, capsys):
+    """Weights depend on how many threads summed them: each checkpoint says how many; a resume on another
+    count goes on, saying it will not be the uninterrupted run bit for bit."""
+    before = torch.get_num_threads()
+    try:
+        train_ggcnn(replace(config(data, tmp_path, 1), threads=1))
+        assert json.loads((tmp_path / "config.json").read_text())["threads"] == 1
+        assert json.loads((tmp_path / "state.json").read_text())["threads"] == 1
+        capsys.readouterr()
+        train_ggcnn(replace(config(data, tmp_path, 2), threads=2, resume=True))
+        assert "with 2 training threads where it ran with 1" in capsys.readouterr().err
+        assert json.loads((tmp_path / "config.json").read_text())["threads"] == 2
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_bad_checkpoints_are_one_line_errors(data, tmp_path):

@@ -16,14 +16,14 @@ from typing import Annotated
 from tyro.conf import Positional, UseAppendAction
 
 from hybridgrasp.collect.backends import BackendOptions, backend_fields
-from hybridgrasp.config import Validated, require_choice, require_int, write_config
+from hybridgrasp.config import ThreadOptions, Validated, require_choice, require_int, write_config
 from hybridgrasp.sim.config import SimConfig
 
 METHODS = ("hac", "ggcnn", "hpg")
 
 
 @dataclass(frozen=True)
-class DataEfficiencyConfig(Validated, BackendOptions):
+class DataEfficiencyConfig(Validated, BackendOptions, ThreadOptions):
     """Train each method on the first n episodes of the logs for each n, evaluate them on the same scenes, and
     plot success against n."""
 
@@ -78,6 +78,7 @@ class DataEfficiencyConfig(Validated, BackendOptions):
             require_int(name, getattr(self, name), 1)
         require_int("workers", self.workers, 1, 64)
         self.validate_backend()
+        self.validate_threads()
 
 
 def _train(cfg: DataEfficiencyConfig, method: str, n: int, root: Path) -> Path:
@@ -94,12 +95,12 @@ def _train(cfg: DataEfficiencyConfig, method: str, n: int, root: Path) -> Path:
             logs=cfg.logs, out=root / "ggcnn-data", max_episodes=n, max_successes=10 ** 9, progress=cfg.progress)))
         run_stage(root, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
             data=root / "ggcnn-data", out=run, epochs=cfg.ggcnn_epochs, seed=cfg.seed, resume=run.exists(),
-            progress=cfg.progress)))
+            progress=cfg.progress, threads=cfg.threads)))
         return run
     run_stage(root, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
         logs=cfg.logs, out=root / "pg-data", max_episodes=n, progress=cfg.progress)))
     common = dict(out=run, objects=cfg.objects, seed=cfg.seed, resume=run.exists(), progress=cfg.progress,
-                  sim=cfg.sim, **backend_fields(cfg))
+                  sim=cfg.sim, threads=cfg.threads, **backend_fields(cfg))
     if method == "hac":
         from hybridgrasp.train.hac import TrainHACConfig, train_hac
 

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from hybridgrasp.collect.backends import BackendOptions, backend_fields
-from hybridgrasp.config import Validated, require_choice, to_jsonable, write_config
+from hybridgrasp.config import ThreadOptions, Validated, require_choice, to_jsonable, write_config
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -105,7 +105,7 @@ def held_out(objects: str) -> str:
 
 
 @dataclass(frozen=True)
-class ReproduceConfig(Validated, BackendOptions):
+class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
     """Collect heuristic rollouts, build the GGCNN set, train GGCNN, Vanilla-PG and H-PG, evaluate all four
     with random and oracle as references, and write REPORT.md; rerunning skips the finished stages."""
 
@@ -151,6 +151,7 @@ class ReproduceConfig(Validated, BackendOptions):
         require_choice("scale", self.scale, SCALES)
         require_choice("recipe", self.recipe, PIPELINES)
         self.validate_backend()
+        self.validate_threads()
 
     def sizes(self) -> Scale:
         scale = replace(SCALES[self.scale], **PIPELINES[self.recipe].sizes.get(self.scale, {}))
@@ -190,7 +191,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
         logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes, progress=cfg.progress)))
     results["ggcnn"] = run_stage(out, "ggcnn", lambda: train_ggcnn(TrainGGCNNConfig(
         data=out / "ggcnn-data", out=out / "ggcnn", epochs=s.ggcnn_epochs, seed=cfg.seed,
-        resume=(out / "ggcnn").exists(), progress=cfg.progress)))
+        resume=(out / "ggcnn").exists(), progress=cfg.progress, threads=cfg.threads)))
     pretrain = {}
     if recipe.pretrain:
         results["pg-data"] = run_stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
@@ -202,6 +203,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
         settings = {"out": run, "iterations": s.pg_iterations, "batch": s.pg_batch, "objects": cfg.objects,
                     "workers": cfg.workers, **backend_fields(cfg), "seed": cfg.seed + 1, "eval_every": s.eval_every,
                     "eval_episodes": s.eval_episodes, "resume": run.exists(), "progress": cfg.progress, "sim": sim,
+                    "threads": cfg.threads,
                     **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
@@ -272,10 +274,20 @@ def _table_lines(evaluated: dict, s: Scale, beside_paper: bool = True) -> list[s
     return lines
 
 
-def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
+def _machine(cfg: ReproduceConfig) -> str:
+    """This machine as the report names it, with the thread count the methods trained with (their weights
+    depend on it; each checkpoint records it)."""
     import os
     import platform
 
+    from hybridgrasp.policies.checkpoint import CONFIG
+
+    meta = cfg.out / "hpg" / CONFIG
+    threads = json.loads(meta.read_text()).get("threads", "?") if meta.is_file() else "?"
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores ({threads} training threads), {platform.system()}"
+
+
+def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     s = cfg.sizes()
     from hybridgrasp.sim.objects import NAMED_SETS
 
@@ -291,7 +303,7 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     return f"""# hybridgrasp reproduction ({cfg.scale} scale)
 
 Objects: `{cfg.objects}`; {s.image_size} x {s.image_size} depth; {cfg.workers} workers;
-machine: {platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}. Wall time {seconds / 60:.1f} min.
+machine: {_machine(cfg)}. Wall time {seconds / 60:.1f} min.
 
 Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --objects {cfg.objects} --out {cfg.out}`
 
@@ -337,9 +349,6 @@ def _stage_times(results: dict) -> str:
 
 
 def _clutter_report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
-    import os
-    import platform
-
     s, scene = cfg.sizes(), cfg.sim.scene
     stage_times = _stage_times(results)
     seen = ("the same objects the methods learnt from (fresh scenes): not a held-out result"
@@ -349,7 +358,7 @@ def _clutter_report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
 Trained on `{cfg.objects}`, evaluated on `{cfg.test_objects}`: {seen}. Rounds of {scene.num_objects} objects
 ({scene.layout}); a round ends on an empty bin, after {scene.max_failures} consecutive failures or after
 {scene.max_steps} attempts. {s.image_size} x {s.image_size} depth; {cfg.workers} workers; machine:
-{platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}. Wall time {seconds / 60:.1f} min.
+{_machine(cfg)}. Wall time {seconds / 60:.1f} min.
 
 Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --objects {cfg.objects} --test-objects
 {cfg.test_objects} --sim.scene.layout {scene.layout} --out {cfg.out}`

@@ -9,13 +9,13 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.config import Validated, require_int, require_positive
+from hybridgrasp.config import ThreadOptions, Validated, require_int, require_positive
 from hybridgrasp.datasets.ggcnn import read_ggcnn_split
 from hybridgrasp.errors import UserError
 
 
 @dataclass(frozen=True)
-class TrainGGCNNConfig(Validated):
+class TrainGGCNNConfig(Validated, ThreadOptions):
     """Train GGCNN on heuristic successes; saves model.safetensors + config.json every epoch."""
 
     data: Path
@@ -48,6 +48,7 @@ class TrainGGCNNConfig(Validated):
 
     def validate(self) -> None:
         require_int("epochs", self.epochs, 1)
+        self.validate_threads()
         require_int("batch", self.batch, 1)
         require_int("channels", self.channels, 1, 256)
         require_positive("lr", self.lr)
@@ -148,7 +149,7 @@ def plot_losses(rows: list[dict], path: Path, title: str = "GGCNN") -> None:
     plt.close(fig)
 
 
-RESUME_MAY_CHANGE = ("out", "resume", "epochs", "rerun", "progress", "json")
+RESUME_MAY_CHANGE = ("out", "resume", "epochs", "rerun", "progress", "json", "threads")
 """Settings a resumed GGCNN run may give anew (each epoch's shuffle is seeded by the epoch alone, so more
 epochs continue the same run)."""
 

@@ -9,6 +9,7 @@ import dataclasses
 import json
 import os
 import shutil
+import sys
 from pathlib import Path
 
 import torch
@@ -168,6 +169,10 @@ class RunDir:
 
     def __init__(self, cfg, kind: str, key: str, may_change: tuple[str, ...]) -> None:
         self.cfg, self.out, self.kind, self.key, self.may_change = cfg, Path(cfg.out), kind, key, may_change
+        if cfg.threads is not None:
+            torch.set_num_threads(cfg.threads)
+        self.threads = torch.get_num_threads()
+        """The intra-op threads this process trains with (recorded with each checkpoint)."""
 
     def start(self, model, optimizer) -> int | None:
         """The step to go on from when resuming (later metrics and logs dropped); None for a new run."""
@@ -181,6 +186,10 @@ class RunDir:
         check_same_settings(self.cfg, state.get("config", {}), self.may_change, f"resume {self.out}")
         load_weights(self.out, model)
         start = int(state[self.key])
+        if state.get("threads", self.threads) != self.threads:
+            print(f"warning: resuming {self.out} with {self.threads} training threads where it ran with "
+                  f"{state['threads']}: the weights will not be bit for bit an uninterrupted run's (--threads "
+                  f"{state['threads']} gives those)", file=sys.stderr)
         for seg in self.out.glob("rollouts-*.mcap"):
             if int(seg.stem.split("-")[1]) >= start:
                 seg.unlink()
@@ -213,8 +222,8 @@ class RunDir:
 
     def checkpoint(self, model, optimizer, step: int, meta: dict) -> None:
         """Weights (with ``meta`` in their config.json) and the optimizer and training state, after ``step``."""
-        save_weights(self.out, model.state_dict(), {**meta, self.key: step})
-        save_training_state(self.out, optimizer, {self.key: step, "algo": self.kind,
+        save_weights(self.out, model.state_dict(), {**meta, self.key: step, "threads": self.threads})
+        save_training_state(self.out, optimizer, {self.key: step, "algo": self.kind, "threads": self.threads,
                                                   "config": to_jsonable(self.cfg)})
 
     def keep(self, name: str) -> None:
