@@ -88,6 +88,14 @@ def test_help_lists_every_command(capsys):
     assert all(" ".join(c.words) in out for c in COMMANDS)
 
 
+@pytest.mark.parametrize("argv", [["dataset"], ["dataset", "--help"], ["train", "-h"]])
+def test_a_group_with_or_without_help_lists_its_commands(argv, capsys):
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    group = [" ".join(c.words) for c in COMMANDS if c.words[0] == argv[0]]
+    assert all(name in out for name in group) and "collect" not in out
+
+
 @pytest.mark.slow
 def test_console_script_json_stdout_is_clean():
     proc = subprocess.run([sys.executable, "-m", "hybridgrasp.cli", "bench", "sim", "--episodes", "1", "--repeats",

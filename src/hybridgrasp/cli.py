@@ -130,13 +130,15 @@ def main(argv: list[str] | None = None) -> int:
     if command is None:
         prefix = tuple(w for w in argv if not w.startswith("-"))[:1]
         known = any(c.words[:1] == prefix for c in COMMANDS)
-        if argv and argv[0] in ("-h", "--help") or not argv or known and len(argv) == 1:
+        asks_help = bool(argv) and argv[0] in ("-h", "--help") or known and argv[1:] in ([], ["-h"], ["--help"])
+        if not argv or asks_help:  # `hybridgrasp`, `hybridgrasp --help`, `hybridgrasp dataset [--help]`
             print(_usage(prefix if known else ()))
             return 0 if argv else 2
         if argv and argv[0] == "--version":
             print(__version__)
             return 0
-        print(f"hybridgrasp: error: unknown command {' '.join(argv[:2])!r}\n\n{_usage(())}", file=sys.stderr)
+        print(f"hybridgrasp: error: unknown command {' '.join(argv[:2])!r}\n\n{_usage(prefix if known else ())}",
+              file=sys.stderr)
         return 2
     rest = argv[len(command.words):]
     try:
