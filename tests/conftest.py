@@ -25,3 +25,17 @@ def objects(request) -> str:
 @pytest.fixture
 def small_config() -> SimConfig:
     return SimConfig(scene=SceneConfig(image_size=64))
+
+
+@pytest.fixture(scope="session")
+def untrained_hpg(tmp_path_factory) -> Path:
+    """An untrained H-PG actor's run directory: contracts about rollouts do not depend on training."""
+    import torch
+
+    from hybridgrasp.policies import hpg
+    from hybridgrasp.policies.checkpoint import save_weights
+
+    torch.manual_seed(0)
+    run = tmp_path_factory.mktemp("ckpt") / "hpg"
+    save_weights(run, hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.2})
+    return run

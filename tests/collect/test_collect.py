@@ -43,13 +43,15 @@ def test_collect_records_every_topic_and_summary(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("layout", ["single", "pile"])
-def test_same_seed_gives_identical_payloads_whatever_the_worker_count(tmp_path, layout):
-    """Single grasps and clutter rounds (several attempts each, the scene carried between them) alike."""
+@pytest.mark.parametrize(("layout", "policy"), [("single", "heuristic"), ("pile", "heuristic"), ("single", "hpg")])
+def test_same_seed_gives_identical_payloads_whatever_the_worker_count(tmp_path, layout, policy, untrained_hpg):
+    """Single grasps and clutter rounds (several attempts each, the scene carried between them) alike, and a
+    learned planner's maps and samples: one worker in this process (torch's threads) and two (a thread each)."""
     sim = SimConfig(scene=SceneConfig(image_size=48, layout=layout, num_objects=None if layout == "single" else 3))
-    run_collect(tmp_path / "a.mcap", episodes=4, workers=1, seed=5, sim=sim)
-    run_collect(tmp_path / "b.mcap", episodes=4, workers=2, seed=5, sim=sim)
-    run_collect(tmp_path / "c.mcap", episodes=4, workers=1, seed=6, sim=sim)
+    kw = {"policy": policy, "sample": True, "checkpoint": untrained_hpg} if policy == "hpg" else {}
+    run_collect(tmp_path / "a.mcap", episodes=4, workers=1, seed=5, sim=sim, **kw)
+    run_collect(tmp_path / "b.mcap", episodes=4, workers=2, seed=5, sim=sim, **kw)
+    run_collect(tmp_path / "c.mcap", episodes=4, workers=1, seed=6, sim=sim, **kw)
     a, b, c = (payloads(tmp_path / f"{n}.mcap") for n in "abc")
     assert a == b
     assert a != c

@@ -31,22 +31,8 @@ def local_ray():
     ray.shutdown()
 
 
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """An untrained H-PG actor: the contract does not depend on training."""
-    import torch
-
-    from hybridgrasp.policies import hpg
-    from hybridgrasp.policies.checkpoint import save_weights
-
-    torch.manual_seed(0)
-    run = tmp_path_factory.mktemp("ckpt") / "hpg"
-    save_weights(run, hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.2})
-    return run
-
-
 @pytest.mark.parametrize("policy", ["heuristic", "hpg"])
-def test_ray_logs_have_the_pools_payloads(tmp_path, checkpoint, objects, policy):
+def test_ray_logs_have_the_pools_payloads(tmp_path, untrained_hpg, objects, policy):
     """The same seed through the pool (2 workers) and through 2 Ray actors: every topic's payload digest
     equal, for the heuristic and for a sampling learned planner, on each object set (YCB's files shipped
     through the object store); the actors' unpacked files are gone after it."""
@@ -56,7 +42,7 @@ def test_ray_logs_have_the_pools_payloads(tmp_path, checkpoint, objects, policy)
         logs[backend] = tmp_path / f"{backend}.mcap"
         collect(CollectConfig(out=logs[backend], policy=policy, episodes=6, seed=4, workers=2, backend=backend,
                               objects=objects, progress=False, sim=SMALL, sample=policy == "hpg",
-                              checkpoint=checkpoint if policy == "hpg" else None))
+                              checkpoint=untrained_hpg if policy == "hpg" else None))
     assert topic_digests(logs["ray"]) == topic_digests(logs["local"])
     assert set(Path(tempfile.gettempdir()).glob("hybridgrasp-actor-*")) == leftovers
 

@@ -6,6 +6,7 @@ depend on how many workers share the work or in which order they finish.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import shutil
 import sys
@@ -91,6 +92,22 @@ class Roller:
 _ROLLER: Roller | None = None
 
 
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """torch on one intra-op thread inside, as in every worker process: a network's outputs differ in their
+    last bits between thread counts, so an episode's maps and samples would depend on the worker count."""
+    torch = sys.modules.get("torch")
+    if torch is None:  # no learned planner
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _init_worker(spec: RolloutSpec) -> None:
     global _ROLLER
     _ROLLER = Roller(spec)
@@ -146,7 +163,9 @@ class EpisodeRunner:
         """Episodes of the given indices, in index order (of base seed ``seed``, default the spec's)."""
         if self._roller is not None:
             for episode in episodes:
-                yield self._roller.run(episode, settings, seed)
+                with one_thread():
+                    record = self._roller.run(episode, settings, seed)
+                yield record
         else:
             yield from self._pool.imap(_run_one, [(e, settings, seed) for e in episodes], chunksize=1)
 
