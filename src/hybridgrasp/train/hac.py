@@ -258,9 +258,8 @@ def angle_target_loss(model: HybridCritic, points: torch.Tensor, angle: torch.Te
 def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.Optimizer, replay: Replay,
              idx: np.ndarray, cfg: TrainHACConfig, step: int = 0) -> dict:
     """One step: the critic's cross-entropy against its target (plus --negatives times the random-pixel prior at
-    the step's random pixels) and the actor's -Q / Q_max at the logged pixels (plus --angle-target times the
-    angle target); then the target network's Polyak update. The actor's term is on the critic's own 0-1 scale,
-    as its cross-entropy and the angle target are, so that their balance does not move with γ."""
+    the step's random pixels) and the actor's -Q at the logged pixels (plus --angle-target times the angle
+    target); then the target network's Polyak update."""
     depth = replay.depth[idx]
     y = critic_targets(model, target, replay, idx, cfg.gamma)
     features = model.features(preprocess(depth))
@@ -274,7 +273,7 @@ def hac_step(model: HybridCritic, target: HybridCritic, optimizer: torch.optim.O
     angle_loss = (angle_target_loss(model, points, angle, torch.as_tensor(replay.reward[idx]))
                   if cfg.angle_target > 0 else torch.zeros(()))
     optimizer.zero_grad(set_to_none=True)
-    (critic_loss + cfg.negatives * prior - actor_q.mean() / model.q_max + cfg.angle_target * angle_loss).backward()
+    (critic_loss + cfg.negatives * prior - actor_q.mean() + cfg.angle_target * angle_loss).backward()
     optimizer.step()
     with torch.no_grad():
         for p, q in zip(target.parameters(), model.parameters(), strict=True):
