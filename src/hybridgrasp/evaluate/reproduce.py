@@ -284,7 +284,7 @@ def _machine(cfg: ReproduceConfig) -> str:
 
     meta = cfg.out / "hpg" / CONFIG
     threads = json.loads(meta.read_text()).get("threads", "?") if meta.is_file() else "?"
-    return f"{platform.machine()}, {os.cpu_count()} CPU cores ({threads} training threads), {platform.system()}"
+    return f"{platform.machine()}, {os.cpu_count()} CPU cores, {platform.system()}; training threads: {threads}"
 
 
 def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
