@@ -1,5 +1,7 @@
 """`reproduce` end to end at a tiny scale: every stage, the report, and a rerun that redoes nothing."""
 
+import json
+
 import pytest
 
 from hybridgrasp.evaluate import reproduce as rp
@@ -30,6 +32,8 @@ def test_tiny_reproduction_runs_every_stage_and_reports(tmp_path, monkeypatch):
                  "**What this scale shows.** A TINY SCALE, PLUMBING ONLY."):
         assert name in report
     assert "36.40 ± 7.12" not in report  # the paper's YCB numbers are not set beside the built-in objects
+    threads = json.loads((out / "hpg" / "config.json").read_text())["threads"]
+    assert f"training threads: {threads}" in report  # the weights depend on it
     for fig in ("figure3.png", "figure4.png", "figure5.png"):
         assert (out / fig).stat().st_size > 5_000
     # One cell of the report, recomputed from its MCAP log.
