@@ -45,6 +45,23 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint64)[0])
 
 
+@contextlib.contextmanager
+def one_thread() -> Iterator[None]:
+    """torch on one intra-op thread inside: a network's outputs differ in their last bits between thread counts,
+    so an episode's maps and samples would otherwise depend on where it ran (a training process, a pool
+    worker, a Ray actor)."""
+    torch = sys.modules.get("torch")
+    if torch is None:  # no learned planner
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 class Roller:
     """One environment and one planner, reused across episodes (one per worker process)."""
 
@@ -56,8 +73,10 @@ class Roller:
         self._env = to_jsonable(spec.config)
         self._checkpoint = str(spec.checkpoint) if spec.checkpoint is not None else None
 
+    @one_thread()
     def run(self, episode: int, settings: PlannerSettings | None = None, seed: int | None = None) -> Episode:
-        """One episode of the scenes of base seed ``seed`` (default: the spec's); ``settings`` go to the planner."""
+        """One episode of the scenes of base seed ``seed`` (default: the spec's); ``settings`` go to the planner,
+        which plans on one thread wherever the episode runs."""
         if settings is not None:
             self.planner.configure(settings)
         spec, env = self.spec, self.env
@@ -90,22 +109,6 @@ class Roller:
 
 
 _ROLLER: Roller | None = None
-
-
-@contextlib.contextmanager
-def one_thread() -> Iterator[None]:
-    """torch on one intra-op thread inside, as in every worker process: a network's outputs differ in their
-    last bits between thread counts, so an episode's maps and samples would depend on the worker count."""
-    torch = sys.modules.get("torch")
-    if torch is None:  # no learned planner
-        yield
-        return
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def _init_worker(spec: RolloutSpec) -> None:
@@ -163,9 +166,7 @@ class EpisodeRunner:
         """Episodes of the given indices, in index order (of base seed ``seed``, default the spec's)."""
         if self._roller is not None:
             for episode in episodes:
-                with one_thread():
-                    record = self._roller.run(episode, settings, seed)
-                yield record
+                yield self._roller.run(episode, settings, seed)
         else:
             yield from self._pool.imap(_run_one, [(e, settings, seed) for e in episodes], chunksize=1)
 
