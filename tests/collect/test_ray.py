@@ -84,6 +84,7 @@ def test_a_killed_actor_is_replaced_and_nothing_is_lost_or_doubled():
         assert runner.replaced >= 1
         assert victim not in {pid for pid, _ in runner.where()}
     assert [r.episode for r in got] == list(range(10))
+    assert not list(Path(tempfile.gettempdir()).glob(f"hybridgrasp-actor-{victim}-*"))  # its successor swept it
     for a, b in zip(got, expected, strict=True):
         assert a.seed == b.seed and [s.grasp for s in a.steps] == [s.grasp for s in b.steps]
         assert all((sa.depth == sb.depth).all() for sa, sb in zip(a.steps, b.steps, strict=True))
@@ -105,3 +106,18 @@ def test_ray_without_the_extra_and_a_bad_address_are_one_line_errors(tmp_path):
     assert not (tmp_path / "x.mcap").exists()
     wrong = _cli("collect", "--backend", "spark", "--out", str(tmp_path / "y.mcap"))
     assert wrong.returncode == 2 and "backend must be one of local, ray" in wrong.stderr
+
+
+def test_a_new_actor_sweeps_the_folders_of_dead_actors_only(tmp_path):
+    """Folders of actors whose process is gone are removed; a live process's, this process's and other names stay."""
+    from hybridgrasp.collect.ray_backend import sweep_dead_actors
+
+    dead = subprocess.Popen(["true"])  # a process that has exited and been reaped: its pid names a dead actor
+    dead.wait()
+    names = (f"hybridgrasp-actor-{dead.pid}-abc", f"hybridgrasp-actor-{os.getpid()}-x",
+             f"hybridgrasp-actor-{os.getppid()}-y", "hybridgrasp-actor-old", "hybridgrasp-weights-1")
+    folders = {name: tmp_path / name for name in names}
+    for folder in folders.values():
+        (folder / "objects").mkdir(parents=True)
+    assert sweep_dead_actors(tmp_path) == [folders[f"hybridgrasp-actor-{dead.pid}-abc"]]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(set(folders) - {f"hybridgrasp-actor-{dead.pid}-abc"})

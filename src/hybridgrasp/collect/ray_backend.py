@@ -107,11 +107,43 @@ def unpack(payload: dict, root: Path) -> RolloutSpec:
     return dataclasses.replace(spec, **changes)
 
 
+ACTOR_PREFIX = "hybridgrasp-actor-"
+"""An actor's temporary folder is ``<tmp>/hybridgrasp-actor-<pid>-<random>``: the pid says whose it is."""
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs on this machine (a zombie, killed but not yet reaped, does not)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return True
+    return state not in ("Z", "X")
+
+
+def sweep_dead_actors(tmp: Path) -> list[Path]:
+    """Remove the temporary folders of actors that died on this machine without closing (``ray.kill``, a
+    crash, SIGKILL): each new actor sweeps them, so a replaced actor's files go when its successor starts."""
+    removed = []
+    for folder in tmp.glob(f"{ACTOR_PREFIX}*-*"):
+        pid = folder.name[len(ACTOR_PREFIX):].split("-", 1)[0]
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
+    return removed
+
+
 class _Actor:
     """One environment and one planner in a Ray worker process (wrapped by ``ray.remote`` when used)."""
 
     def __init__(self, payload: dict) -> None:
-        self.root = Path(tempfile.mkdtemp(prefix="hybridgrasp-actor-"))
+        sweep_dead_actors(Path(tempfile.gettempdir()))
+        self.root = Path(tempfile.mkdtemp(prefix=f"{ACTOR_PREFIX}{os.getpid()}-"))
         self.payload = {k: payload[k] for k in ("object_set", "checkpoint", "env")}
         self.roller = Roller(unpack(payload, self.root))
         if "torch" in sys.modules:  # a learned planner: one intra-op thread per actor
