@@ -28,6 +28,9 @@ def test_each_size_reads_its_first_episodes_trains_every_method_and_reruns_skip(
             "episodes_read"] <= n
     assert (tmp_path / "de" / "figure.png").stat().st_size > 10_000
     assert "| 8 |" in (tmp_path / "de" / "table.md").read_text()
+    reference = result["reference"]  # the logs' planner, once, on the same scenes: the figure's dashed line
+    assert reference["method"] == "heuristic" and reference["trials"] == 2
+    assert f"{100 * reference['mean']:.1f} ±" in (tmp_path / "de" / "table.md").read_text()
     marker = tmp_path / "de" / "n4" / "hac.done.json"
     before = marker.stat().st_mtime_ns
     assert data_efficiency(cfg)["rows"] == result["rows"] and marker.stat().st_mtime_ns == before

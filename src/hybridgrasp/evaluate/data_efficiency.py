@@ -2,8 +2,9 @@
 
 The same heuristic log, read to its first n episodes for each n (nested subsets), trains each method:
 the actor-critic (`train hac`, every attempt), GGCNN (the successes among them) and H-PG's offline first
-phase (our recipe's, no online phase); each is evaluated on the same scenes. One figure (success against n,
-a log axis, 95 % intervals), one table, one JSON; rerunning skips what is finished.
+phase (our recipe's, no online phase); each is evaluated on the same scenes, and so is the heuristic, the planner
+the logs come from, as the figure's reference line. One figure (success against n, a log axis, 95 % intervals),
+one table, one JSON; rerunning skips what is finished.
 """
 
 from __future__ import annotations
@@ -126,21 +127,27 @@ def data_efficiency(cfg: DataEfficiencyConfig) -> dict:
     cfg.out.mkdir(parents=True, exist_ok=True)
     write_config(cfg, cfg.out / "data_efficiency_config.json")
     rows = []
+    common = dict(trials=(cfg.trials,), seeds=cfg.seeds, seed_base=cfg.seed_base, objects=cfg.objects,
+                  allow_seen_objects=True, workers=cfg.workers, progress=cfg.progress, sim=cfg.sim,
+                  **backend_fields(cfg))
     for n in cfg.sizes:
         root = cfg.out / f"n{n}"
         root.mkdir(exist_ok=True)
         policies = tuple(f"{m}={_train(cfg, m, n, root)}" for m in cfg.methods)
         result = run_stage(root, "evaluate", lambda root=root, policies=policies: evaluate(EvaluateConfig(
-            policy=policies, trials=(cfg.trials,), seeds=cfg.seeds, seed_base=cfg.seed_base, objects=cfg.objects,
-            allow_seen_objects=True, out=root / "evaluate", workers=cfg.workers, progress=cfg.progress,
-            sim=cfg.sim, **backend_fields(cfg))))
-        for cell in result["cells"]:
-            rows.append({"episodes": n, "method": cell["method"], "mean": cell["mean"], "std": cell["std"],
-                         "successes": cell["successes"], "trials": cell["trials"], "ci95": list(cell["ci95"])})
-    return _report(cfg, rows)
+            policy=policies, out=root / "evaluate", **common)))
+        rows.extend({"episodes": n, **_cell(c)} for c in result["cells"])
+    reference = run_stage(cfg.out, "reference", lambda: evaluate(EvaluateConfig(
+        policy=("heuristic",), out=cfg.out / "reference", **common)))
+    return _report(cfg, rows, _cell(reference["cells"][0]))
 
 
-def _report(cfg: DataEfficiencyConfig, rows: list[dict]) -> dict:
+def _cell(cell: dict) -> dict:
+    return {"method": cell["method"], "mean": cell["mean"], "std": cell["std"], "successes": cell["successes"],
+            "trials": cell["trials"], "ci95": list(cell["ci95"])}
+
+
+def _report(cfg: DataEfficiencyConfig, rows: list[dict], reference: dict) -> dict:
     from hybridgrasp.viz.png import _matplotlib
 
     plt = _matplotlib()
@@ -151,6 +158,9 @@ def _report(cfg: DataEfficiencyConfig, rows: list[dict]) -> dict:
         lo = [max(0.0, y - 100 * r["ci95"][0]) for y, r in zip(ys, mine, strict=True)]
         hi = [max(0.0, 100 * r["ci95"][1] - y) for y, r in zip(ys, mine, strict=True)]
         ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=method)
+    ax.axhline(100 * reference["successes"] / reference["trials"], color="grey", linestyle="--",
+               label="heuristic (the logs' planner)")
+    ax.axhspan(100 * reference["ci95"][0], 100 * reference["ci95"][1], color="grey", alpha=0.15, linewidth=0)
     ax.set_xscale("log")
     ax.set_xlabel("logged heuristic episodes learnt from")
     ax.set_ylabel(f"success % ({cfg.seeds} x {cfg.trials} grasps, 95 % CI)")
@@ -165,9 +175,13 @@ def _report(cfg: DataEfficiencyConfig, rows: list[dict]) -> dict:
         lines.append(f"| {n} | " + " | ".join(f"{100 * cells[m]['mean']:.1f} ± {100 * cells[m]['std']:.1f}"
                                              for m in cfg.methods) + " |")
     table = "\n".join(lines)
+    heuristic = (f"The heuristic, whose logs they learn from: {100 * reference['mean']:.1f} ± "
+                 f"{100 * reference['std']:.1f}.")
     (cfg.out / "table.md").write_text(f"# Success against data\n\nObjects: {cfg.objects}; success %, mean ± std over "
-                                      f"{cfg.seeds} seeds of {cfg.trials} grasps.\n\n{table}\n\n![](figure.png)\n")
-    results = {"rows": rows, "table_markdown": table, "figure": str(cfg.out / "figure.png")}
+                                      f"{cfg.seeds} seeds of {cfg.trials} grasps.\n\n{table}\n\n{heuristic}\n\n"
+                                      "![](figure.png)\n")
+    results = {"rows": rows, "reference": reference, "table_markdown": f"{table}\n\n{heuristic}",
+               "figure": str(cfg.out / "figure.png")}
     (cfg.out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     return results
 
