@@ -151,13 +151,15 @@ def _report(cfg: DataEfficiencyConfig, rows: list[dict], reference: dict) -> dic
     from hybridgrasp.viz.png import _matplotlib
 
     plt = _matplotlib()
-    fig, ax = plt.subplots(figsize=(6, 4))
+    budget = {"hac": f"actor-critic, {cfg.hac_iterations} steps", "ggcnn": f"GGCNN, {cfg.ggcnn_epochs} epochs",
+              "hpg": f"H-PG first phase, {cfg.hpg_iterations} iterations"}
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
     for method in cfg.methods:
         mine = [r for r in rows if r["method"] == method]
         xs, ys = [r["episodes"] for r in mine], [100 * r["successes"] / r["trials"] for r in mine]
         lo = [max(0.0, y - 100 * r["ci95"][0]) for y, r in zip(ys, mine, strict=True)]
         hi = [max(0.0, 100 * r["ci95"][1] - y) for y, r in zip(ys, mine, strict=True)]
-        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=method)
+        ax.errorbar(xs, ys, yerr=[lo, hi], marker="o", capsize=3, label=budget[method])
     ax.axhline(100 * reference["successes"] / reference["trials"], color="grey", linestyle="--",
                label="heuristic (the logs' planner)")
     ax.axhspan(100 * reference["ci95"][0], 100 * reference["ci95"][1], color="grey", alpha=0.15, linewidth=0)
