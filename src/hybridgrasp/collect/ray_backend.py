@@ -13,7 +13,6 @@ import dataclasses
 import io
 import os
 import shutil
-import sys
 import tarfile
 import tempfile
 from collections.abc import Iterator, Mapping
@@ -146,8 +145,6 @@ class _Actor:
         self.root = Path(tempfile.mkdtemp(prefix=f"{ACTOR_PREFIX}{os.getpid()}-"))
         self.payload = {k: payload[k] for k in ("object_set", "checkpoint", "env")}
         self.roller = Roller(unpack(payload, self.root))
-        if "torch" in sys.modules:  # a learned planner: one intra-op thread per actor
-            sys.modules["torch"].set_num_threads(1)
 
     def where(self) -> tuple[int, str]:
         import ray
