@@ -57,6 +57,29 @@ def test_the_critics_target_on_a_hand_built_two_step_transition():
     assert torch.equal(critic_targets(model, target, replay, np.array([0, 1, 2]), 0.9), y)
 
 
+def test_the_replay_grows_in_place_and_holds_what_was_added_in_order():
+    """Online iterations add a few rows at a time: the replay keeps them as one concatenation would, links each
+    round's attempts within an add, and reallocates far less often than once per add."""
+    rng = np.random.default_rng(1)
+    replay, added, buffers = Replay(), [], []
+    for i, n in enumerate([40] + [3] * 12):
+        rows = (rng.random((n, 8, 8), dtype=np.float32), rng.integers(0, 64, n), rng.random(n, dtype=np.float32),
+                (rng.random(n) < 0.5).astype(np.float32))
+        replay.add(*rows, [(f"it{i}", 0)] * n, range(n))
+        added.append(rows)
+        buffers.append(replay._store["depth"])  # held, so that no id is reused
+    for got, parts in zip((replay.depth, replay.pixel, replay.angle, replay.reward), zip(*added, strict=True),
+                          strict=True):
+        np.testing.assert_array_equal(got, np.concatenate(parts))
+    assert len(replay) == 76 and len({id(b) for b in buffers}) <= 4  # 40 -> 50 -> 62 -> 77 rows of room for 13 adds
+    assert replay.next[:40].tolist() == [*range(1, 40), -1] and replay.next[40:43].tolist() == [41, 42, -1]
+    with pytest.raises(ValueError, match="depth images"):
+        replay.add(np.zeros((1, 4, 4), np.float32), [0], [0.0], [1.0], [("x", 0)], [0])
+    replay.keep_successes()
+    assert len(replay) == int(np.concatenate([a[3] for a in added]).sum()) and (replay.reward > 0).all()
+    assert (replay.next == -1).all()
+
+
 def test_the_actors_step_moves_the_angle_toward_a_higher_q_on_a_toy_critic():
     """A critic that reads only the angle, Q = sigmoid(cos 2(phi - 0.6)): the actor's gradient step turns x
     toward 0.6 at every pixel, and leaves the critic and the encoder alone."""

@@ -145,29 +145,51 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
 
 class Replay:
     """Attempts in memory: depth, pixel, angle, reward, and ``next``: the row of the same round's next attempt
-    (-1 where the round ended)."""
+    (-1 where the round ended). Rows live in arrays that grow by a quarter when full, so an online iteration's
+    ``add`` copies its own rows, not (as a concatenation would) the whole replay."""
+
+    FIELDS = (("pixel", np.int64), ("angle", np.float32), ("reward", np.float32), ("next", np.int64))
 
     def __init__(self) -> None:
-        self.depth = np.zeros((0, 1, 1), np.float32)
-        self.pixel = np.zeros(0, np.int64)
-        self.angle = np.zeros(0, np.float32)
-        self.reward = np.zeros(0, np.float32)
-        self.next = np.zeros(0, np.int64)
+        self._size = 0
+        self._store = {"depth": np.zeros((0, 1, 1), np.float32), **{k: np.zeros(0, t) for k, t in self.FIELDS}}
 
     def __len__(self) -> int:
-        return len(self.reward)
+        return self._size
+
+    depth = property(lambda self: self._store["depth"][:self._size])
+    pixel = property(lambda self: self._store["pixel"][:self._size])
+    angle = property(lambda self: self._store["angle"][:self._size])
+    reward = property(lambda self: self._store["reward"][:self._size])
+    next = property(lambda self: self._store["next"][:self._size])
 
     def add(self, depth, pixel, angle, reward, keys: list[tuple], steps) -> None:
         """Rows with their round keys (source, episode) and steps; links each to its round's next step among
         the rows added together."""
-        base = len(self)
+        base, n = len(self), len(keys)
         index = {(k, int(s)): base + i for i, (k, s) in enumerate(zip(keys, steps, strict=True))}
-        nxt = np.array([index.get((k, int(s) + 1), -1) for k, s in zip(keys, steps, strict=True)], np.int64)
-        self.depth = np.concatenate([self.depth, depth]) if base else np.asarray(depth, np.float32)
-        self.pixel = np.concatenate([self.pixel, np.asarray(pixel, np.int64)])
-        self.angle = np.concatenate([self.angle, np.asarray(angle, np.float32)])
-        self.reward = np.concatenate([self.reward, np.asarray(reward, np.float32)])
-        self.next = np.concatenate([self.next, nxt])
+        rows = {"depth": np.asarray(depth, np.float32), "pixel": pixel, "angle": angle, "reward": reward,
+                "next": [index.get((k, int(s) + 1), -1) for k, s in zip(keys, steps, strict=True)]}
+        if base and self._store["depth"].shape[1:] != rows["depth"].shape[1:]:
+            raise ValueError(f"depth images of {rows['depth'].shape[1:]} added to a replay of {self.depth.shape[1:]}")
+        if base + n > len(self._store["reward"]) or not base:
+            self._grow(max(base + n, base + base // 4), rows["depth"].shape[1:])
+        for k, v in rows.items():
+            self._store[k][base:base + n] = v
+        self._size = base + n
+
+    def _grow(self, capacity: int, image: tuple[int, ...]) -> None:
+        old = self._store
+        self._store = {"depth": np.zeros((capacity, *image), np.float32),
+                       **{k: np.zeros(capacity, t) for k, t in self.FIELDS}}
+        for k in self._store:
+            self._store[k][:self._size] = old[k][:self._size]
+
+    def keep_successes(self) -> None:
+        keep = self.reward > 0
+        self._store = {k: self._store[k][:self._size][keep] for k in self._store}
+        self._size = int(keep.sum())
+        self._store["next"][:] = -1  # a success's next attempt is gone with the failures
 
     def add_episodes(self, episodes, tag: str) -> None:
         steps = [(e.episode, s) for e in episodes for s in e.steps]
@@ -176,12 +198,6 @@ class Replay:
         self.add(np.stack([s.depth for _, s in steps]), [s.grasp.index(s.depth.shape[1]) for _, s in steps],
                  [s.grasp.angle for _, s in steps], [s.reward for _, s in steps],
                  [(tag, e) for e, _ in steps], [s.step for _, s in steps])
-
-    def keep_successes(self) -> None:
-        keep = self.reward > 0
-        self.depth, self.pixel, self.angle, self.reward = (a[keep] for a in (self.depth, self.pixel, self.angle,
-                                                                              self.reward))
-        self.next = np.full(int(keep.sum()), -1, np.int64)  # a success's next attempt is gone with the failures
 
 
 def read_replay(cfg: TrainHACConfig) -> Replay:
