@@ -22,6 +22,7 @@ from hybridgrasp.train.hpg import (
     footprint_log_prob,
     freeze_encoder,
     pg_step,
+    run_hpg,
     sigma,
     switch_iteration,
     train_pg,
@@ -240,9 +241,11 @@ def weights(run):
 
 @pytest.mark.slow
 def test_hpg_freezes_the_encoder_after_the_switch_and_resume_matches(tmp_path):
-    train_pg(tiny(tmp_path / "a", stop_after=2), "hpg")  # the switch is at iteration 2
+    _, stopped = run_hpg(tiny(tmp_path / "a", stop_after=2))  # the switch is at iteration 2
     at_switch = weights(tmp_path / "a")
-    result = train_pg(tiny(tmp_path / "a", resume=True), "hpg")
+    result, text = run_hpg(tiny(tmp_path / "a", resume=True))
+    total = result["iterations"]
+    assert f"2 of {total} iterations ->" in stopped and f"): {total} iterations ->" in text
     end = weights(tmp_path / "a")
     assert all(torch.equal(at_switch[k], end[k]) for k in end if k.startswith("encoder."))
     assert any(not torch.equal(at_switch[k], end[k]) for k in end if k.startswith("position_head."))

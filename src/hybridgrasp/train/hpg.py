@@ -393,14 +393,16 @@ def train_pg(cfg: PGConfig, algo: str) -> dict:
     rows = trainer.run.metrics()
     write_eval_curve(cfg.out, rows)
     evals = [r for r in rows if r["eval_success"] is not None]
-    return {"out": str(cfg.out), "algo": algo, "recipe": cfg.recipe, "iterations": cfg.iterations,
+    done = rows[-1]["iteration"] + 1 if rows else 0
+    return {"out": str(cfg.out), "algo": algo, "recipe": cfg.recipe, "iterations": cfg.iterations, "done": done,
             "seconds": time.perf_counter() - t0, "final_eval_success": evals[-1]["eval_success"] if evals else None,
             "switch_iteration": trainer.switch, "eval_seed": cfg.eval_seed, "train_seed": cfg.seed}
 
 
 def _text(result: dict) -> str:
     final = result["final_eval_success"]
-    return (f"train {result['algo']} ({result['recipe']} recipe): {result['iterations']} iterations -> "
+    stopped = "" if result["done"] == result["iterations"] else f"{result['done']} of "
+    return (f"train {result['algo']} ({result['recipe']} recipe): {stopped}{result['iterations']} iterations -> "
             f"{result['out']} in {result['seconds']:.0f} s; last evaluation success "
             f"{'-' if final is None else f'{final:.1%}'}")
 
