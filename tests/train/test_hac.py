@@ -71,7 +71,7 @@ def test_the_replay_grows_in_place_and_holds_what_was_added_in_order():
     for got, parts in zip((replay.depth, replay.pixel, replay.angle, replay.reward), zip(*added, strict=True),
                           strict=True):
         np.testing.assert_array_equal(got, np.concatenate(parts))
-    assert len(replay) == 76 and len({id(b) for b in buffers}) <= 4  # 40 -> 50 -> 62 -> 77 rows of room for 13 adds
+    assert len(replay) == 76 and len({id(b) for b in buffers}) <= 4  # room for 40 -> 50 -> 61 -> 76 rows over 13 adds
     assert replay.next[:40].tolist() == [*range(1, 40), -1] and replay.next[40:43].tolist() == [41, 42, -1]
     with pytest.raises(ValueError, match="depth images"):
         replay.add(np.zeros((1, 4, 4), np.float32), [0], [0.0], [1.0], [("x", 0)], [0])

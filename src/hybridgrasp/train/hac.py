@@ -152,7 +152,11 @@ class Replay:
 
     def __init__(self) -> None:
         self._size = 0
-        self._store = {"depth": np.zeros((0, 1, 1), np.float32), **{k: np.zeros(0, t) for k, t in self.FIELDS}}
+        self._store = self._arrays(0, (1, 1))
+
+    @classmethod
+    def _arrays(cls, capacity: int, image: tuple[int, ...]) -> dict[str, np.ndarray]:
+        return {"depth": np.zeros((capacity, *image), np.float32), **{k: np.zeros(capacity, t) for k, t in cls.FIELDS}}
 
     def __len__(self) -> int:
         return self._size
@@ -179,9 +183,7 @@ class Replay:
         self._size = base + n
 
     def _grow(self, capacity: int, image: tuple[int, ...]) -> None:
-        old = self._store
-        self._store = {"depth": np.zeros((capacity, *image), np.float32),
-                       **{k: np.zeros(capacity, t) for k, t in self.FIELDS}}
+        old, self._store = self._store, self._arrays(capacity, image)
         for k in self._store:
             self._store[k][:self._size] = old[k][:self._size]
 
