@@ -123,6 +123,29 @@ def test_gsr_and_dr_against_hand_counted_rounds():
     assert rows["(none)"]["attempts"] == 7 and rows["(none)"]["gsr"] == pytest.approx(4 / 7)
 
 
+def test_a_retry_is_the_grasp_after_a_failure_at_its_place_and_jaw_line():
+    """One round, tool centres and yaws by hand: fail at A; A again 5 mm off with the jaw line turned by pi
+    (the same line: a retry), failed; B, 3 cm away (not a retry), failed; B turned 0.5 rad (not a retry),
+    succeeded; B again after that success (not a retry: nothing failed); so 3 attempts after a failure, 1 retry,
+    0 of it succeeded."""
+    import math
+    from itertools import pairwise
+
+    from hybridgrasp.logs import Episode, Step
+    from hybridgrasp.logs.records import clutter_metrics, is_retry, retry_text
+    from hybridgrasp.sim import Grasp
+
+    worlds = [(0.0, 0.0, 0.1, 0.3), (0.005, 0.0, 0.1, 0.3 + math.pi), (0.03, 0.0, 0.1, 0.3), (0.03, 0.0, 0.1, 0.8),
+              (0.03, 0.0, 0.1, 0.8)]
+    outcomes = [0, 0, 0, 1, 1]
+    steps = tuple(Step(t, Grasp(1, 1, 0.0), "policy", float(ok), bool(ok), None, None, (), w, 1.0)
+                  for t, (w, ok) in enumerate(zip(worlds, outcomes, strict=True)))
+    assert [is_retry(s, b) for b, s in pairwise(steps)] == [True, False, False, False]
+    m = clutter_metrics([Episode(0, 1, ("a", "b"), steps, env={"scene": {"layout": "pile"}}, cleared=("a", "b"))])
+    assert (m["after_failure"], m["retries"], m["retry_successes"]) == (3, 1, 0)
+    assert retry_text(m) == "1 retries of a failed grasp (0 succeeded) of 3 attempts after a failure"
+
+
 @pytest.mark.parametrize(("flag", "value", "field"), [("--sim.scene.num-objects", "0", "num_objects"),
                                                       ("--sim.scene.layout", "heap", "layout"),
                                                       ("--sim.scene.max-failures", "0", "max_failures")])

@@ -13,7 +13,7 @@ from pathlib import Path
 from hybridgrasp.collect.backends import BackendOptions, make_runner
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
-from hybridgrasp.logs.records import clutter_metrics, per_object_lines, summarize
+from hybridgrasp.logs.records import clutter_metrics, per_object_lines, retry_text, summarize
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -153,7 +153,7 @@ def format_summary(result: dict) -> str:
     if c:
         lines.append(f"  clutter: {c['rounds']} rounds this run, GSR {c['gsr']:.1%}, DR {c['dr']:.1%} "
                      f"({c['cleared']} of {c['placed']} placed cleared, {c['lost']} lost), "
-                     f"{c['attempts_per_cleared']:.2f} attempts per cleared object")
+                     f"{c['attempts_per_cleared']:.2f} attempts per cleared object; {retry_text(c)}")
     return "\n".join(lines + per_object_lines(result["per_object"]))
 
 

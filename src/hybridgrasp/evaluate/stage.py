@@ -17,7 +17,7 @@ from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
-from hybridgrasp.logs.records import clutter_metrics, clutter_per_object
+from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -201,7 +201,8 @@ def clutter_cell(per_seed: list[dict]) -> dict:
     cleared, placed = sum(r["cleared"] for r in per_seed), sum(r["placed"] for r in per_seed)
     out = {"rounds": sum(r["rounds"] for r in per_seed), "attempts": attempts, "cleared": cleared, "placed": placed,
            "lost": sum(r["lost"] for r in per_seed), "outside": sum(r["outside"] for r in per_seed),
-           "attempts_per_cleared": attempts / cleared if cleared else float("nan")}
+           "attempts_per_cleared": attempts / cleared if cleared else float("nan"),
+           **{k: sum(r[k] for r in per_seed) for k in ("after_failure", "retries", "retry_successes")}}
     for key, (wins, total) in (("gsr", (successes, attempts)), ("dr", (cleared, placed))):
         mean, std = mean_std([r[key] for r in per_seed])
         out[key] = {"mean": mean, "std": std, "per_seed": [r[key] for r in per_seed], "ci95": wilson(wins, total)}
@@ -232,15 +233,19 @@ PAPER_TABLE1 = {"Heuristic": {50: (36.40, 7.12), 100: (36.67, 8.49)}, "GGCNN": {
 def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> str:
     """GSR and DR per method and round count: mean ± std over seeds and the pooled 95 % interval."""
     lines = [f"Clutter rounds ({cfg.sim.scene.layout}, {cfg.sim.scene.num_objects} objects, at most "
-             f"{cfg.sim.scene.max_failures} consecutive failures); % over {cfg.seeds} seeds.", "",
-             "| method | rounds per seed | GSR | GSR 95 % CI | DR | DR 95 % CI | attempts per cleared object |",
-             "| --- | --- | --- | --- | --- | --- | --- |"]
+             f"{cfg.sim.scene.max_failures} consecutive failures); % over {cfg.seeds} seeds. A retry: the grasp "
+             f"after a failed one, at the same place (tool centres {100 * RETRY_DISTANCE:.0f} cm apart at most) and "
+             f"jaw line ({RETRY_ANGLE} rad).", "",
+             "| method | rounds per seed | GSR | GSR 95 % CI | DR | DR 95 % CI | attempts per cleared object "
+             "| retries of a failed grasp: of attempts after a failure (succeeded) |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for m in methods:
         for n in cfg.trials:
             c = cells[(m.label, n)]["clutter"]
             cell = [f"{100 * c[k]['mean']:.1f} ± {100 * c[k]['std']:.1f} | "
                     f"{100 * c[k]['ci95'][0]:.1f}-{100 * c[k]['ci95'][1]:.1f}" for k in ("gsr", "dr")]
-            lines.append(f"| {m.label} | {n} | {cell[0]} | {cell[1]} | {c['attempts_per_cleared']:.2f} |")
+            lines.append(f"| {m.label} | {n} | {cell[0]} | {cell[1]} | {c['attempts_per_cleared']:.2f} | "
+                         f"{c['retries']} of {c['after_failure']} ({c['retry_successes']}) |")
     return "\n".join(lines)
 
 
@@ -277,7 +282,8 @@ def _single_objects(cells: dict) -> str:
     return "\n".join(lines)
 
 
-CLUTTER_COLUMNS = ("rounds", "attempts", "cleared", "placed", "lost", "outside", "attempts_per_cleared")
+CLUTTER_COLUMNS = ("rounds", "attempts", "cleared", "placed", "lost", "outside", "attempts_per_cleared",
+                   "after_failure", "retries", "retry_successes")
 
 
 def _write_csv(cfg: EvaluateConfig, cells: dict, clutter: bool) -> None:

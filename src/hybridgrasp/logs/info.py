@@ -12,7 +12,7 @@ from tyro.conf import Positional
 from hybridgrasp import storage
 from hybridgrasp.config import Validated
 from hybridgrasp.logs.reader import LogScan, TruncatedLogWarning, scan_log
-from hybridgrasp.logs.records import clutter_metrics, per_object_lines, summarize
+from hybridgrasp.logs.records import clutter_metrics, per_object_lines, retry_text, summarize
 
 
 @dataclass(frozen=True)
@@ -84,7 +84,7 @@ def format_info(result: dict) -> str:
             lines.append(f"  clutter: {c['rounds']} rounds, GSR {c['gsr']:.1%} ({c['attempts']} attempts), DR "
                          f"{c['dr']:.1%} ({c['cleared']} of {c['placed']} placed cleared, {c['lost']} lost, "
                          f"{c['outside']} started outside the grasp area), "
-                         f"{c['attempts_per_cleared']:.2f} attempts per cleared object")
+                         f"{c['attempts_per_cleared']:.2f} attempts per cleared object; {retry_text(c)}")
     if result["trials"]:
         lines.append(f"overall: {result['episodes']} episodes, {result['trials']} trials, "
                      f"success {result['success_rate']:.1%}")

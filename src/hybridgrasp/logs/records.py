@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -114,20 +115,46 @@ def summarize(outcomes: Iterable[tuple[str, bool]]) -> dict:
     }
 
 
+RETRY_DISTANCE = 0.01
+"""Metres between tool centres (x, y) within which a grasp after a failed one counts as its retry."""
+RETRY_ANGLE = 0.2
+"""Radians between jaw lines within which it does."""
+
+
+def is_retry(step: Step, before: Step) -> bool:
+    """Whether ``step`` tries again, at the same place and jaw line, the failed grasp ``before`` (the step
+    just before it in its round)."""
+    x, y, _, yaw = step.world
+    bx, by, _, byaw = before.world
+    turn = abs((yaw - byaw + np.pi / 2) % np.pi - np.pi / 2)  # jaw lines: yaw and yaw + pi are the same
+    return not before.success and np.hypot(x - bx, y - by) < RETRY_DISTANCE and turn < RETRY_ANGLE
+
+
 def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     """Grasp success rate GSR (successful grasps / attempts), declutter rate DR (objects removed by successful
     grasps / objects placed) and attempts per cleared object over the pile and packed rounds among
-    ``episodes``; None when there are none."""
+    ``episodes``; retries (``is_retry``: a failed grasp tried again in the same place, which a planner that
+    sees only the depth image makes whenever the failure left the scene as it was) and their successes; None
+    when there are no rounds."""
     rounds = [e for e in episodes if e.layout != "single"]
     if not rounds:
         return None
     attempts = sum(len(e.steps) for e in rounds)
     successes = sum(e.successes for e in rounds)
     cleared, placed = sum(len(e.cleared) for e in rounds), sum(e.placed for e in rounds)
+    retries = [s for e in rounds for before, s in pairwise(e.steps) if is_retry(s, before)]
     return {"rounds": len(rounds), "attempts": attempts, "gsr": successes / attempts if attempts else float("nan"),
             "dr": cleared / placed if placed else float("nan"), "cleared": cleared, "placed": placed,
             "lost": sum(len(e.lost) for e in rounds), "outside": sum(len(e.outside) for e in rounds),
-            "attempts_per_cleared": attempts / cleared if cleared else float("nan")}
+            "attempts_per_cleared": attempts / cleared if cleared else float("nan"),
+            "after_failure": sum(not b.success for e in rounds for b in e.steps[:-1]),
+            "retries": len(retries), "retry_successes": sum(s.success for s in retries)}
+
+
+def retry_text(c: dict) -> str:
+    """'R retries of a failed grasp (S succeeded) of A attempts after a failure', for summaries."""
+    return f"{c['retries']} retries of a failed grasp ({c['retry_successes']} succeeded) of {c['after_failure']} " \
+           "attempts after a failure"
 
 
 def clutter_per_object(episodes: Iterable[Episode]) -> dict[str, dict]:
