@@ -55,6 +55,8 @@ COMMANDS: tuple[Command, ...] = (
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
     Command(("evaluate", "paired"), "hybridgrasp.evaluate.paired:PairedConfig", "hybridgrasp.evaluate.paired:run",
             "two evaluated methods grasp by grasp on the same scenes (exact McNemar test)"),
+    Command(("evaluate", "runs"), "hybridgrasp.evaluate.runs:RunsConfig", "hybridgrasp.evaluate.runs:run",
+            "one method's training runs evaluated on the same seeds: mean ± std over the runs, and each run"),
     Command(("evaluate", "data-efficiency"), "hybridgrasp.evaluate.data_efficiency:DataEfficiencyConfig",
             "hybridgrasp.evaluate.data_efficiency:run",
             "success against the logged attempts learnt from: the actor-critic, GGCNN and H-PG's first phase"),

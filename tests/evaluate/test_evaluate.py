@@ -212,3 +212,44 @@ def test_clutter_rounds_are_paired_round_by_round():
     assert r["objects"]["x"]["only_a"] == 0 and r["objects"]["y"]["only_a"] == 1
     with pytest.raises(UserError, match="starts with"):
         compare_rounds(a, Outcomes("c", Path("c"), {}, {0: Round(("x", "y", "w"), 3, (), 2, 0)}))
+
+
+def _results(directory, cells):
+    directory.mkdir(parents=True)
+    (directory / "results.json").write_text(json.dumps({"cells": cells}))
+
+
+def _clutter_cell(method, gsr, dr, seeds=(120000, 120001)):
+    return {"method": method, "checkpoint": f"runs/{method}", "n": 100, "seeds": list(seeds), "mean": gsr,
+            "clutter": {"gsr": {"mean": gsr}, "dr": {"mean": dr}}}
+
+
+def test_evaluate_runs_gives_the_mean_and_sample_std_over_training_runs(tmp_path, capsys):
+    """`evaluate runs`: each run's figures (its mean over seeds) and their mean ± sample std, from runs spread
+    over several evaluate directories; runs evaluated on other seeds, or a wrong directory, are refused."""
+    from hybridgrasp.cli import main
+    from hybridgrasp.evaluate.runs import RunsConfig, run
+
+    _results(tmp_path / "a", [_clutter_cell("hpg-s0", 0.608, 0.567), _clutter_cell("heuristic", 0.76, 0.74)])
+    _results(tmp_path / "b", [_clutter_cell("hpg-s1", 0.602, 0.558), _clutter_cell("hpg-s2", 0.625, 0.585)])
+    specs = (f"{tmp_path / 'a'}:hpg-s0", f"{tmp_path / 'b'}:hpg-s1", f"{tmp_path / 'b'}:hpg-s2")
+    result, text = run(RunsConfig(specs, name="H-PG"))
+    assert [r["gsr"] for r in result["runs"]] == [0.608, 0.602, 0.625]
+    over = result["over_runs"]
+    assert over["gsr"]["mean"] == pytest.approx((0.608 + 0.602 + 0.625) / 3)
+    assert over["gsr"]["std"] == pytest.approx(0.011930353, abs=1e-8)  # sqrt(sum of squares / 2)
+    assert over["dr"]["min"] == 0.558 and over["dr"]["max"] == 0.585
+    assert "| **H-PG, 3 training runs: mean ± std over runs** | **61.2 ± 1.2** | **57.0 ± 1.4** |" in text
+    assert "| hpg-s1 (`runs/hpg-s1`) | 60.2 | 55.8 |" in text
+    _results(tmp_path / "c", [_clutter_cell("hpg-s3", 0.61, 0.56, seeds=(60000, 60001))])
+    for bad in ([*specs[:2], str(tmp_path / "c")], [specs[0], str(tmp_path / "b")], [specs[0], str(tmp_path / "x")],
+                [specs[0], f"{tmp_path / 'b'}:hpg-s1", "--trials", "50"]):
+        assert main(["evaluate", "runs", *bad]) == 2
+        assert len(capsys.readouterr().err.strip().splitlines()) == 1
+    assert main(["evaluate", "runs", *specs, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["over_runs"]["gsr"]["mean"] == pytest.approx(over["gsr"]["mean"])
+    single = [{"method": f"hpg-s{i}", "n": 100, "seeds": [120000, 120001], "mean": m} for i, m in enumerate((0.8, 0.9))]
+    _results(tmp_path / "d", single)
+    result, _ = run(RunsConfig((f"{tmp_path / 'd'}:hpg-s0", f"{tmp_path / 'd'}:hpg-s1")))
+    assert list(result["over_runs"]) == ["success"] and result["over_runs"]["success"]["mean"] == pytest.approx(0.85)
+    assert main(["evaluate", "runs", specs[0], f"{tmp_path / 'd'}:hpg-s0"]) == 2  # clutter beside single objects
