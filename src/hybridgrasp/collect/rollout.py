@@ -86,8 +86,7 @@ class Roller:
         rng = np.random.default_rng([base, episode, 1])
         steps, done, t = [], False, 0
         while not done:
-            failed = steps[-1].grasp if steps and not steps[-1].success else None
-            plan = self.planner.plan(depth, rng, segmentation=info["segmentation"], failed=failed)
+            plan = self.planner.plan(depth, rng, segmentation=info["segmentation"])
             action = {"position": plan.grasp.index(depth.shape[1]),
                       "angle": np.array([plan.grasp.angle], dtype=np.float32)}
             keep = spec.keep_images

@@ -60,16 +60,14 @@ class PlannerSettings:
 
 @runtime_checkable
 class Planner(Protocol):
-    """``plan(depth, rng) -> GraspPlan``; privileged planners also read the segmentation mask, and planners
-    with a memory the round's last grasp where it failed (``failed``; None after a success or at a round's
-    start; planners without one ignore it). Planners that act differently while training (exploration, new
-    weights) read ``configure``'s settings; subclassing ``Planner`` gives the others a ``configure`` that
-    ignores them."""
+    """``plan(depth, rng) -> GraspPlan``; privileged planners also read the segmentation mask. Planners that
+    act differently while training (exploration, new weights) read ``configure``'s settings; subclassing
+    ``Planner`` gives the others a ``configure`` that ignores them."""
 
     name: str
 
-    def plan(self, depth: np.ndarray, rng: np.random.Generator, *, segmentation: np.ndarray | None = None,
-             failed: Grasp | None = None) -> GraspPlan: ...
+    def plan(self, depth: np.ndarray, rng: np.random.Generator, *,
+             segmentation: np.ndarray | None = None) -> GraspPlan: ...
 
     def configure(self, settings: PlannerSettings) -> None:
         """Settings for the episodes to come (a planner without training-time behaviour ignores them)."""

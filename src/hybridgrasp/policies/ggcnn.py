@@ -85,7 +85,7 @@ class GGCNNPlanner(Planner):
         quality = cv2.GaussianBlur(np.clip(out[0], 0.0, None), (0, 0), QUALITY_SIGMA)
         return normalise(quality), angle_from_maps(out[1], out[2])
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         probability, angles = self.maps(depth)
         flat = probability.reshape(-1)

@@ -155,7 +155,7 @@ class ActorCriticPlanner(Planner):
         q = self.model.q_max * torch.sigmoid(z)
         return q.numpy(), phi[0].reshape(depth.shape).numpy().astype(np.float32), z.numpy()
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         if self.epsilon > 0 and rng.random() < self.epsilon:
             plan = self.explorer.plan(depth, rng)

@@ -65,7 +65,7 @@ class HeuristicPlanner(Planner):
         self.shift = max(1, round(half_open / context.camera.metres_per_pixel(table_depth)))
         self.blur = 2 * (self.shift // 2) + 1
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         height = self.camera.position[2] - depth
         score, angles = heuristic_maps(height, self.shift, self.blur)

@@ -9,7 +9,6 @@ planner that samples from it. See docs/hpg.md for the choices the paper leaves o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +20,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, PlannerSettings, check_depth, register
 from hybridgrasp.policies.checkpoint import load_weights
 from hybridgrasp.policies.nets import load_model, preprocess
-from hybridgrasp.sim.camera import Camera
-from hybridgrasp.sim.config import GripperConfig
 from hybridgrasp.sim.grasp import Grasp
-from hybridgrasp.sim.jaws import Footprint
 
 ARCHITECTURE = "hybrid-actor"
 LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
@@ -73,10 +69,10 @@ class Encoder(nn.Module):
     STRIDE = 4
     """The features are this many times smaller than the image a side (four halvings, two doublings)."""
 
-    def __init__(self, upsample: str = "transposed", channels: int = 1) -> None:
+    def __init__(self, upsample: str = "transposed") -> None:
         super().__init__()
         require_choice("upsample", upsample, UPSAMPLING)
-        self.down = nn.Sequential(_down(channels, 64, 11), _down(64, 64, 5), _down(64, 128, 5), _down(128, 128, 5))
+        self.down = nn.Sequential(_down(1, 64, 11), _down(64, 64, 5), _down(64, 128, 5), _down(128, 128, 5))
         self.dilated = nn.Sequential(_dilated(128, 128, 2), _dilated(128, 256, 4))
         self.up = nn.Sequential(_up(256, 128, upsample), _up(128, 128, upsample))
 
@@ -89,16 +85,13 @@ class HybridActor(nn.Module):
 
     Weights start He-normal with zero biases (PyTorch's default init lets the biases of this plain ten-layer
     ReLU stack drown the input: the maps come out independent of the image), and the zero-mean depth is
-    scaled by INPUT_SCALE so that centimetre reliefs are of order one. With ``memory`` (our extension,
-    docs/hpg.md) the encoder reads a second channel: the jaw footprint of the round's last grasp where it failed
-    (``FailureMemory``), zeros where it did not."""
+    scaled by INPUT_SCALE so that centimetre reliefs are of order one."""
 
-    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "tanh",
-                 memory: bool = False) -> None:
+    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "tanh") -> None:
         super().__init__()
         require_choice("angle", angle, ANGLE_MEANS)
-        self.angle, self.memory = angle, memory
-        self.encoder = Encoder(upsample, 2 if memory else 1)
+        self.angle = angle
+        self.encoder = Encoder(upsample)
         self.position_head = _head(128, hidden)
         self.angle_head = _head(128, hidden, ANGLE_CHANNELS[angle])
         for module in self.modules():
@@ -108,14 +101,10 @@ class HybridActor(nn.Module):
         self.memory_format = torch.channels_last  # `bench model`: 1.3x inference, 1.4x training on 2 cores
         self.to(memory_format=self.memory_format)
 
-    def forward(self, depth: torch.Tensor, failed: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, 1, H, W) zero-mean depth (and, with ``memory``, the (N, H, W) failure masks: None is no failure)
-        -> logits (N, H*W) and angle means in [-pi/2, pi/2), (N, H*W)."""
+    def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in [-pi/2, pi/2), (N, H*W)."""
         n, _, h, w = depth.shape
-        x = depth * INPUT_SCALE
-        if self.memory:
-            x = torch.cat([x, torch.zeros_like(x) if failed is None else failed[:, None].to(x.dtype)], dim=1)
-        features = self.encoder(x.contiguous(memory_format=self.memory_format))
+        features = self.encoder((depth * INPUT_SCALE).contiguous(memory_format=self.memory_format))
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
         both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)
@@ -162,33 +151,7 @@ def load_actor(run: Path) -> tuple[HybridActor, dict]:
     """The trained hybrid actor of a ``train hpg|vpg`` run directory, in eval mode."""
     return load_model(run, ARCHITECTURE, lambda c: HybridActor(hidden=int(c.get("hidden", 64)),
                                                                  upsample=str(c.get("upsample", "transposed")),
-                                                                 angle=str(c.get("angle", "tanh")),
-                                                                 memory=bool(c.get("memory", False))))
-
-
-@dataclass(frozen=True)
-class FailureMemory:
-    """What a memory actor is shown of the round's last failed grasp: its whole jaw footprint (the full jaw
-    span along the closing line, the pad width across; ``sim.jaws.Footprint`` at the depth under the grasp) as
-    a 0/1 image. A deterministic policy that sees only the depth must try a failed grasp again wherever the
-    failure left the scene as it was (docs/results.md: the heuristic's retries)."""
-
-    camera: Camera
-    gripper: GripperConfig
-
-    def mask(self, depth: np.ndarray, grasp: Grasp | None) -> np.ndarray:
-        """(H, W) float32: the footprint of ``grasp`` on ``depth`` (zeros for None)."""
-        out = np.zeros(depth.shape, np.float32)
-        if grasp is not None:
-            footprint = Footprint.of_jaws(self.camera, self.gripper, float(depth[grasp.v, grasp.u]), fraction=1.0)
-            out[:] = footprint.mask(depth.shape, grasp.u, grasp.v, grasp.angle)
-        return out
-
-    def masks(self, depth: np.ndarray, pixel: np.ndarray, angle: np.ndarray) -> np.ndarray:
-        """(N, H, W) float32 for a batch: grasp i at row-major ``pixel[i]`` (-1: no failure) and ``angle[i]``."""
-        w = depth.shape[-1]
-        return np.stack([self.mask(d, None if p < 0 else Grasp.from_index(int(p), float(a), w))
-                         for d, p, a in zip(depth, pixel, angle, strict=True)])
+                                                                 angle=str(c.get("angle", "tanh"))))
 
 
 class HybridPlanner(Planner):
@@ -206,19 +169,16 @@ class HybridPlanner(Planner):
         self.model = model
         self.sigma = 0.1 if sigma is None else sigma
         self.greedy = not context.sample
-        self.memory = FailureMemory(context.camera, context.gripper)
 
     @torch.inference_mode()
-    def maps(self, depth: np.ndarray, failed: Grasp | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """The position probabilities and angle means, H x W; a memory actor also sees the failed grasp."""
-        mask = torch.from_numpy(self.memory.mask(depth, failed))[None] if self.model.memory else None
-        logits, mean = self.model(preprocess(depth), mask)
+    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        logits, mean = self.model(preprocess(depth))
         probability = torch.softmax(logits[0], dim=-1).reshape(depth.shape)
         return probability.numpy().astype(np.float32), mean[0].reshape(depth.shape).numpy().astype(np.float32)
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
-        probability, angles = self.maps(depth, failed)
+        probability, angles = self.maps(depth)
         flat = probability.reshape(-1).astype(np.float64)
         if self.greedy:
             index, angle = int(flat.argmax()), float(angles.reshape(-1)[int(flat.argmax())])
@@ -270,12 +230,12 @@ class EpsilonGreedyPlanner(Planner):
                 load_weights(weights.run, self.policy.model)
             self.version = weights.version
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         if not self.policy.greedy and rng.random() < self.epsilon:
             # The heuristic's own maps explain an exploration grasp (and spare a network pass).
             plan = self.explorer.plan(depth, rng)
             return GraspPlan(plan.grasp, plan.position_probability, plan.angle, source="exploration")
-        return self.policy.plan(depth, rng, failed=failed)
+        return self.policy.plan(depth, rng)
 
 
 @register("hpg-explore")

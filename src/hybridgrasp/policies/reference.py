@@ -19,7 +19,7 @@ class RandomPlanner(Planner):
     def __init__(self, context: PlannerContext) -> None:
         self.camera = context.camera
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         h, w = depth.shape
         index = int(rng.integers(h * w))
@@ -67,7 +67,7 @@ class OraclePlanner(Planner):
     def __init__(self, context: PlannerContext) -> None:
         self.camera = context.camera
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         if segmentation is None or segmentation.shape != depth.shape:
             raise ValueError("the oracle planner needs the segmentation mask of the depth image")
@@ -104,7 +104,7 @@ class HighestPointPlanner(Planner):
     def __init__(self, context: PlannerContext) -> None:
         self.camera = context.camera
 
-    def plan(self, depth, rng, *, segmentation=None, failed=None) -> GraspPlan:
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         import cv2
 
         check_depth(depth, self.camera)

@@ -26,14 +26,7 @@ from hybridgrasp.config import RUN_OPTIONS, to_jsonable
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import reward_to_go
 from hybridgrasp.policies.base import PlannerSettings
-from hybridgrasp.policies.hpg import (
-    FailureMemory,
-    HybridActor,
-    hybrid_log_prob,
-    normal_log_density,
-    position_log_prob,
-    wrap,
-)
+from hybridgrasp.policies.hpg import HybridActor, hybrid_log_prob, normal_log_density, position_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.jaws import Footprint
 from hybridgrasp.train.recipes import PGConfig, TrainHPGConfig
@@ -102,23 +95,14 @@ class Batch:
     returns: np.ndarray | None = None
     """(N,) each grasp's return, where the batch does not hold its whole episode (logged rows drawn at random:
     computed over the whole episode when the rows were read); None: from ``reward`` within the batch."""
-    failed_pixel: np.ndarray | None = None
-    """(N,) row-major pixel of the episode's previous grasp where it failed, -1 where there was none or it
-    succeeded: what a memory actor (``--memory``) is shown beside the depth."""
-    failed_angle: np.ndarray | None = None
-    """(N,) that grasp's jaw angle (0 where none)."""
 
     @classmethod
     def of(cls, episodes) -> Batch:
-        steps = [(e.episode, s, p) for e in episodes for s, p in zip(e.steps, [None, *e.steps[:-1]], strict=True)]
-        failed = [None if p is None or p.success else p.grasp for _, _, p in steps]
-        w = steps[0][1].depth.shape[1]
-        return cls(depth=np.stack([s.depth for _, s, _ in steps]),
-                   pixel=np.array([s.grasp.index(w) for _, s, _ in steps]),
-                   angle=np.array([s.grasp.angle for _, s, _ in steps]),
-                   reward=np.array([s.reward for _, s, _ in steps]), episode=np.array([e for e, _, _ in steps]),
-                   failed_pixel=np.array([-1 if g is None else g.index(w) for g in failed]),
-                   failed_angle=np.array([0.0 if g is None else g.angle for g in failed]))
+        steps = [(e.episode, s) for e in episodes for s in e.steps]
+        return cls(depth=np.stack([s.depth for _, s in steps]),
+                   pixel=np.array([s.grasp.index(s.depth.shape[1]) for _, s in steps]),
+                   angle=np.array([s.grasp.angle for _, s in steps]), reward=np.array([s.reward for _, s in steps]),
+                   episode=np.array([e for e, _ in steps]))
 
 
 def centred(advantages: np.ndarray | list[float]) -> np.ndarray:
@@ -178,19 +162,6 @@ def episode_returns(source: np.ndarray, episode: np.ndarray, step: np.ndarray, r
     return out
 
 
-def previous_failures(source: np.ndarray, episode: np.ndarray, step: np.ndarray, reward: np.ndarray,
-                      pixel: np.ndarray, angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each logged row's previous attempt in its episode (same source and episode, the step before) where that
-    failed: its pixel (-1 where there was none or it succeeded) and angle, as ``Batch.of`` gives them online."""
-    row = {(s, int(e), int(t)): i for i, (s, e, t) in enumerate(zip(source, episode, step, strict=True))}
-    failed_pixel, failed_angle = np.full(len(step), -1, np.int64), np.zeros(len(step))
-    for i, (s, e, t) in enumerate(zip(source, episode, step, strict=True)):
-        j = row.get((s, int(e), int(t) - 1))
-        if j is not None and reward[j] <= 0:
-            failed_pixel[i], failed_angle[i] = pixel[j], angle[j]
-    return failed_pixel, failed_angle
-
-
 # 3. The update ---------------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -242,10 +213,8 @@ class AngleTerm:
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch",
-            memory: FailureMemory | None = None) -> dict:
-    """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step. A
-    memory actor is shown each grasp's previous failure through ``memory`` (the planner's own masks)."""
+            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch") -> dict:
+    """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
     adv_all = advantages(batch, phase, gamma, baseline)
     # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
     # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
@@ -254,10 +223,7 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
         return _step_without_signal(model, optimizer, adv_all)
     adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
     model.train()
-    failed = None
-    if model.memory:
-        failed = torch.from_numpy(memory.masks(batch.depth[keep], batch.failed_pixel[keep], batch.failed_angle[keep]))
-    logits, mean = model(preprocess(batch.depth[keep]), failed)
+    logits, mean = model(preprocess(batch.depth[keep]))
     log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
     loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
@@ -313,8 +279,6 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
 
     rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
     rows["returns"] = episode_returns(rows["source"], rows["episode"], rows["step"], rows["reward"], cfg.gamma)
-    rows["failed_pixel"], rows["failed_angle"] = previous_failures(rows["source"], rows["episode"], rows["step"],
-                                                                   rows["reward"], rows["pixel"], rows["angle"])
     size = cfg.pretrain_batch or cfg.batch
     h, w = rows["depth"].shape[1:]
     image = cfg.sim.scene.image_size
@@ -326,8 +290,7 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
         pos = np.arange(size) + iteration * size
         orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
-        return Batch(**{k: rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns",
-                                                  "failed_pixel", "failed_angle")})
+        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns")))
 
     return batch
 
@@ -346,12 +309,11 @@ class Trainer:
         source = getattr(cfg, "pretrain_batches", None)
         self.offline = None if source is None else offline_batches(cfg, source)
         torch.manual_seed(cfg.seed)
-        self.model = HybridActor(upsample=cfg.upsample, angle=cfg.angle, memory=cfg.memory)
+        self.model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         self.run = RunDir(cfg, algo, "iteration", RESUME_MAY_CHANGE)
         self.meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
-                     "upsample": cfg.upsample, "angle": cfg.angle, "memory": cfg.memory}
-        self.memory = FailureMemory(make_camera(cfg.sim), cfg.sim.gripper)
+                     "upsample": cfg.upsample, "angle": cfg.angle}
         footprint = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper) if cfg.angle_target == "footprint" else None
         self.angle_term = AngleTerm(cfg.angle_step, footprint)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})
@@ -398,7 +360,7 @@ class Trainer:
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
         stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma,
-                        getattr(cfg, "baseline", "batch"), self.memory)
+                        getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:

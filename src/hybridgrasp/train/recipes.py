@@ -99,9 +99,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     angle_target: str = "pixel"
     """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
     (averaged over the grasp's jaw footprint, GGCNN's dense angle target; our deviation, docs/hpg.md)."""
-    memory: bool = False
-    """Show the actor the round's last failed grasp (its jaw footprint as a second input channel), so that it
-    can avoid trying it again where the failure left the scene unchanged (our extension, docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps (one: in this process, the weights handed over in memory)."""
     seed: int = 0
