@@ -102,8 +102,8 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert rp.held_out("random-train") == "random-test" and rp.held_out("/d/ycb:train") == "/d/ycb:test"
     assert rp.held_out("builtin") == "builtin" and rp.held_out("/d/ycb") == "/d/ycb"
     monkeypatch.setitem(rp.SCALES, "smoke", replace(TINY, pretrain_batch=4))
-    monkeypatch.setitem(rp.CLUTTER_SIZES, "smoke", {"collect_episodes": 4, "pg_iterations": 3, "pg_batch": 1,
-                                                    "eval_episodes": 1, "trials": (2,), "seeds": 1})
+    monkeypatch.setitem(rp.CLUTTER_SIZES, "smoke", {"collect_episodes": 4, "pg_iterations": 3, "pretrain_iterations": 2,
+                                                    "pg_batch": 1, "eval_episodes": 1, "trials": (2,), "seeds": 1})
     out = tmp_path / "r"
     pile = SimConfig(scene=SceneConfig(layout="pile", num_objects=3))
     cfg = rp.ReproduceConfig(out=out, recipe="ours", objects="random-train", workers=1, progress=False, sim=pile)
@@ -111,12 +111,18 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     result = rp.reproduce(cfg)
     hpg = json.loads((out / "hpg" / "train_config.json").read_text())
     assert hpg["objects"] == "random-train" and hpg["sim"]["scene"]["layout"] == "pile"
+    # the clutter scale sets the first phase's length: 2 offline iterations of 3, then one online (the recipe: 0.6)
+    from hybridgrasp.train.hpg import FROZEN, PRETRAIN
+    from hybridgrasp.train.run import read_metrics
+
+    assert [m["phase"] for m in read_metrics(out / "hpg")] == [PRETRAIN, PRETRAIN, FROZEN]
     evaluated = json.loads((out / "evaluate" / "evaluate_config.json").read_text())
     assert evaluated["objects"] == "random-test" and evaluated["allow_seen_objects"] is False
     assert "highest" in evaluated["policy"]
     report = (out / "REPORT.md").read_text()
     assert "evaluated on `random-test`: objects no method learnt from (held out)" in report
     assert "| H-PG |" in report and "| highest point |" in report
+    assert "first 2 iterations offline" in report and "--switch-fraction" not in report
     assert (out / "figure5.png").stat().st_size > 5_000 and (out / "figure3.png").stat().st_size > 5_000
     # one cell, recomputed from its log
     from hybridgrasp.evaluate.stage import EvaluateConfig

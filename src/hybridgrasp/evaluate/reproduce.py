@@ -29,6 +29,9 @@ class Scale:
     seeds: int
     pretrain_batch: int = 64
     """Rows per offline iteration of H-PG's first phase (the `ours` recipe)."""
+    pretrain_iterations: int | None = None
+    """Iterations of H-PG's offline first phase, where the recipe runs one (default: the recipe's switch
+    fraction of pg_iterations)."""
     recipe: str = "paper"
     """The recipe a reproduction at this scale uses unless --recipe names another."""
     shows: str = ""
@@ -86,11 +89,13 @@ CLUTTER_SIZES = {
               "trials": (6,), "seeds": 2},
     "quick": {"collect_episodes": 300, "pg_iterations": 100, "pg_batch": 4, "eval_every": 25, "eval_episodes": 8,
               "trials": (50,), "seeds": 2},
-    "paper": {"collect_episodes": 1200, "pg_iterations": 350, "pg_batch": 8, "eval_every": 50, "eval_episodes": 16,
-              "trials": (100,), "seeds": 5},
+    # A first phase of 500 offline iterations (200 scored 8 points less GSR: docs/results.md), 150 online on top.
+    "paper": {"collect_episodes": 1200, "pg_iterations": 650, "pretrain_iterations": 500, "pg_batch": 8,
+              "eval_every": 50, "eval_episodes": 16, "trials": (100,), "seeds": 5},
 }
 """Per scale, the sizes that differ when the scene is a clutter round (``--sim.scene.layout pile|packed``): rounds
-collected, H-PG's iterations and rounds per online iteration, rounds per evaluation."""
+collected, H-PG's iterations (and of them offline, where the recipe has an offline first phase) and rounds per
+online iteration, rounds per evaluation."""
 
 HELD_OUT = {"random-train": "random-test"}
 """The evaluation side of an object set that has one (``DIR:train``'s is ``DIR:test``)."""
@@ -196,7 +201,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
     if recipe.pretrain:
         results["pg-data"] = run_stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
             logs=(log,), out=out / "pg-data", progress=cfg.progress)))
-        pretrain = {"pretrain_batches": str(out / "pg-data"), "pretrain_batch": s.pretrain_batch}
+        pretrain = {"pretrain_batches": str(out / "pg-data"), "pretrain_batch": s.pretrain_batch, **_switch(s)}
     for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
         run = out / algo
         branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}
@@ -397,16 +402,23 @@ iteration), {_recipe_line(cfg, s)}
 """
 
 
+def _switch(s: Scale) -> dict:
+    """H-PG's switch where the scale sets the length of its offline first phase (else the recipe's)."""
+    return {} if s.pretrain_iterations is None else {"switch_fraction": s.pretrain_iterations / s.pg_iterations}
+
+
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     from hybridgrasp.train.hpg import switch_iteration
     from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig
 
     recipe, pipeline = RECIPES[cfg.recipe], PIPELINES[cfg.recipe]
-    first = switch_iteration(recipe.applied(TrainHPGConfig, iterations=s.pg_iterations, pretrain_batches=cfg.out))
+    switch = _switch(s) if pipeline.pretrain else {}
+    first = switch_iteration(recipe.applied(TrainHPGConfig, iterations=s.pg_iterations, pretrain_batches=cfg.out,
+                                            **switch))
     if not recipe.settings and pipeline == Pipeline():  # no deviation from sections 3-4
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
     settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings
-                         if k not in ("iterations", "eval_every", "eval_episodes", "pretrain_batch"))
+                         if k not in ("iterations", "eval_every", "eval_episodes", "pretrain_batch", *switch))
     return (f"our recipe (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
             f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if pipeline.branch else ''}; "
             f"{settings}.")
