@@ -558,6 +558,15 @@ def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exact
     last = [e for e in logged if e.iteration == evals[-1]["iteration"]]
     assert evals[-1]["eval_dr"] == pytest.approx(sum(len(e.cleared) for e in last) / sum(e.placed for e in last))
     assert evals[-1]["eval_success"] == pytest.approx(sum(e.successes for e in last) / sum(len(e.steps) for e in last))
+    assert evals[-1]["eval_attempts"] == sum(len(e.steps) for e in last)
+    # the curve's band: the 95 % Wilson interval of each evaluation, as `evaluate` computes it
+    from hybridgrasp.evaluate.stats import wilson
+    from hybridgrasp.train.curves import interval
+
+    wins = sum(e.successes for e in last)
+    assert interval(evals[-1]) == pytest.approx(wilson(wins, evals[-1]["eval_attempts"]))
+    header = (tmp_path / "b" / "eval.csv").read_text().splitlines()[0]
+    assert header.startswith("iteration,eval_success,eval_attempts,eval_dr")
     calls, real = [], hpg.Batch.of
 
     def interrupted(episodes):

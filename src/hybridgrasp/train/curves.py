@@ -42,6 +42,17 @@ def _rows(run: Path) -> tuple[str, list[dict], tuple[int, str] | None]:
     return algo, read_metrics(run, key="iteration"), None
 
 
+def interval(row: dict) -> tuple[float, float]:
+    """The 95 % Wilson interval of an evaluation's success rate, over its ``eval_attempts`` grasps: the band
+    that says how far apart two points of a curve must be before they differ (a clutter evaluation of 16
+    rounds, about 80 grasps, spans some 20 points)."""
+    from scipy.stats import binomtest
+
+    n = int(row["eval_attempts"])
+    ci = binomtest(round(row["eval_success"] * n), n).proportion_ci(confidence_level=0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
 def plot_runs(runs: list[Path], path: Path) -> dict:
     import matplotlib
 
@@ -60,6 +71,10 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
             label = f"{label} ({Path(run).name})"
         line, = ax.plot([r["iteration"] + 1 for r in evals], [r["eval_success"] for r in evals], marker=".",
                         label=f"{label} GSR" if clutter else label)
+        band = [r for r in evals if r.get("eval_attempts")]  # runs before it was recorded have no band
+        if band:
+            ax.fill_between([r["iteration"] + 1 for r in band], *zip(*(interval(r) for r in band), strict=True),
+                            color=line.get_color(), alpha=0.15, linewidth=0)
         if clutter:  # a clutter run: its declutter rate beside its grasp success rate
             dr = [r for r in evals if r.get("eval_dr") is not None]
             ax.plot([r["iteration"] + 1 for r in dr], [r["eval_dr"] for r in dr], marker=".", linestyle=":",
@@ -73,7 +88,8 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
                              "final": evals[-1]["eval_success"] if evals else None,
                              "switch": switch[0] if switch and algo == "hpg" else None}
     ax.set(xlabel="iteration", ylabel="evaluation GSR and DR (clutter rounds)" if clutter else
-           "average evaluation reward", ylim=(0, 1), title="Success rate while training")
+           "average evaluation reward", ylim=(0, 1),
+           title="Success rate while training (shaded: its 95 % Wilson interval)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

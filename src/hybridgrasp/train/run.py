@@ -315,8 +315,8 @@ def run_loop(trainer, spec, cfg, total: int, desc: str) -> int:
 def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs: SegmentLogs, planner: str,
                     checkpoint: Path, stream) -> dict:
     """A learned planner's greedy action after iteration ``it`` on the fixed evaluation scenes: ``eval_success``
-    (in clutter the GSR) and, in clutter, ``eval_dr``; the rounds logged (as ``planner``), the first image's maps
-    streamed."""
+    (in clutter the GSR) over ``eval_attempts`` grasps and, in clutter, ``eval_dr``; the rounds logged (as
+    ``planner``), the first image's maps streamed."""
     from hybridgrasp.logs.records import clutter_metrics
     from hybridgrasp.policies.base import PlannerSettings
 
@@ -326,12 +326,13 @@ def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs
     first = rounds[0].steps[0]
     stream.maps(it, first.depth, first.position_probability, first.angle)
     trials = [s for e in rounds for s in e.steps]
-    out = {"eval_success": sum(s.success for s in trials) / len(trials)}
+    out = {"eval_success": sum(s.success for s in trials) / len(trials), "eval_attempts": len(trials)}
     clutter = clutter_metrics(rounds)
     return out if clutter is None else {**out, "eval_dr": clutter["dr"]}
 
 
-EVAL_COLUMNS = ("iteration", "eval_success", "eval_dr", "train_success", "epsilon", "sigma", "phase", "loss")
+EVAL_COLUMNS = ("iteration", "eval_success", "eval_attempts", "eval_dr", "train_success", "epsilon", "sigma", "phase",
+                "loss")
 
 
 def write_eval_curve(run: Path, rows: list[dict]) -> None:
