@@ -75,7 +75,7 @@ def summarise(cells: list[dict]) -> dict:
         raise UserError("some evaluations are of clutter rounds and others of single-object grasps")
     runs = [{"spec": c["spec"], "method": c["method"], "checkpoint": c.get("checkpoint", ""), **metrics_of(c)}
             for c in cells]
-    keys = [k for k in runs[0] if k not in ("spec", "method", "checkpoint")]
+    keys = list(metrics_of(cells[0]))
     over = {}
     for key in keys:  # the sample std (ddof 1): a handful of runs estimates the spread of training runs
         values = np.array([r[key] for r in runs])
