@@ -13,20 +13,21 @@ def mean_std(rates: list[float]) -> tuple[float, float]:
     return float(a.mean()), float(a.std())
 
 
-def wilson(successes: int, trials: int, z: float = 1.959963984540054) -> tuple[float, float]:
-    """95 % Wilson score interval of a success rate."""
+def wilson(successes: int, trials: int) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate (scipy's; NaN for no trials)."""
     if trials == 0:
         return (math.nan, math.nan)
-    p = successes / trials
-    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
-    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
-    return (centre - half, centre + half)
+    from scipy.stats import binomtest
+
+    ci = binomtest(successes, trials).proportion_ci(confidence_level=0.95, method="wilson")
+    return (float(ci.low), float(ci.high))
 
 
 def mcnemar_exact(only_a: int, only_b: int) -> float:
-    """Two-sided exact McNemar p-value: under 'no difference' each discordant pair is a fair coin."""
-    n, k = only_a + only_b, min(only_a, only_b)
-    if n == 0:
+    """Two-sided exact McNemar p-value: under 'no difference' each discordant pair is a fair coin (scipy's
+    exact binomial test of the discordant pairs)."""
+    if only_a + only_b == 0:
         return 1.0
-    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2**n
-    return min(1.0, 2 * tail)
+    from scipy.stats import binomtest
+
+    return float(binomtest(only_a, only_a + only_b, 0.5).pvalue)
