@@ -61,6 +61,16 @@ class Outcomes:
     """Scene seed -> the round (clutter logs only; empty for single-object episodes)."""
 
 
+def one_method(spec: str, n: int, methods: set[str], what: str) -> str:
+    """The one method that DIR[:LABEL] names among those an `evaluate --out` directory holds at n trials."""
+    directory, _, label = spec.partition(":")
+    if not methods:
+        raise UserError(f"{directory} has no n={n} {what}{f' for {label!r}' if label else ''}")
+    if len(methods) > 1:
+        raise UserError(f"{directory} holds {', '.join(sorted(methods))}: name one as {directory}:LABEL")
+    return next(iter(methods))
+
+
 def read_outcomes(spec: str, n: int) -> Outcomes:
     """Every grasp of one method's n-trial column, keyed by the scene it was made in."""
     from hybridgrasp.logs.reader import read_episodes
@@ -70,11 +80,7 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
     if not logs.is_dir():
         raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ inside)")
     files = sorted(logs.glob(f"{label or '*'}-n{n}-seed*.mcap"))
-    labels = sorted({f.name.rsplit(f"-n{n}-seed", 1)[0] for f in files})
-    if not files:
-        raise UserError(f"{directory} has no n={n} logs{f' for {label!r}' if label else ''}")
-    if len(labels) > 1:
-        raise UserError(f"{directory} holds {', '.join(labels)}: name one as {directory}:LABEL")
+    method = one_method(spec, n, {f.name.rsplit(f"-n{n}-seed", 1)[0] for f in files}, "logs")
     grasps, rounds = {}, {}
     for f in files:
         for episode in read_episodes(f, images=False):
@@ -83,7 +89,7 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
             if episode.layout != "single":
                 rounds[episode.seed] = Round(episode.objects, episode.placed, episode.cleared, len(episode.steps),
                                              episode.successes)
-    return Outcomes(labels[0], Path(directory), grasps, rounds)
+    return Outcomes(method, Path(directory), grasps, rounds)
 
 
 def compare_rounds(a: Outcomes, b: Outcomes) -> dict:

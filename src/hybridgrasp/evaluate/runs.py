@@ -17,6 +17,7 @@ from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int
 from hybridgrasp.errors import UserError
+from hybridgrasp.evaluate.paired import one_method
 
 
 @dataclass(frozen=True)
@@ -49,11 +50,7 @@ def read_cell(spec: str, trials: int) -> dict:
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise UserError(f"cannot read {path}: {str(exc).splitlines()[0]}") from None
     cells = [c for c in cells if c.get("n") == trials and (not label or c.get("method") == label)]
-    methods = sorted({c.get("method") for c in cells})
-    if not cells:
-        raise UserError(f"{directory} has no n={trials} results{f' for {label!r}' if label else ''}")
-    if len(methods) > 1:
-        raise UserError(f"{directory} holds {', '.join(methods)}: name one as {directory}:LABEL")
+    one_method(spec, trials, {c.get("method") for c in cells}, "results")
     return {"spec": spec, **cells[0]}
 
 
