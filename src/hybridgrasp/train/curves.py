@@ -60,7 +60,7 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    summary, marked = {}, []
+    summary = {}
     loaded = [_rows(Path(run)) for run in runs]  # each run's metrics read once
     algos = [algo for algo, _, _ in loaded]
     clutter = any(r.get("eval_dr") is not None for _, rows, _ in loaded for r in rows)
@@ -79,17 +79,15 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
             dr = [r for r in evals if r.get("eval_dr") is not None]
             ax.plot([r["iteration"] + 1 for r in dr], [r["eval_dr"] for r in dr], marker=".", linestyle=":",
                     color=line.get_color(), label=f"{label} DR")
-        if switch is not None and switch not in marked:  # runs that switch at the same point share one mark
-            at, mark = switch
-            shared = [r for r, (_, _, other) in zip(runs, loaded, strict=True) if other == switch]
-            ax.axvline(at, linestyle="--", color="grey", alpha=0.7)
-            names = ", ".join(Path(r).name for r in shared)
-            ax.text(at, 0.02 + 0.05 * len(marked), f" {mark} ({names})" if len(shared) < len(runs) else f" {mark}",
-                    color="grey", fontsize=8)
-            marked.append(switch)
         summary[str(run)] = {"algo": algo, "evaluations": len(evals),
                              "final": evals[-1]["eval_success"] if evals else None,
                              "switch": switch[0] if switch and algo == "hpg" else None}
+    switches = [switch for _, _, switch in loaded]
+    for k, switch in enumerate(dict.fromkeys(s for s in switches if s is not None)):  # one mark per switch point
+        (at, mark), shared = switch, [Path(r).name for r, s in zip(runs, switches, strict=True) if s == switch]
+        ax.axvline(at, linestyle="--", color="grey", alpha=0.7)
+        ax.text(at, 0.02 + 0.05 * k, f" {mark} ({', '.join(shared)})" if len(shared) < len(runs) else f" {mark}",
+                color="grey", fontsize=8)
     ax.set(xlabel="iteration", ylabel="evaluation GSR and DR (clutter rounds)" if clutter else
            "average evaluation reward", ylim=(0, 1),
            title="Success rate while training (shaded: its 95 % Wilson interval)")
