@@ -253,3 +253,23 @@ def test_train_hac_from_the_cli_then_evaluate_it_and_bad_checkpoints_are_one_lin
                      "--out", str(tmp_path / "c.mcap")]) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_an_offline_run_extended_to_more_steps_is_the_longer_run_and_one_gone_online_refuses(batches, tmp_path):
+    """Resumed with a larger --iterations (and an online phase) before any online iteration ran: the weights,
+    target network and losses of the longer run straight through. Past its offline phase it refuses, naming the
+    setting."""
+    from hybridgrasp.errors import UserError
+
+    train_hac(tiny(tmp_path / "a", batches, iterations=2, online_iterations=0))
+    train_hac(tiny(tmp_path / "a", batches, iterations=3, online_iterations=1, resume=True))
+    train_hac(tiny(tmp_path / "b", batches, iterations=3, online_iterations=1))
+    for name in ("model.safetensors", "target.safetensors"):
+        a, b = load_file(str(tmp_path / "a" / name)), load_file(str(tmp_path / "b" / name))
+        assert all(torch.equal(a[k], b[k]) for k in b)
+    rows = [[json.loads(line)["loss"] for line in (tmp_path / r / "metrics.jsonl").read_text().splitlines()]
+            for r in "ab"]
+    assert rows[0] == rows[1] and len(rows[0]) == 4
+    with pytest.raises(UserError, match="--iterations 5: the run was started with 3"):
+        train_hac(tiny(tmp_path / "a", batches, iterations=5, online_iterations=1, resume=True))

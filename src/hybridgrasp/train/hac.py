@@ -41,6 +41,10 @@ from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop
 TARGET = "target.safetensors"
 OFFLINE, ONLINE = "offline", "online"
 RESUME_MAY_CHANGE = ("out", "workers", "backend", "ray_address", *RUN_OPTIONS)
+"""Settings a resumed run may give anew: none of them changes what the run computes."""
+OFFLINE_MAY_CHANGE = ("iterations", "online_iterations")
+"""And while the checkpoint is still in the offline phase (at most --iterations steps, before and after): an
+offline step depends on its index alone, so a run extended from N to M offline steps is the M-step run."""
 
 
 @dataclass(frozen=True)
@@ -331,11 +335,17 @@ class HACTrainer:
         self.target = HybridCritic(upsample=cfg.upsample, q_max=q_max)
         self.target.load_state_dict(self.model.state_dict())
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
-        self.run = RunDir(cfg, "hac", "iteration", RESUME_MAY_CHANGE)
+        self.run = RunDir(cfg, "hac", "iteration", self.resume_may_change)
         self.meta = {"architecture": ARCHITECTURE, "hidden": 64, "upsample": cfg.upsample, "q_max": q_max}
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": "train hac"})
         self.stream = None
         self.steps = 0
+
+    def resume_may_change(self, saved: dict, step: int) -> tuple[str, ...]:
+        """What a resume may give anew: the offline and online lengths too while no online iteration has run
+        (``step`` at most the saved and the new --iterations)."""
+        offline = step <= min(int(saved.get("iterations", 0)), self.cfg.iterations)
+        return (*RESUME_MAY_CHANGE, *OFFLINE_MAY_CHANGE) if offline else RESUME_MAY_CHANGE
 
     def start(self) -> int:
         start = self.run.start(self.model, self.optimizer) or 0

@@ -167,7 +167,9 @@ class RunDir:
     """A training run's directory: weights and optimizer at each checkpoint, the metrics up to it, and the
     rollout logs (``rollouts-<first step>.mcap``) of each interval, so that a killed run resumes exactly."""
 
-    def __init__(self, cfg, kind: str, key: str, may_change: tuple[str, ...]) -> None:
+    def __init__(self, cfg, kind: str, key: str, may_change) -> None:
+        """``may_change``: the settings a resume may give anew, or a function of the saved run's settings and
+        the checkpoint's step that says which (a run may lengthen a phase it has not yet left)."""
         self.cfg, self.out, self.kind, self.key, self.may_change = cfg, Path(cfg.out), kind, key, may_change
         if cfg.threads is not None:
             torch.set_num_threads(cfg.threads)
@@ -183,9 +185,11 @@ class RunDir:
         state = load_training_state(self.out, optimizer)
         if state.get("algo", self.kind) != self.kind:
             raise UserError(f"cannot resume {self.out} as {self.kind}: it is a {state.get('algo')} run")
-        check_same_settings(self.cfg, state.get("config", {}), self.may_change, f"resume {self.out}")
-        load_weights(self.out, model)
         start = int(state[self.key])
+        saved = state.get("config", {})
+        may_change = self.may_change(saved, start) if callable(self.may_change) else self.may_change
+        check_same_settings(self.cfg, saved, may_change, f"resume {self.out}")
+        load_weights(self.out, model)
         if state.get("threads", self.threads) != self.threads:
             print(f"warning: resuming {self.out} with {self.threads} training threads where it ran with "
                   f"{state['threads']}: the weights will not be bit for bit an uninterrupted run's (--threads "
