@@ -71,16 +71,23 @@ def one_method(spec: str, n: int, methods: set[str], what: str) -> str:
     return next(iter(methods))
 
 
-def read_outcomes(spec: str, n: int) -> Outcomes:
-    """Every grasp of one method's n-trial column, keyed by the scene it was made in."""
-    from hybridgrasp.logs.reader import read_episodes
-
+def method_logs(spec: str, n: int) -> tuple[str, list[Path]]:
+    """The one method DIR[:LABEL] names in an `evaluate --out` directory, and its n-trial column's logs."""
     directory, _, label = spec.partition(":")
     logs = Path(directory) / "logs"
     if not logs.is_dir():
         raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ inside)")
     files = sorted(logs.glob(f"{label or '*'}-n{n}-seed*.mcap"))
     method = one_method(spec, n, {f.name.rsplit(f"-n{n}-seed", 1)[0] for f in files}, "logs")
+    return method, files
+
+
+def read_outcomes(spec: str, n: int) -> Outcomes:
+    """Every grasp of one method's n-trial column, keyed by the scene it was made in."""
+    from hybridgrasp.logs.reader import read_episodes
+
+    directory = spec.partition(":")[0]
+    method, files = method_logs(spec, n)
     grasps, rounds = {}, {}
     for f in files:
         for episode in read_episodes(f, images=False):

@@ -78,12 +78,21 @@ class GGCNNPlanner(Planner):
         self.sample = context.sample
 
     @torch.inference_mode()
-    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _outputs(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The smoothed quality map and the angle map."""
         out = self.model(preprocess(depth))[0].numpy()
         # Morrison et al. smooth the quality map with a Gaussian (sigma 2 px on their 300 px maps) before the
         # argmax; the same physical size on our 128 px image is sigma = 1 px.
         quality = cv2.GaussianBlur(np.clip(out[0], 0.0, None), (0, 0), QUALITY_SIGMA)
-        return normalise(quality), angle_from_maps(out[1], out[2])
+        return quality, angle_from_maps(out[1], out[2])
+
+    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        quality, angles = self._outputs(depth)
+        return normalise(quality), angles
+
+    def score(self, depth: np.ndarray) -> np.ndarray:
+        """The planner's own value of the grasp at each pixel, comparable across images: the smoothed quality."""
+        return self._outputs(depth)[0]
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)

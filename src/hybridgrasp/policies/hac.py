@@ -155,6 +155,10 @@ class ActorCriticPlanner(Planner):
         q = self.model.q_max * torch.sigmoid(z)
         return q.numpy(), phi[0].reshape(depth.shape).numpy().astype(np.float32), z.numpy()
 
+    def score(self, depth: np.ndarray) -> np.ndarray:
+        """The planner's own value of the grasp at each pixel, comparable across images: Q(s, p, x_p(s))."""
+        return self.maps(depth)[0]
+
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         if self.epsilon > 0 and rng.random() < self.epsilon:

@@ -176,6 +176,10 @@ class HybridPlanner(Planner):
         probability = torch.softmax(logits[0], dim=-1).reshape(depth.shape)
         return probability.numpy().astype(np.float32), mean[0].reshape(depth.shape).numpy().astype(np.float32)
 
+    def score(self, depth: np.ndarray) -> np.ndarray:
+        """The planner's own value of the grasp at each pixel, comparable across images: pi(p|s)."""
+        return self.maps(depth)[0]
+
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
         probability, angles = self.maps(depth)

@@ -1,0 +1,64 @@
+"""``evaluate confidence``: a planner's own score at its logged grasps, and the AUC of it against the outcome."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from hybridgrasp.errors import UserError
+from hybridgrasp.evaluate.confidence import auc
+from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
+from hybridgrasp.sim import SceneConfig, SimConfig
+
+SMALL = SimConfig(scene=SceneConfig(image_size=48))
+
+
+def test_auc_by_hand():
+    assert auc(np.array([3.0, 2.0]), np.array([1.0]))[0] == 1.0
+    assert auc(np.array([1.0]), np.array([2.0, 3.0]))[0] == 0.0
+    assert auc(np.array([1.0, 3.0]), np.array([2.0, 2.0]))[0] == 0.5
+    assert auc(np.array([2.0]), np.array([2.0]))[0] == 0.5  # a tie counts one half
+    with pytest.raises(UserError, match="needs both"):
+        auc(np.array([1.0]), np.array([]))
+
+
+def test_confidence_scores_each_logged_grasp_with_the_named_checkpoint(tmp_path, untrained_hpg, capsys):
+    """The heuristic's grasps (successes and failures) scored by an untrained H-PG actor: each score is the
+    actor's pi(p|s) at the logged pixel, the AUC the pairwise count over them; a planner without a score, and
+    logs without a success, are refused in one line."""
+    from hybridgrasp.cli import main
+    from hybridgrasp.logs.reader import read_episodes
+    from hybridgrasp.policies.hpg import load_actor
+    from hybridgrasp.policies.nets import preprocess
+
+    ev = tmp_path / "ev"
+    evaluate(EvaluateConfig(policy=("heuristic", f"hpg={untrained_hpg}"), trials=(12,), seeds=1, out=ev,
+                            progress=False, sim=SMALL))
+    assert main(["evaluate", "confidence", f"{ev}:heuristic", "--trials", "12"]) == 2
+    assert "the heuristic planner has no score" in capsys.readouterr().err
+    assert main(["evaluate", "confidence", f"{ev}:hpg", "--trials", "12"]) == 2  # the untrained actor never grasps
+    err = capsys.readouterr().err
+    assert "0 successes" in err and err.count("\n") == 1
+
+    scored = tmp_path / "scored"  # the heuristic's logs, named as graded by the untrained actor
+    shutil.copytree(ev / "logs", scored / "logs", ignore=shutil.ignore_patterns("hpg-*"))
+    (scored / "evaluate_config.json").write_text(json.dumps({"policy": [f"heuristic:hpg={untrained_hpg}"]}))
+    assert main(["evaluate", "confidence", str(scored), "--trials", "12", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+
+    model, _ = load_actor(untrained_hpg)
+    score, ok = [], []
+    for episode in read_episodes(sorted((scored / "logs").glob("*.mcap"))):
+        for s in episode.steps:
+            with torch.no_grad():
+                logits, _ = model(preprocess(s.depth))
+            score.append(torch.softmax(logits[0], -1)[s.grasp.index(s.depth.shape[1])].item())
+            ok.append(s.success)
+    score, ok = np.array(score), np.array(ok)
+    assert result["attempts"] == 12 and result["successes"] == ok.sum() and 0 < ok.sum() < 12
+    pairs = [(a > b) + 0.5 * (a == b) for a in score[ok] for b in score[~ok]]
+    assert result["auc"] == pytest.approx(np.mean(pairs), abs=1e-6)
+    assert result["median_success"] == pytest.approx(np.median(score[ok]), rel=1e-5)
+    assert (scored / "confidence-heuristic.png").stat().st_size > 0
