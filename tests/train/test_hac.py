@@ -214,6 +214,15 @@ def tiny(out, batches, **kw):
                                     eval_episodes=2, checkpoint_every=2, progress=False, sim=TINY), **kw})
 
 
+def assert_same_run(a, b, iterations: int) -> None:
+    """The two run directories hold the same weights and target network bit for bit, and the same losses."""
+    for name in ("model.safetensors", "target.safetensors"):
+        wa, wb = load_file(str(a / name)), load_file(str(b / name))
+        assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wb)
+    rows = [[json.loads(line)["loss"] for line in (r / "metrics.jsonl").read_text().splitlines()] for r in (a, b)]
+    assert rows[0] == rows[1] and len(rows[0]) == iterations
+
+
 @pytest.mark.slow
 def test_resume_mid_online_phase_gives_the_weights_of_an_uninterrupted_run(batches, tmp_path):
     """Stopped after 4 of 6 iterations (one online iteration in), resumed: the same weights, target network and
@@ -221,12 +230,7 @@ def test_resume_mid_online_phase_gives_the_weights_of_an_uninterrupted_run(batch
     train_hac(tiny(tmp_path / "a", batches, stop_after=4))
     result = train_hac(tiny(tmp_path / "a", batches, resume=True))
     train_hac(tiny(tmp_path / "b", batches))
-    for name in ("model.safetensors", "target.safetensors"):
-        a, b = load_file(str(tmp_path / "a" / name)), load_file(str(tmp_path / "b" / name))
-        assert all(torch.equal(a[k], b[k]) for k in b)
-    rows = [[json.loads(line)["loss"] for line in (tmp_path / r / "metrics.jsonl").read_text().splitlines()]
-            for r in "ab"]
-    assert rows[0] == rows[1] and len(rows[0]) == 6
+    assert_same_run(tmp_path / "a", tmp_path / "b", 6)
     assert result["replay_rows"] > 12  # the logged rows and the online rounds
 
 
@@ -265,11 +269,6 @@ def test_an_offline_run_extended_to_more_steps_is_the_longer_run_and_one_gone_on
     train_hac(tiny(tmp_path / "a", batches, iterations=2, online_iterations=0))
     train_hac(tiny(tmp_path / "a", batches, iterations=3, online_iterations=1, resume=True))
     train_hac(tiny(tmp_path / "b", batches, iterations=3, online_iterations=1))
-    for name in ("model.safetensors", "target.safetensors"):
-        a, b = load_file(str(tmp_path / "a" / name)), load_file(str(tmp_path / "b" / name))
-        assert all(torch.equal(a[k], b[k]) for k in b)
-    rows = [[json.loads(line)["loss"] for line in (tmp_path / r / "metrics.jsonl").read_text().splitlines()]
-            for r in "ab"]
-    assert rows[0] == rows[1] and len(rows[0]) == 4
+    assert_same_run(tmp_path / "a", tmp_path / "b", 4)
     with pytest.raises(UserError, match="--iterations 5: the run was started with 3"):
         train_hac(tiny(tmp_path / "a", batches, iterations=5, online_iterations=1, resume=True))
