@@ -68,9 +68,11 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Rows per gradient step."""
     lr: float = 3e-4
     """Adam learning rate, for all weights."""
-    gamma: float = 0.9
+    gamma: float = 0.5
     """Discount of the critic's one-step target across a clutter round (a single-object attempt ends its
-    episode: no effect there). Below 1 so that Q is bounded by 1 / (1 - gamma) (docs/hac.md)."""
+    episode: no effect there). Below 1 so that Q is bounded by 1 / (1 - gamma); 0.5 rather than 0.9 because a
+    success and a failure in a bin of n objects differ by 1 - gamma^n in Q, a twelfth of Q_max at 0.9 and half
+    of it at 0.5 (docs/hac.md; 60.5 against 49.3 % GSR on development seeds, docs/results.md)."""
     tau: float = 0.01
     """Polyak rate of the target network: Q' <- (1 - tau) Q' + tau Q after every step."""
     epsilon: float = 0.2
