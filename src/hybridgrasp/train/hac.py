@@ -71,7 +71,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     gamma: float = 0.5
     """Discount of the critic's one-step target across a clutter round (a single-object attempt ends its
     episode: no effect there). Below 1 so that Q is bounded by 1 / (1 - gamma); 0.5 rather than 0.9 because a
-    success and a failure in a bin of n objects differ by 1 - gamma^n in Q, a twelfth of Q_max at 0.9 and half
+    success and a failure in a bin of n objects differ by 1 - gamma^n in Q: 0.04 of Q_max at 0.9 (n = 5), 0.48
     of it at 0.5 (docs/hac.md; 60.5 against 49.3 % GSR on development seeds, docs/results.md)."""
     tau: float = 0.01
     """Polyak rate of the target network: Q' <- (1 - tau) Q' + tau Q after every step."""
