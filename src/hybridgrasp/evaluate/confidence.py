@@ -102,7 +102,7 @@ def confidence(cfg: ConfidenceConfig) -> dict:
     area, p = auc(score[success], score[~success])
     first = step == 0
     later = {}
-    if first.any() and (~first).any() and len(set(success[first])) == 2 and len(set(success[~first])) == 2:
+    if len(set(success[first])) == 2 == len(set(success[~first])):  # each holds a success and a failure
         later = {"first_attempt_auc": auc(score[first & success], score[first & ~success])[0],
                  "later_attempts_auc": auc(score[~first & success], score[~first & ~success])[0]}
     out = cfg.out or directory / f"confidence-{label}.png"
