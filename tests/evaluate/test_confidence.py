@@ -29,9 +29,6 @@ def test_confidence_scores_each_logged_grasp_with_the_named_checkpoint(tmp_path,
     actor's pi(p|s) at the logged pixel, the AUC the pairwise count over them; a planner without a score, and
     logs without a success, are refused in one line."""
     from hybridgrasp.cli import main
-    from hybridgrasp.logs.reader import read_episodes
-    from hybridgrasp.policies.hpg import load_actor
-    from hybridgrasp.policies.nets import preprocess
 
     ev = tmp_path / "ev"
     evaluate(EvaluateConfig(policy=("heuristic", f"hpg={untrained_hpg}"), trials=(12,), seeds=1, out=ev,
@@ -42,23 +39,53 @@ def test_confidence_scores_each_logged_grasp_with_the_named_checkpoint(tmp_path,
     err = capsys.readouterr().err
     assert "0 successes" in err and err.count("\n") == 1
 
-    scored = tmp_path / "scored"  # the heuristic's logs, named as graded by the untrained actor
-    shutil.copytree(ev / "logs", scored / "logs", ignore=shutil.ignore_patterns("hpg-*"))
-    (scored / "evaluate_config.json").write_text(json.dumps({"policy": [f"heuristic:hpg={untrained_hpg}"]}))
-    assert main(["evaluate", "confidence", str(scored), "--trials", "12", "--json"]) == 0
-    result = json.loads(capsys.readouterr().out)
+    result, score, ok, _ = graded_by_the_actor(ev, tmp_path / "scored", untrained_hpg, 12, capsys)
+    assert result["attempts"] == 12 and result["successes"] == ok.sum() and 0 < ok.sum() < 12
+    assert result["auc"] == pytest.approx(pairwise(score[ok], score[~ok]), abs=1e-6)
+    assert result["median_success"] == pytest.approx(np.median(score[ok]), rel=1e-5)
+    assert "first_attempt_auc" not in result  # single objects: every grasp is a first attempt
+    assert (tmp_path / "scored" / "confidence-heuristic.png").stat().st_size > 0
 
-    model, _ = load_actor(untrained_hpg)
-    score, ok = [], []
+
+@pytest.mark.slow
+def test_confidence_on_clutter_rounds_splits_first_attempts_from_later_ones(tmp_path, untrained_hpg, capsys):
+    """On clutter rounds the AUC is also reported on each round's first attempts and on its later ones, each
+    the pairwise count over that subset."""
+    sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
+    ev = tmp_path / "ev"
+    evaluate(EvaluateConfig(policy=("heuristic",), trials=(8,), seeds=1, out=ev, progress=False, sim=sim))
+    result, score, ok, step = graded_by_the_actor(ev, tmp_path / "scored", untrained_hpg, 8, capsys)
+    first = step == 0
+    assert first.sum() == 8 and (~first).sum() > 0 and result["attempts"] == len(step)
+    for subset, key in ((first, "first_attempt_auc"), (~first, "later_attempts_auc")):
+        assert 0 < ok[subset].sum() < subset.sum()  # the seeds give both outcomes in each subset
+        assert result[key] == pytest.approx(pairwise(score[subset & ok], score[subset & ~ok]), abs=1e-6)
+
+
+def pairwise(successes: np.ndarray, failures: np.ndarray) -> float:
+    """The AUC by brute force: the share of (success, failure) pairs the success scored above, ties one half."""
+    return float(np.mean([(a > b) + 0.5 * (a == b) for a in successes for b in failures]))
+
+
+def graded_by_the_actor(ev, scored, actor, trials: int, capsys):
+    """`evaluate confidence` on the heuristic's logs of ``ev`` named as graded by ``actor``; its JSON result, and
+    each grasp's pi(p|s) computed independently from the logged depth, its success and its attempt number."""
+    from hybridgrasp.cli import main
+    from hybridgrasp.logs.reader import read_episodes
+    from hybridgrasp.policies.hpg import load_actor
+    from hybridgrasp.policies.nets import preprocess
+
+    shutil.copytree(ev / "logs", scored / "logs", ignore=shutil.ignore_patterns("hpg-*"))
+    (scored / "evaluate_config.json").write_text(json.dumps({"policy": [f"heuristic:hpg={actor}"]}))
+    assert main(["evaluate", "confidence", str(scored), "--trials", str(trials), "--json"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    model, _ = load_actor(actor)
+    score, ok, step = [], [], []
     for episode in read_episodes(sorted((scored / "logs").glob("*.mcap"))):
         for s in episode.steps:
             with torch.no_grad():
                 logits, _ = model(preprocess(s.depth))
             score.append(torch.softmax(logits[0], -1)[s.grasp.index(s.depth.shape[1])].item())
             ok.append(s.success)
-    score, ok = np.array(score), np.array(ok)
-    assert result["attempts"] == 12 and result["successes"] == ok.sum() and 0 < ok.sum() < 12
-    pairs = [(a > b) + 0.5 * (a == b) for a in score[ok] for b in score[~ok]]
-    assert result["auc"] == pytest.approx(np.mean(pairs), abs=1e-6)
-    assert result["median_success"] == pytest.approx(np.median(score[ok]), rel=1e-5)
-    assert (scored / "confidence-heuristic.png").stat().st_size > 0
+            step.append(s.step)
+    return result, np.array(score), np.array(ok), np.array(step)
