@@ -10,11 +10,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from tyro.conf import Positional
 
 from hybridgrasp import storage
-from hybridgrasp.config import Validated, require_int, to_jsonable
-from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
+from hybridgrasp.config import require_int, to_jsonable
+from hybridgrasp.datasets.parquet import FromLogs, ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.jaws import Footprint
 
@@ -40,11 +39,9 @@ def in_validation(scene_seed: int, fraction: float) -> bool:
 
 
 @dataclass(frozen=True)
-class GGCNNDatasetConfig(Validated):
+class GGCNNDatasetConfig(FromLogs):
     """Build a GGCNN training set from the successful grasps in MCAP logs."""
 
-    logs: Positional[tuple[str, ...]]
-    """MCAP logs (e.g. heuristic rollouts from `hybridgrasp collect`)."""
     out: Path = Path("runs/ggcnn-data")
     """Output directory: train-*.parquet, val-*.parquet and dataset.json."""
     val_fraction: float = 0.2
@@ -54,27 +51,14 @@ class GGCNNDatasetConfig(Validated):
     footprint_fraction: float = 1 / 3
     """Length of the positive quality footprint along the closing line, as a fraction of the jaw span
     (Morrison et al.: the centre third); across it, the pad width."""
-    max_episodes: int | None = None
-    """Read only the first this many episodes of the logs, in order (default: all): nested subsets of one log
-    for measuring success against data."""
-    rows_per_file: int = 512
-    """Rows per Parquet file; each file is written and closed on its own."""
-    progress: bool = True
-    """Show a progress bar on stderr."""
-    json: bool = False
-    """Print the figures as one JSON object on stdout."""
 
     def validate(self) -> None:
-        if not self.logs:
-            raise ValueError("logs must name at least one MCAP file")
-        if self.max_episodes is not None:
-            require_int("max_episodes", self.max_episodes, 1)
+        super().validate()
         if not 0.0 <= self.val_fraction < 1.0:
             raise ValueError(f"val_fraction must be in [0, 1), got {self.val_fraction}")
         require_int("max_successes", self.max_successes, 1)
         if not 0.0 < self.footprint_fraction <= 1.0:
             raise ValueError(f"footprint_fraction must be in (0, 1], got {self.footprint_fraction}")
-        require_int("rows_per_file", self.rows_per_file, 1)
 
 
 def _camera_for(env: dict):

@@ -3,9 +3,37 @@
 from __future__ import annotations
 
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tyro.conf import Positional
+
+from hybridgrasp.config import Validated, require_int
+
+
+@dataclass(frozen=True)
+class FromLogs(Validated):
+    """What every `dataset` command reads and how it writes: the logs, a prefix of their episodes, the files."""
+
+    logs: Positional[tuple[str, ...]]
+    """MCAP logs, paths or URLs (`collect` runs, or the rollouts a `train` run recorded)."""
+    max_episodes: int | None = None
+    """Read only the first this many episodes of the logs, in order (default: all): nested subsets of one log
+    for measuring success against data."""
+    rows_per_file: int = 512
+    """Rows per Parquet file; each file is written and closed on its own."""
+    progress: bool = True
+    """Show a progress bar on stderr."""
+    json: bool = False
+    """Print the figures as one JSON object on stdout."""
+
+    def validate(self) -> None:
+        if not self.logs:
+            raise ValueError("logs must name at least one MCAP file")
+        if self.max_episodes is not None:
+            require_int("max_episodes", self.max_episodes, 1)
+        require_int("rows_per_file", self.rows_per_file, 1)
 
 
 class ShardWriter:

@@ -6,11 +6,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from tyro.conf import Positional
-
 from hybridgrasp import storage
-from hybridgrasp.config import Validated, require_int, to_jsonable
-from hybridgrasp.datasets.parquet import ShardWriter, logged_episodes, sources_of, write_card
+from hybridgrasp.config import to_jsonable
+from hybridgrasp.datasets.parquet import FromLogs, ShardWriter, logged_episodes, sources_of, write_card
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import reward_to_go
 
@@ -20,29 +18,11 @@ COLUMNS = ["source", "episode", "step", "iteration", "object", "image_height", "
 
 
 @dataclass(frozen=True)
-class PGDatasetConfig(Validated):
+class PGDatasetConfig(FromLogs):
     """Build H-PG batches from MCAP logs: depth, action (pixel, angle), reward, reward-to-go, exploration flag."""
 
-    logs: Positional[tuple[str, ...]]
-    """MCAP logs (collect runs, or the rollouts a `train hpg` run recorded)."""
     out: Path = Path("runs/pg-data")
     """Output directory: batch-*.parquet and dataset.json."""
-    max_episodes: int | None = None
-    """Read only the first this many episodes of the logs, in order (default: all): nested subsets of one log
-    for measuring success against data."""
-    rows_per_file: int = 512
-    """Rows per Parquet file; each file is written and closed on its own."""
-    progress: bool = True
-    """Show a progress bar on stderr."""
-    json: bool = False
-    """Print the figures as one JSON object on stdout."""
-
-    def validate(self) -> None:
-        if not self.logs:
-            raise ValueError("logs must name at least one MCAP file")
-        if self.max_episodes is not None:
-            require_int("max_episodes", self.max_episodes, 1)
-        require_int("rows_per_file", self.rows_per_file, 1)
 
 
 def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
