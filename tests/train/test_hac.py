@@ -244,6 +244,7 @@ def test_train_hac_from_the_cli_then_evaluate_it_and_bad_checkpoints_are_one_lin
                  "--no-progress", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["final_eval_success"] is not None and (run / "curve.png").is_file()
+    assert json.loads((run / "train_config.json").read_text())["recipe"] == "offline"
     assert json.loads((run / "objects.json").read_text()) == {"builtin": sorted(
         json.loads((batches / "dataset.json").read_text())["object_sets"]["builtin"])}
     assert main(["evaluate", "--policy", f"hac={run}", "--trials", "2", "--seeds", "1", "--sim.scene.image-size",
@@ -260,10 +261,12 @@ def test_train_hac_from_the_cli_then_evaluate_it_and_bad_checkpoints_are_one_lin
 
 
 @pytest.mark.slow
-def test_an_offline_run_extended_to_more_steps_is_the_longer_run_and_one_gone_online_refuses(batches, tmp_path):
+def test_a_run_extended_to_more_steps_is_the_longer_run_and_one_gone_online_keeps_its_offline_length(batches,
+                                                                                                    tmp_path):
     """Resumed with a larger --iterations (and an online phase) before any online iteration ran: the weights,
-    target network and losses of the longer run straight through. Past its offline phase it refuses, naming the
-    setting."""
+    target network and losses of the longer run straight through. Past its offline phase it refuses another
+    --iterations, naming the setting, and a shorter online phase than it has run; a longer online phase is the
+    longer run straight through too."""
     from hybridgrasp.errors import UserError
 
     train_hac(tiny(tmp_path / "a", batches, iterations=2, online_iterations=0))
@@ -272,3 +275,32 @@ def test_an_offline_run_extended_to_more_steps_is_the_longer_run_and_one_gone_on
     assert_same_run(tmp_path / "a", tmp_path / "b", 4)
     with pytest.raises(UserError, match="--iterations 5: the run was started with 3"):
         train_hac(tiny(tmp_path / "a", batches, iterations=5, online_iterations=1, resume=True))
+    with pytest.raises(UserError, match="--online-iterations 0: it has run 1 online iterations"):
+        train_hac(tiny(tmp_path / "a", batches, iterations=3, online_iterations=0, resume=True))
+    train_hac(tiny(tmp_path / "a", batches, iterations=3, online_iterations=3, resume=True))
+    train_hac(tiny(tmp_path / "c", batches, iterations=3, online_iterations=3))
+    assert_same_run(tmp_path / "a", tmp_path / "c", 6)
+
+
+def test_the_clutter_recipe_sets_the_defaults_options_override_them_and_a_run_records_it(tmp_path, capsys):
+    """--recipe clutter: its settings are the defaults, an option beside it wins, the scene's sizes follow the
+    layout given beside it; without a recipe the options' own defaults (offline); an unknown one is one line."""
+    from hybridgrasp.cli import _config, _match, main
+    from hybridgrasp.config import deferred_validation
+    from hybridgrasp.train.hac import RECIPES
+
+    argv = ["train", "hac", "--recipe", "clutter", "--batches", "x", "--sim.scene.layout", "pile",
+            "--online-iterations", "5"]
+    with deferred_validation():
+        cfg = _config(_match(argv), argv[2:])
+        plain = _config(_match(argv), ["--batches", "x"])
+    assert cfg.recipe == "clutter" and cfg.online_iterations == 5
+    for key, value in RECIPES["clutter"].settings:
+        if key != "online_iterations":
+            assert getattr(cfg, key) == value, key
+    assert (cfg.sim.scene.num_objects, cfg.sim.scene.max_steps) == (5, 10)
+    assert (plain.recipe, plain.iterations, plain.online_iterations) == ("offline", 2000, 0)
+    assert main(["train", "hac", "--recipe", "chef", "--batches", "x", "--out", str(tmp_path / "a")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown recipe 'chef' (known: offline, clutter)" in err and err.count("\n") == 1
+    assert not (tmp_path / "a").exists()

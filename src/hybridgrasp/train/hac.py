@@ -28,7 +28,15 @@ import torch
 from tyro.conf import UseAppendAction
 
 from hybridgrasp.collect.backends import BackendOptions
-from hybridgrasp.config import RUN_OPTIONS, RunOptions, Validated, require_int, require_positive, to_jsonable
+from hybridgrasp.config import (
+    RUN_OPTIONS,
+    RunOptions,
+    Validated,
+    require_choice,
+    require_int,
+    require_positive,
+    to_jsonable,
+)
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerSettings
 from hybridgrasp.policies.checkpoint import load_weights, save_weights
@@ -36,15 +44,36 @@ from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic, angle_code, q_m
 from hybridgrasp.policies.hpg import Encoder
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.config import SimConfig
+from hybridgrasp.train.recipes import Recipe, preset
 from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream, write_eval_curve
 
 TARGET = "target.safetensors"
 OFFLINE, ONLINE = "offline", "online"
-RESUME_MAY_CHANGE = ("out", "workers", "backend", "ray_address", *RUN_OPTIONS)
+RESUME_MAY_CHANGE = ("out", "recipe", "workers", "backend", "ray_address", *RUN_OPTIONS)
 """Settings a resumed run may give anew: none of them changes what the run computes."""
 OFFLINE_MAY_CHANGE = ("iterations", "online_iterations")
 """And while the checkpoint is still in the offline phase (at most --iterations steps, before and after): an
 offline step depends on its index alone, so a run extended from N to M offline steps is the M-step run."""
+ONLINE_MAY_CHANGE = ("online_iterations",)
+"""Past it, the online phase may still be lengthened: an online iteration's rounds and mini-batches depend on
+its index alone, so a run extended from N to M online iterations is the M-iteration run (its metrics hold one
+more evaluation, the shorter run's last)."""
+
+
+RECIPES = {
+    "offline": Recipe("offline", "the options' defaults: offline steps on the logged rows, no online phase"),
+    "clutter": Recipe(
+        "clutter", "docs/hac.md's recipe for clutter rounds (--sim.scene.layout pile|packed): 800 offline steps of 32 "
+                   "rows at gamma 0.5, then 60 online iterations of 16 rounds, 16 steps each",
+        (("iterations", 800), ("online_iterations", 60), ("online_episodes", 16), ("batch", 32), ("gamma", 0.5),
+         ("eval_every", 200), ("eval_episodes", 16), ("checkpoint_every", 100))),
+}
+"""``train hac --recipe``: named settings, the options given beside it override them (as ``train hpg``'s)."""
+
+
+def hac_preset(cls: type, name: str) -> TrainHACConfig:
+    """The CLI's defaults for ``train hac --recipe name``."""
+    return preset(cls, name, RECIPES)
 
 
 @dataclass(frozen=True)
@@ -52,6 +81,8 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Train the hybrid actor-critic off-policy from logged grasps (`dataset pg` directories), then online;
     checkpoints, curves and MCAP logs in --out."""
 
+    recipe: str = "offline"
+    """Named settings: offline (these defaults) or clutter (docs/hac.md); the options below override them."""
     batches: Annotated[tuple[str, ...], UseAppendAction] = ()
     """`dataset pg` directories (paths or URLs), repeatable: every attempt they hold is replay data."""
     out: Path = Path("runs/hac")
@@ -115,6 +146,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import UPSAMPLING
 
+        require_choice("recipe", self.recipe, tuple(RECIPES))
         if not self.batches:
             raise ValueError("batches must name at least one `dataset pg` directory (--batches DIR)")
         for name in ("iterations", "online_episodes", "updates_per_iteration", "batch", "eval_every",
@@ -345,9 +377,12 @@ class HACTrainer:
 
     def resume_may_change(self, saved: dict, step: int) -> tuple[str, ...]:
         """What a resume may give anew: the offline and online lengths too while no online iteration has run
-        (``step`` at most the saved and the new --iterations)."""
+        (``step`` at most the saved and the new --iterations), the online length after."""
         offline = step <= min(int(saved.get("iterations", 0)), self.cfg.iterations)
-        return (*RESUME_MAY_CHANGE, *OFFLINE_MAY_CHANGE) if offline else RESUME_MAY_CHANGE
+        if not offline and step > self.cfg.total:
+            raise UserError(f"cannot resume {self.cfg.out} with --online-iterations {self.cfg.online_iterations}: "
+                            f"it has run {step - self.cfg.iterations} online iterations")
+        return (*RESUME_MAY_CHANGE, *(OFFLINE_MAY_CHANGE if offline else ONLINE_MAY_CHANGE))
 
     def start(self) -> int:
         start = self.run.start(self.model, self.optimizer) or 0

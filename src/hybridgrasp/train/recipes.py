@@ -50,17 +50,19 @@ RECIPES = {
 }
 
 
-def recipe(name: str) -> Recipe:
-    if name not in RECIPES:
-        raise UserError(f"unknown recipe {name!r} (known: {', '.join(RECIPES)})")
-    return RECIPES[name]
+def recipe(name: str, registry: dict[str, Recipe] | None = None) -> Recipe:
+    """The recipe ``name`` of ``registry`` (``train hpg|vpg``'s by default)."""
+    registry = RECIPES if registry is None else registry
+    if name not in registry:
+        raise UserError(f"unknown recipe {name!r} (known: {', '.join(registry)})")
+    return registry[name]
 
 
-def preset(cls: type, name: str) -> Any:
+def preset(cls: type, name: str, registry: dict[str, Recipe] | None = None) -> Any:
     """The CLI's defaults for ``--recipe name``. The scene's sizes that follow its layout (objects per round,
     attempts per round) are left unset, so that ``--sim.scene.layout pile`` gives 5-object rounds as it does
     without a recipe (a built config has them resolved for the default single layout)."""
-    cfg = recipe(name).applied(cls)
+    cfg = recipe(name, registry).applied(cls)
     for key in ("num_objects", "max_steps"):  # the CLI's defaults only: tyro builds a new SceneConfig from them
         object.__setattr__(cfg.sim.scene, key, None)
     return cfg
