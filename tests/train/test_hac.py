@@ -304,3 +304,29 @@ def test_the_clutter_recipe_sets_the_defaults_options_override_them_and_a_run_re
     err = capsys.readouterr().err
     assert "unknown recipe 'chef' (known: offline, clutter)" in err and err.count("\n") == 1
     assert not (tmp_path / "a").exists()
+
+
+@pytest.mark.slow
+def test_a_run_that_acts_with_its_target_network_trains_the_same_and_its_planner_loads_the_target(batches,
+                                                                                                  tmp_path):
+    """--act-with target changes what acts greedily (the evaluations, the planner of the finished run), not what
+    is learnt: the same weights and losses as acting online (the online rounds still act with the online
+    network). The planner of the run loads target.safetensors; a finished online run resumed with
+    --act-with target is rewritten to act so, its weights untouched."""
+    from hybridgrasp.policies.hac import load_critic
+
+    train_hac(tiny(tmp_path / "t", batches, act_with="target"))
+    train_hac(tiny(tmp_path / "o", batches))
+    assert_same_run(tmp_path / "t", tmp_path / "o", 6)
+    target = load_file(str(tmp_path / "t" / "target.safetensors"))
+    online = load_file(str(tmp_path / "t" / "model.safetensors"))
+    assert any(not torch.equal(target[k], online[k]) for k in target)
+    for run, weights in ((tmp_path / "t", target), (tmp_path / "o", online)):
+        model, config = load_critic(run)
+        assert all(torch.equal(model.state_dict()[k], weights[k]) for k in weights)
+    before = {name: (tmp_path / "o" / name).read_bytes() for name in ("model.safetensors", "target.safetensors")}
+    train_hac(tiny(tmp_path / "o", batches, act_with="target", resume=True))
+    assert json.loads((tmp_path / "o" / "config.json").read_text())["act_with"] == "target"
+    assert all((tmp_path / "o" / name).read_bytes() == data for name, data in before.items())
+    model, _ = load_critic(tmp_path / "o")
+    assert all(torch.equal(model.state_dict()[k], target[k]) for k in target)

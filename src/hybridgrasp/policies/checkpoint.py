@@ -20,6 +20,11 @@ def save_weights(run: Path, state: dict, config: dict, name: str = WEIGHTS) -> N
     tmp = run / f".{name}.tmp"
     save_file({k: v.detach().contiguous().cpu() for k, v in state.items()}, str(tmp))
     os.replace(tmp, run / name)
+    save_config(run, config)
+
+
+def save_config(run: Path, config: dict) -> None:
+    """Write a run directory's JSON config atomically."""
     cfg_tmp = run / f".{CONFIG}.tmp"
     cfg_tmp.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
     os.replace(cfg_tmp, run / CONFIG)

@@ -26,7 +26,7 @@ from torch import nn
 
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, PlannerSettings, check_depth, register
-from hybridgrasp.policies.checkpoint import load_weights
+from hybridgrasp.policies.checkpoint import WEIGHTS, load_weights
 from hybridgrasp.policies.hpg import INPUT_SCALE, Encoder, wrap
 from hybridgrasp.policies.nets import load_model, preprocess
 from hybridgrasp.sim.grasp import Grasp
@@ -110,10 +110,18 @@ class HybridCritic(nn.Module):
         return self.grid(self.features(depth), tuple(depth.shape[-2:]))
 
 
+TARGET_WEIGHTS = "target.safetensors"
+"""The target network's weights in a run directory, beside the online network's ``model.safetensors``."""
+ACT_WITH = ("online", "target")
+"""Which network a run's greedy policy acts with (its config.json's ``act_with``; online when absent)."""
+
+
 def load_critic(run: Path) -> tuple[HybridCritic, dict]:
+    """The network a `train hac` run acts with: the online one, or (``act_with`` target) the target network."""
     return load_model(run, ARCHITECTURE, lambda c: HybridCritic(hidden=int(c.get("hidden", 64)),
                                                                  upsample=str(c.get("upsample", "resize")),
-                                                                 q_max=float(c.get("q_max", 1.0))))
+                                                                 q_max=float(c.get("q_max", 1.0))),
+                      lambda c: TARGET_WEIGHTS if c.get("act_with") == "target" else WEIGHTS)
 
 
 class ActorCriticPlanner(Planner):

@@ -10,7 +10,7 @@ import torch
 from torch import nn
 
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.checkpoint import load_weights, read_config
+from hybridgrasp.policies.checkpoint import WEIGHTS, load_weights, read_config
 
 
 def preprocess(depth: np.ndarray | torch.Tensor) -> torch.Tensor:
@@ -22,11 +22,13 @@ def preprocess(depth: np.ndarray | torch.Tensor) -> torch.Tensor:
     return x - x.mean(dim=(-1, -2), keepdim=True)
 
 
-def load_model(run: Path, architecture: str, build: Callable[[dict], nn.Module]) -> tuple[nn.Module, dict]:
-    """The network of a run directory, built by ``build(config)`` and loaded, in eval mode."""
+def load_model(run: Path, architecture: str, build: Callable[[dict], nn.Module],
+               weights: Callable[[dict], str] = lambda config: WEIGHTS) -> tuple[nn.Module, dict]:
+    """The network of a run directory, built by ``build(config)`` and loaded from the weights file
+    ``weights(config)`` names, in eval mode."""
     config = read_config(run)
     if config.get("architecture") != architecture:
         raise UserError(f"checkpoint {run} holds a {config.get('architecture')!r} model, not {architecture!r}")
     model = build(config)
-    load_weights(run, model)
+    load_weights(run, model, weights(config))
     return model.eval(), config

@@ -39,17 +39,17 @@ from hybridgrasp.config import (
 )
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerSettings
-from hybridgrasp.policies.checkpoint import load_weights, save_weights
-from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic, angle_code, q_max_for
+from hybridgrasp.policies.checkpoint import load_weights, read_config, save_config, save_weights
+from hybridgrasp.policies.hac import ACT_WITH, ARCHITECTURE, TARGET_WEIGHTS, HybridCritic, angle_code, q_max_for
 from hybridgrasp.policies.hpg import Encoder
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.train.recipes import Recipe, preset
 from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream, write_eval_curve
 
-TARGET = "target.safetensors"
+TARGET = TARGET_WEIGHTS
 OFFLINE, ONLINE = "offline", "online"
-RESUME_MAY_CHANGE = ("out", "recipe", "workers", "backend", "ray_address", *RUN_OPTIONS)
+RESUME_MAY_CHANGE = ("out", "recipe", "act_with", "workers", "backend", "ray_address", *RUN_OPTIONS)
 """Settings a resumed run may give anew: none of them changes what the run computes."""
 OFFLINE_MAY_CHANGE = ("iterations", "online_iterations")
 """And while the checkpoint is still in the offline phase (at most --iterations steps, before and after): an
@@ -64,9 +64,10 @@ RECIPES = {
     "offline": Recipe("offline", "the options' defaults: offline steps on the logged rows, no online phase"),
     "clutter": Recipe(
         "clutter", "docs/hac.md's recipe for clutter rounds (--sim.scene.layout pile|packed): 800 offline steps of 32 "
-                   "rows at gamma 0.5, then 60 online iterations of 16 rounds, 16 steps each",
-        (("iterations", 800), ("online_iterations", 60), ("online_episodes", 16), ("batch", 32), ("gamma", 0.5),
-         ("eval_every", 200), ("eval_episodes", 16), ("checkpoint_every", 100))),
+                   "rows at gamma 0.5, then 90 online iterations of 16 rounds, 16 steps each; the finished run acts "
+                   "with its target network",
+        (("iterations", 800), ("online_iterations", 90), ("online_episodes", 16), ("batch", 32), ("gamma", 0.5),
+         ("act_with", "target"), ("eval_every", 200), ("eval_episodes", 16), ("checkpoint_every", 100))),
 }
 """``train hac --recipe``: named settings, the options given beside it override them (as ``train hpg``'s)."""
 
@@ -122,6 +123,12 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     at the logged pixels whose attempt grasped (TD3+BC's behaviour term, Fujimoto & Gu 2021, filtered by the
     reward), its gradient reaching the encoder. The critic learns Q's dependence on the angle only from what the
     logs vary, which one planner's logs hardly do; the successes' angles say it directly (docs/hac.md)."""
+    act_with: str = "online"
+    """The network the finished run's greedy policy acts with (`evaluate --policy hac=RUN`, `collect`, `viz`) and
+    its evaluations while training: 'online', or 'target', the Polyak-averaged target network (a running
+    average of the online weights over about 1 / tau steps, steadier from checkpoint to checkpoint;
+    docs/results.md). The online rounds act with the online network either way, so a finished run may be
+    resumed with another value: it rewrites the run's config.json and nothing else."""
     successes_only: bool = False
     """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
     upsample: str = "resize"
@@ -147,6 +154,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
         from hybridgrasp.policies.hpg import UPSAMPLING
 
         require_choice("recipe", self.recipe, tuple(RECIPES))
+        require_choice("act_with", self.act_with, ACT_WITH)
         if not self.batches:
             raise ValueError("batches must name at least one `dataset pg` directory (--batches DIR)")
         for name in ("iterations", "online_episodes", "updates_per_iteration", "batch", "eval_every",
@@ -370,7 +378,8 @@ class HACTrainer:
         self.target.load_state_dict(self.model.state_dict())
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         self.run = RunDir(cfg, "hac", "iteration", self.resume_may_change)
-        self.meta = {"architecture": ARCHITECTURE, "hidden": 64, "upsample": cfg.upsample, "q_max": q_max}
+        self.meta = {"architecture": ARCHITECTURE, "hidden": 64, "upsample": cfg.upsample, "q_max": q_max,
+                     "act_with": cfg.act_with}
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": "train hac"})
         self.stream = None
         self.steps = 0
@@ -389,6 +398,9 @@ class HACTrainer:
         if start:
             load_weights(self.cfg.out, self.target, TARGET)
             self._replay_logged_rounds()
+            saved = read_config(self.cfg.out)
+            if saved.get("act_with", "online") != self.cfg.act_with:
+                save_config(self.cfg.out, {**saved, "act_with": self.cfg.act_with})
         self.run.prepare()
         if not self.run.checkpointed:
             self.checkpoint(start)
@@ -444,8 +456,10 @@ class HACTrainer:
     def evaluate(self, runner, it: int) -> dict:
         """The greedy policy after iteration ``it`` on the fixed evaluation scenes (logged too): success, and in
         clutter DR."""
-        return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
-                               self.logs, "hac-eval", self.cfg.out, self.stream)
+        # the target network under a version no online iteration publishes (those count up from 0)
+        acting, version = (self.target, -(it + 1)) if self.cfg.act_with == "target" else (self.model, None)
+        return evaluate_greedy(runner, acting.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
+                               self.logs, "hac-eval", self.cfg.out, self.stream, version)
 
     def iteration(self, runner, it: int) -> dict:
         cfg = self.cfg

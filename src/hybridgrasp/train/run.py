@@ -317,14 +317,17 @@ def run_loop(trainer, spec, cfg, total: int, desc: str) -> int:
 
 
 def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs: SegmentLogs, planner: str,
-                    checkpoint: Path, stream) -> dict:
+                    checkpoint: Path, stream, version: int | None = None) -> dict:
     """A learned planner's greedy action after iteration ``it`` on the fixed evaluation scenes: ``eval_success``
     (in clutter the GSR) over ``eval_attempts`` grasps and, in clutter, ``eval_dr``; the rounds logged (as
-    ``planner``), the first image's maps streamed."""
+    ``planner``), the first image's maps streamed. ``state`` is published as ``version`` (default ``it + 1``,
+    the version the next iteration's rollouts publish the same weights as): other weights need another one, or
+    a worker would keep them."""
     from hybridgrasp.logs.records import clutter_metrics
     from hybridgrasp.policies.base import PlannerSettings
 
-    settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(state, it + 1))
+    version = it + 1 if version is None else version
+    settings = PlannerSettings(epsilon=0.0, greedy=True, weights=runner.publish(state, version))
     rounds = list(runner.run(list(range(episodes)), settings, seed=seed))
     logs.write(rounds, planner=planner, checkpoint=str(checkpoint), iteration=it)
     first = rounds[0].steps[0]
