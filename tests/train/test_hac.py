@@ -75,9 +75,21 @@ def test_the_replay_grows_in_place_and_holds_what_was_added_in_order():
     assert replay.next[:40].tolist() == [*range(1, 40), -1] and replay.next[40:43].tolist() == [41, 42, -1]
     with pytest.raises(ValueError, match="depth images"):
         replay.add(np.zeros((1, 4, 4), np.float32), [0], [0.0], [1.0], [("x", 0)], [0])
-    replay.keep_successes()
-    assert len(replay) == int(np.concatenate([a[3] for a in added]).sum()) and (replay.reward > 0).all()
-    assert (replay.next == -1).all()
+
+
+def test_a_successes_only_replay_keeps_the_successes_of_every_add_as_last_steps():
+    """--successes-only filters the online rounds as it does the logs: of each add only the rewarded rows, in
+    order, none linked to a next attempt; an add of failures alone adds nothing."""
+    rng = np.random.default_rng(2)
+    replay, kept = Replay(successes_only=True), []
+    for i, n in enumerate([20, 3, 3, 5]):
+        reward = (rng.random(n) < 0.5).astype(np.float32) if i != 1 else np.zeros(n, np.float32)
+        depth = rng.random((n, 8, 8), dtype=np.float32)
+        replay.add(depth, rng.integers(0, 64, n), rng.random(n, dtype=np.float32), reward, [(f"it{i}", 0)] * n,
+                   range(n))
+        kept.append(depth[reward > 0])
+    np.testing.assert_array_equal(replay.depth, np.concatenate(kept))
+    assert len(replay) == sum(len(k) for k in kept) > 0 and (replay.reward > 0).all() and (replay.next == -1).all()
 
 
 def test_the_actors_step_moves_the_angle_toward_a_higher_q_on_a_toy_critic():
@@ -330,3 +342,19 @@ def test_a_run_that_acts_with_its_target_network_trains_the_same_and_its_planner
     assert all((tmp_path / "o" / name).read_bytes() == data for name, data in before.items())
     model, _ = load_critic(tmp_path / "o")
     assert all(torch.equal(model.state_dict()[k], target[k]) for k in target)
+
+
+@pytest.mark.slow
+def test_a_successes_only_run_keeps_the_successes_of_its_online_rounds_too(batches, tmp_path):
+    """--successes-only with an online phase: the replay ends holding the logged successes and those of the
+    run's own rounds (read back from its rollout logs), none of their failures."""
+    from hybridgrasp.datasets.pg import read_pg_rows
+    from hybridgrasp.logs.reader import read_episodes
+
+    result = train_hac(tiny(tmp_path / "s", batches, successes_only=True))
+    logged = read_pg_rows(batches, ("reward",))["reward"]
+    online = [s for seg in sorted((tmp_path / "s").glob("rollouts-*.mcap")) for e in read_episodes(seg)
+              if e.planner == "hac" for s in e.steps]
+    assert len(online) >= 3 * 2 and not all(s.success for s in online)  # 3 iterations of 2 rounds, failures among them
+    assert result["replay_rows"] == int((logged > 0).sum()) + sum(s.success for s in online)
+    assert int((logged > 0).sum()) < len(logged)  # the logs held failures to drop

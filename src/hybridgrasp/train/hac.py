@@ -130,7 +130,8 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     docs/results.md). The online rounds act with the online network either way, so a finished run may be
     resumed with another value: it rewrites the run's config.json and nothing else."""
     successes_only: bool = False
-    """Learn from the logged successes alone (as GGCNN does): the measure of what failures teach the critic."""
+    """Learn from the successes alone, logged and online (as GGCNN does): the measure of what failures teach the
+    critic. The online rounds still run whole; their failures are not kept."""
     upsample: str = "resize"
     """Encoder upsampling (H-PG's `--upsample`): 'resize' (our default for H-PG too) or 'transposed'."""
     objects: str = "builtin"
@@ -192,11 +193,14 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
 class Replay:
     """Attempts in memory: depth, pixel, angle, reward, and ``next``: the row of the same round's next attempt
     (-1 where the round ended). Rows live in arrays that grow by a quarter when full, so an online iteration's
-    ``add`` copies its own rows, not (as a concatenation would) the whole replay."""
+    ``add`` copies its own rows, not (as a concatenation would) the whole replay. ``successes_only`` keeps the
+    successes of every add, logged or online, each as a round's last step (its next attempt may be a failure,
+    gone with the failures)."""
 
     FIELDS = (("pixel", np.int64), ("angle", np.float32), ("reward", np.float32), ("next", np.int64))
 
-    def __init__(self) -> None:
+    def __init__(self, successes_only: bool = False) -> None:
+        self.successes_only = successes_only
         self._size = 0
         self._store = self._arrays(0, (1, 1))
 
@@ -220,6 +224,13 @@ class Replay:
         index = {(k, int(s)): base + i for i, (k, s) in enumerate(zip(keys, steps, strict=True))}
         rows = {"depth": np.asarray(depth, np.float32), "pixel": pixel, "angle": angle, "reward": reward,
                 "next": [index.get((k, int(s) + 1), -1) for k, s in zip(keys, steps, strict=True)]}
+        if self.successes_only:
+            keep = np.asarray(reward) > 0
+            rows = {k: np.asarray(v)[keep] for k, v in rows.items()}
+            rows["next"][:] = -1
+            n = int(keep.sum())
+            if not n:
+                return
         if base and self._store["depth"].shape[1:] != rows["depth"].shape[1:]:
             raise ValueError(f"depth images of {rows['depth'].shape[1:]} added to a replay of {self.depth.shape[1:]}")
         if base + n > len(self._store["reward"]) or not base:
@@ -233,12 +244,6 @@ class Replay:
         for k in self._store:
             self._store[k][:self._size] = old[k][:self._size]
 
-    def keep_successes(self) -> None:
-        keep = self.reward > 0
-        self._store = {k: self._store[k][:self._size][keep] for k in self._store}
-        self._size = int(keep.sum())
-        self._store["next"][:] = -1  # a success's next attempt is gone with the failures
-
     def add_episodes(self, episodes, tag: str) -> None:
         steps = [(e.episode, s) for e in episodes for s in e.steps]
         if not steps:
@@ -251,7 +256,7 @@ class Replay:
 def read_replay(cfg: TrainHACConfig) -> Replay:
     from hybridgrasp.datasets.pg import read_pg_rows
 
-    replay = Replay()
+    replay = Replay(cfg.successes_only)
     image = cfg.sim.scene.image_size
     for directory in cfg.batches:
         rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
@@ -260,8 +265,6 @@ def read_replay(cfg: TrainHACConfig) -> Replay:
             raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {image}x{image}")
         keys = [(directory, str(s), int(e)) for s, e in zip(rows["source"], rows["episode"], strict=True)]
         replay.add(rows["depth"], rows["pixel"], rows["angle"], rows["reward"], keys, rows["step"])
-    if cfg.successes_only:
-        replay.keep_successes()
     if len(replay) == 0:
         raise UserError(f"{', '.join(cfg.batches)} hold no rows to learn from")
     return replay
