@@ -2,6 +2,7 @@
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +107,13 @@ def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):
     both = [f"{tmp_path / 'ev'}:heuristic", f"{tmp_path / 'ev'}:random"]
     assert main(["evaluate", "paired", *both, "--trials", "4"]) == 0
     assert main(["evaluate", "paired", *both]) == 2  # no n=100 column
+    # the outcomes files evaluate writes are enough, once the logs are gone; a damaged one is refused in a line
+    kept = tmp_path / "kept"
+    shutil.copytree(tmp_path / "ev" / "outcomes", kept / "outcomes")
+    again = compare(*(read_outcomes(f"{kept}:{label}", 4) for label in ("heuristic", "random")))["objects"]
+    assert again == compare(a, b)["objects"] and again["all"]["grasps"] == 8
+    (kept / "outcomes" / "random-n4.json").write_text('{"format": "hybridgrasp-outcomes/1", "grasps": [[1, 2]]}')
+    assert main(["evaluate", "paired", f"{kept}:heuristic", f"{kept}:random", "--trials", "4"]) == 2
 
 
 @pytest.mark.slow
@@ -141,6 +149,8 @@ def test_clutter_evaluation_reports_gsr_and_dr_recomputed_from_its_logs(tmp_path
     assert paired["rounds"] == 4 and paired["a_more"] + paired["b_more"] + paired["ties"] == 4
     c = cell["clutter"]
     assert "Wilcoxon" in text and paired["a"]["dr"] == pytest.approx(c["cleared"] / c["placed"])
+    shutil.rmtree(tmp_path / "e" / "logs")  # its outcomes files pair the same rounds without the logs
+    assert run(PairedConfig((f"{tmp_path / 'e'}:heuristic", f"{tmp_path / 'e'}:random"), trials=2))[0] == paired
 
 
 def test_a_method_is_not_reported_on_the_objects_it_was_trained_on(tmp_path, capsys):

@@ -7,10 +7,16 @@ decide it, and the exact McNemar test says how likely so lopsided a split is if 
 Clutter rounds are compared round by round instead (after the first grasp two methods no longer see the same
 bin): the objects each cleared from the same starting scene, with the Wilcoxon signed-rank test on the
 differences; per object, the rounds in which only one of the two cleared it (McNemar again).
+
+`evaluate` also writes each column's outcomes to ``outcomes/METHOD-nN.json`` (each grasp's scene, object,
+success and pixel for single objects; each round's objects and what it cleared for clutter): a few tens of
+kilobytes where the logs take tens of megabytes, so that a published evaluation can be kept, and compared
+with, after its logs are gone. This reads the logs where they are and those files where they are not.
 """
 
 from __future__ import annotations
 
+import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass
@@ -76,27 +82,63 @@ def method_logs(spec: str, n: int) -> tuple[str, list[Path]]:
     directory, _, label = spec.partition(":")
     logs = Path(directory) / "logs"
     if not logs.is_dir():
-        raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ inside)")
+        raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ or outcomes/ inside)")
     files = sorted(logs.glob(f"{label or '*'}-n{n}-seed*.mcap"))
     method = one_method(spec, n, {f.name.rsplit(f"-n{n}-seed", 1)[0] for f in files}, "logs")
     return method, files
 
 
 def read_outcomes(spec: str, n: int) -> Outcomes:
-    """Every grasp of one method's n-trial column, keyed by the scene it was made in."""
+    """Every grasp of one method's n-trial column, keyed by the scene it was made in: from the evaluation's logs,
+    or from its ``outcomes/`` file where the logs are gone."""
     from hybridgrasp.logs.reader import read_episodes
 
-    directory = spec.partition(":")[0]
+    directory, _, label = spec.partition(":")
+    logs, kept = Path(directory) / "logs", Path(directory) / "outcomes"
+    if not logs.is_dir() and kept.is_dir():
+        files = sorted(kept.glob(f"{label or '*'}-n{n}.json"))
+        method = one_method(spec, n, {f.name.rsplit(f"-n{n}.json", 1)[0] for f in files}, "outcomes")
+        return load_outcomes(kept / f"{method}-n{n}.json", Path(directory))
     method, files = method_logs(spec, n)
+    return episode_outcomes(method, Path(directory), (e for f in files for e in read_episodes(f, images=False)))
+
+
+def episode_outcomes(method: str, directory: Path, episodes) -> Outcomes:
     grasps, rounds = {}, {}
-    for f in files:
-        for episode in read_episodes(f, images=False):
-            for s in episode.steps:
-                grasps[(episode.seed, s.step)] = (s.object_name or episode.objects[0], s.success, s.grasp)
-            if episode.layout != "single":
-                rounds[episode.seed] = Round(episode.objects, episode.placed, episode.cleared, len(episode.steps),
-                                             episode.successes)
-    return Outcomes(method, Path(directory), grasps, rounds)
+    for episode in episodes:
+        for s in episode.steps:
+            grasps[(episode.seed, s.step)] = (s.object_name or episode.objects[0], s.success, s.grasp)
+        if episode.layout != "single":
+            rounds[episode.seed] = Round(episode.objects, episode.placed, episode.cleared, len(episode.steps),
+                                         episode.successes)
+    return Outcomes(method, directory, grasps, rounds)
+
+
+OUTCOMES_FORMAT = "hybridgrasp-outcomes/1"
+
+
+def write_outcomes(path: Path, outcomes: Outcomes) -> None:
+    """One column's outcomes as JSON: its rounds for clutter, its grasps for single objects (what `paired` reads)."""
+    body = ({"rounds": [[seed, list(r.objects), r.placed, list(r.cleared), r.attempts, r.successes]
+                        for seed, r in sorted(outcomes.rounds.items())]} if outcomes.rounds else
+            {"grasps": [[seed, step, name, ok, g.u, g.v, g.angle]
+                        for (seed, step), (name, ok, g) in sorted(outcomes.grasps.items())]})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"format": OUTCOMES_FORMAT, "method": outcomes.label, **body}) + "\n")
+
+
+def load_outcomes(path: Path, directory: Path) -> Outcomes:
+    try:
+        data = json.loads(path.read_text())
+        if data.get("format") != OUTCOMES_FORMAT:
+            raise ValueError(f"format {data.get('format')!r}, not {OUTCOMES_FORMAT!r}")
+        grasps = {(int(seed), int(step)): (str(name), bool(ok), Grasp(int(u), int(v), float(angle)))
+                  for seed, step, name, ok, u, v, angle in data.get("grasps", [])}
+        rounds = {int(seed): Round(tuple(objects), int(placed), tuple(cleared), int(attempts), int(successes))
+                  for seed, objects, placed, cleared, attempts, successes in data.get("rounds", [])}
+        return Outcomes(str(data["method"]), directory, grasps, rounds)
+    except (OSError, ValueError, TypeError, AttributeError, KeyError) as e:  # JSONDecodeError is a ValueError
+        raise UserError(f"{path} is not a readable outcomes file ({type(e).__name__}: {e})") from None
 
 
 def compare_rounds(a: Outcomes, b: Outcomes) -> dict:

@@ -15,6 +15,7 @@ from tyro.conf import UseAppendAction
 from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
+from hybridgrasp.evaluate.paired import episode_outcomes, write_outcomes
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
 from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
@@ -165,6 +166,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     for m in methods:
         for n in cfg.trials:
             per_seed, per_object, rounds, logged = [], defaultdict(lambda: [0, 0]), [], []
+            column = []
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
@@ -172,6 +174,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                                           objects=cfg.objects, seed=seed, workers=cfg.workers, resume=log.exists(),
                                           progress=cfg.progress, sim=cfg.sim, **backend_fields(cfg)))
                 episodes = list(read_episodes(log, images=False))  # read once for both tallies
+                column += episodes
                 if cfg.sim.scene.layout != "single":
                     rounds.append(clutter_metrics(episodes))
                     logged += episodes
@@ -190,6 +193,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                                                   for k, (s, t) in sorted(per_object.items())}}
             if rounds:
                 cells[(m.label, n)]["clutter"] = clutter_cell(rounds) | {"per_object": clutter_per_object(logged)}
+            write_outcomes(cfg.out / "outcomes" / f"{m.label}-n{n}.json", episode_outcomes(m.label, cfg.out, column))
     return _report(cfg, methods, cells)
 
 
