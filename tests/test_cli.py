@@ -103,3 +103,17 @@ def test_console_script_json_stdout_is_clean():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert json.loads(proc.stdout)["benchmark"] == "sim"
+
+
+def test_output_into_a_closed_pipe_ends_quietly():
+    """`hybridgrasp … | head` where head has gone: status 0 and no traceback."""
+    import os
+
+    read, write = os.pipe()
+    os.close(read)  # the reader has left before the first line
+    try:
+        proc = subprocess.run([sys.executable, "-m", "hybridgrasp.cli", "--help"], stdout=write,
+                              stderr=subprocess.PIPE, text=True, timeout=120)
+    finally:
+        os.close(write)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
