@@ -82,7 +82,7 @@ def method_logs(spec: str, n: int) -> tuple[str, list[Path]]:
     directory, _, label = spec.partition(":")
     logs = Path(directory) / "logs"
     if not logs.is_dir():
-        raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ or outcomes/ inside)")
+        raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ inside)")
     files = sorted(logs.glob(f"{label or '*'}-n{n}-seed*.mcap"))
     method = one_method(spec, n, {f.name.rsplit(f"-n{n}-seed", 1)[0] for f in files}, "logs")
     return method, files
@@ -95,7 +95,9 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
 
     directory, _, label = spec.partition(":")
     logs, kept = Path(directory) / "logs", Path(directory) / "outcomes"
-    if not logs.is_dir() and kept.is_dir():
+    if not logs.is_dir() and not kept.is_dir():
+        raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ or outcomes/ inside)")
+    if not logs.is_dir():
         files = sorted(kept.glob(f"{label or '*'}-n{n}.json"))
         method = one_method(spec, n, {f.name.rsplit(f"-n{n}.json", 1)[0] for f in files}, "outcomes")
         return load_outcomes(kept / f"{method}-n{n}.json", Path(directory))

@@ -165,8 +165,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     cells: dict = {}
     for m in methods:
         for n in cfg.trials:
-            per_seed, per_object, rounds, logged = [], defaultdict(lambda: [0, 0]), [], []
-            column = []
+            per_seed, per_object, rounds, column = [], defaultdict(lambda: [0, 0]), [], []
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
@@ -177,7 +176,6 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                 column += episodes
                 if cfg.sim.scene.layout != "single":
                     rounds.append(clutter_metrics(episodes))
-                    logged += episodes
                 outcomes = [o for e in episodes for o in e.outcomes()]
                 per_seed.append(sum(ok for _, ok in outcomes) / len(outcomes))
                 for name, ok in outcomes:
@@ -192,7 +190,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                                    "per_object": {k: {"successes": s, "trials": t, "rate": s / t}
                                                   for k, (s, t) in sorted(per_object.items())}}
             if rounds:
-                cells[(m.label, n)]["clutter"] = clutter_cell(rounds) | {"per_object": clutter_per_object(logged)}
+                cells[(m.label, n)]["clutter"] = clutter_cell(rounds) | {"per_object": clutter_per_object(column)}
             write_outcomes(cfg.out / "outcomes" / f"{m.label}-n{n}.json", episode_outcomes(m.label, cfg.out, column))
     return _report(cfg, methods, cells)
 

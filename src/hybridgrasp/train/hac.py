@@ -47,7 +47,6 @@ from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.train.recipes import Recipe, preset
 from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream, write_eval_curve
 
-TARGET = TARGET_WEIGHTS
 OFFLINE, ONLINE = "offline", "online"
 RESUME_MAY_CHANGE = ("out", "recipe", "act_with", "workers", "backend", "ray_address", *RUN_OPTIONS)
 """Settings a resumed run may give anew: none of them changes what the run computes."""
@@ -399,7 +398,7 @@ class HACTrainer:
     def start(self) -> int:
         start = self.run.start(self.model, self.optimizer) or 0
         if start:
-            load_weights(self.cfg.out, self.target, TARGET)
+            load_weights(self.cfg.out, self.target, TARGET_WEIGHTS)
             self._replay_logged_rounds()
             saved = read_config(self.cfg.out)
             if saved.get("act_with", "online") != self.cfg.act_with:
@@ -426,7 +425,7 @@ class HACTrainer:
 
     def checkpoint(self, it: int) -> None:
         self.run.checkpoint(self.model, self.optimizer, it, self.meta)
-        save_weights(self.cfg.out, self.target.state_dict(), {**self.meta, "iteration": it}, TARGET)
+        save_weights(self.cfg.out, self.target.state_dict(), {**self.meta, "iteration": it}, TARGET_WEIGHTS)
 
     def checkpoint_after(self, it: int, end: int) -> None:
         if (it + 1) % self.cfg.checkpoint_every == 0 or it + 1 == end:
