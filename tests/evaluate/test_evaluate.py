@@ -263,3 +263,28 @@ def test_evaluate_runs_gives_the_mean_and_sample_std_over_training_runs(tmp_path
     result, _ = run(RunsConfig((f"{tmp_path / 'd'}:hpg-s0", f"{tmp_path / 'd'}:hpg-s1")))
     assert list(result["over_runs"]) == ["success"] and result["over_runs"]["success"]["mean"] == pytest.approx(0.85)
     assert main(["evaluate", "runs", specs[0], f"{tmp_path / 'd'}:hpg-s0"]) == 2  # clutter beside single objects
+
+
+def test_sampled_evaluation_draws_from_the_map_reproducibly_and_is_refused_where_nothing_samples(tmp_path,
+                                                                                                untrained_hpg):
+    """`evaluate --sample`: the learned planner's grasps are drawn from its map, not taken at its best pixel, and
+    are the same again on a rerun elsewhere; a planner that has no map of its own to sample from is refused
+    rather than evaluated greedily under the flag's name."""
+    kw = {"policy": (f"hpg={untrained_hpg}",), "trials": (4,), "seeds": 1, "progress": False, "sim": SMALL}
+
+    def pixels(out: Path) -> list[tuple[int, int]]:
+        from hybridgrasp.logs.reader import read_episodes
+
+        return [(s.grasp.u, s.grasp.v) for f in sorted((out / "logs").glob("*.mcap"))
+                for e in read_episodes(f, images=False) for s in e.steps]
+
+    evaluate(EvaluateConfig(out=tmp_path / "greedy", **kw))
+    evaluate(EvaluateConfig(out=tmp_path / "a", sample=True, **kw))
+    evaluate(EvaluateConfig(out=tmp_path / "b", sample=True, **kw))
+    greedy, sampled = pixels(tmp_path / "greedy"), pixels(tmp_path / "a")
+    assert len(set(sampled)) > 1 and sampled != greedy
+    assert pixels(tmp_path / "b") == sampled
+    assert json.loads((tmp_path / "a" / "evaluate_config.json").read_text())["sample"] is True
+    assert "stochastic policy" in (tmp_path / "a" / "table.md").read_text()
+    with pytest.raises(ValueError, match="heuristic planner does not sample"):
+        EvaluateConfig(policy=("heuristic", f"hpg={untrained_hpg}"), sample=True)

@@ -14,6 +14,7 @@ from hybridgrasp.collect.backends import BackendOptions, make_runner
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import clutter_metrics, per_object_lines, retry_text, summarize
+from hybridgrasp.policies.base import check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -54,6 +55,8 @@ class CollectConfig(Validated, BackendOptions):
         require_int("workers", self.workers, 1, 64)
         self.validate_backend()
         require_int("seed", self.seed, 0)
+        if self.sample:
+            check_sampling((self.policy,))
         if not self.flush_seconds >= 0:
             raise ValueError(f"flush_seconds must be non-negative, got {self.flush_seconds}")
         if self.out.suffix != ".mcap":

@@ -19,6 +19,7 @@ from hybridgrasp.evaluate.paired import episode_outcomes, write_outcomes
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
 from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
+from hybridgrasp.policies.base import check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -63,6 +64,10 @@ class EvaluateConfig(Validated, BackendOptions):
     """Report learned methods on objects they were trained on (refused otherwise: generalisation is measured on
     held-out objects). The paper's Table 1 trains and tests on the same eight YCB objects, so its protocol
     passes this."""
+    sample: bool = False
+    """The learned planners act with their stochastic policy (the pixel drawn from the probability map, H-PG's
+    angle from its Normal) instead of the best pixel: the policy a policy gradient optimises. Greedy by default,
+    as the paper evaluates."""
     out: Path = Path("runs/evaluate")
     """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
     workers: int = 1
@@ -82,8 +87,9 @@ class EvaluateConfig(Validated, BackendOptions):
         super().__post_init__()
 
     def validate(self) -> None:
-        for text in self.policy:
-            parse_method(text)
+        methods = [parse_method(text) for text in self.policy]
+        if self.sample:
+            check_sampling(m.policy for m in methods)
         for n in self.trials:
             require_int("trials", n, 1, 999)
         require_int("seeds", self.seeds, 1, 999)
@@ -169,9 +175,10 @@ def evaluate(cfg: EvaluateConfig) -> dict:
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
-                    collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, episodes=n,
-                                          objects=cfg.objects, seed=seed, workers=cfg.workers, resume=log.exists(),
-                                          progress=cfg.progress, sim=cfg.sim, **backend_fields(cfg)))
+                    collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, sample=cfg.sample,
+                                          episodes=n, objects=cfg.objects, seed=seed, workers=cfg.workers,
+                                          resume=log.exists(), progress=cfg.progress, sim=cfg.sim,
+                                          **backend_fields(cfg)))
                 episodes = list(read_episodes(log, images=False))  # read once for both tallies
                 column += episodes
                 if cfg.sim.scene.layout != "single":
@@ -333,6 +340,9 @@ def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
                 f"over {cfg.seeds} seeds of n single-object grasps.\n\n{table}\n\n## Per object (pooled over "
                 f"seeds)\n\n" + _single_objects(cells))
         unit = "episode"
+    if cfg.sample:
+        head += ("\n\nThe learned planners acted with their stochastic policy (`--sample`: the pixel drawn from "
+                 "their probability map), not greedily.")
     text = (head + "\n\n## Seeds\n\n" + "\n".join(f"- n={n}: base seeds {v}" for n, v in seeds.items())
             + f"\n\n{unit.capitalize()} i of base seed b is the scene SeedSequence([b, i]); no base seed was used in "
               "training.\n")

@@ -84,6 +84,18 @@ class PlannerContext:
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
 
 
+SAMPLING_PLANNERS = ("hpg", "vpg", "ggcnn")
+"""The planners that read ``PlannerContext.sample`` (the others plan as they always do)."""
+
+
+def check_sampling(policies) -> None:
+    """Raise ValueError where a planner asked to sample does not (sampling would silently change nothing)."""
+    other = sorted({p for p in policies if p not in SAMPLING_PLANNERS})
+    if other:
+        raise ValueError(f"sample: the {', '.join(other)} planner does not sample from a map of its own "
+                         f"(those that do: {', '.join(SAMPLING_PLANNERS)})")
+
+
 PlannerFactory = Callable[[PlannerContext], Planner]
 _REGISTRY: dict[str, PlannerFactory] = {}
 # Built-in planners, imported only when asked for (the learned ones pull in torch).
