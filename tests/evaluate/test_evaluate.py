@@ -286,5 +286,5 @@ def test_sampled_evaluation_draws_from_the_map_reproducibly_and_is_refused_where
     assert pixels(tmp_path / "b") == sampled
     assert json.loads((tmp_path / "a" / "evaluate_config.json").read_text())["sample"] is True
     assert "stochastic policy" in (tmp_path / "a" / "table.md").read_text()
-    with pytest.raises(ValueError, match="heuristic planner does not sample"):
+    with pytest.raises(ValueError, match="nothing for the heuristic planner"):
         EvaluateConfig(policy=("heuristic", f"hpg={untrained_hpg}"), sample=True)

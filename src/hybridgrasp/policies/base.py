@@ -92,8 +92,8 @@ def check_sampling(policies) -> None:
     """Raise ValueError where a planner asked to sample does not (sampling would silently change nothing)."""
     other = sorted({p for p in policies if p not in SAMPLING_PLANNERS})
     if other:
-        raise ValueError(f"sample: the {', '.join(other)} planner does not sample from a map of its own "
-                         f"(those that do: {', '.join(SAMPLING_PLANNERS)})")
+        raise ValueError(f"sample changes nothing for the {', '.join(other)} planner (it has no greedy choice to "
+                         f"trade for a draw from its map; those that have: {', '.join(SAMPLING_PLANNERS)})")
 
 
 PlannerFactory = Callable[[PlannerContext], Planner]
