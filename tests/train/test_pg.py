@@ -387,7 +387,7 @@ def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
 
 
 @pytest.mark.slow
-def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
+def test_pretrain_batches_replace_the_first_phase_only(tmp_path, monkeypatch):
     """--pretrain-batches: the iterations before the switch read logged grasps, the later ones collect."""
     from hybridgrasp.collect.stage import CollectConfig, collect
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
@@ -405,6 +405,18 @@ def test_pretrain_batches_replace_the_first_phase_only(tmp_path):
 
     rows = [json.loads(line) for line in (tmp_path / "p" / "metrics.jsonl").read_text().splitlines()]
     assert [r["phase"] for r in rows] == [PRETRAIN, PRETRAIN, FROZEN, FROZEN]
+    # `train curves`: the training attempts' curve holds the collected iterations alone, block means of them
+    from hybridgrasp.train import curves
+
+    monkeypatch.setattr(curves, "SMOOTHING", 1)
+    summary = curves.plot_runs([tmp_path / "p"], tmp_path / "curves.png")[str(tmp_path / "p")]
+    assert summary["training_success"] == {3: rows[2]["train_success"], 4: rows[3]["train_success"]}
+    monkeypatch.setattr(curves, "SMOOTHING", 2)
+    mean = (rows[2]["train_success"] + rows[3]["train_success"]) / 2
+    assert curves.plot_runs([tmp_path / "p"], tmp_path / "curves.png")[str(tmp_path / "p")]["training_success"] \
+        == {4: pytest.approx(mean)}
+    assert curves.first_collected({"branch_from": str(tmp_path / "p"), "iterations": 4}) == 2  # a branch of it
+    assert curves.first_collected({"switch_fraction": 0.5, "iterations": 4}) == 0  # a first phase collected online
     with pytest.raises(UserError, match="32x32"):
         train_pg(tiny(tmp_path / "q", pretrain_batches=tmp_path / "pg",
                       sim=SimConfig(scene=SceneConfig(image_size=48))), "hpg")

@@ -28,7 +28,7 @@ class CurvesConfig(Validated):
             raise ValueError("runs must name at least one run directory")
 
 
-def _rows(run: Path) -> tuple[str, list[dict], tuple[int, str] | None]:
+def _rows(run: Path) -> tuple[str, list[dict], tuple[int, str] | None, int]:
     from hybridgrasp.policies.checkpoint import read_config
     from hybridgrasp.train.run import TRAIN_CONFIG, read_metrics
 
@@ -36,10 +36,38 @@ def _rows(run: Path) -> tuple[str, list[dict], tuple[int, str] | None]:
         raise UserError(f"{run} is not a training run (no metrics.jsonl)")
     state = json.loads((run / TRAIN_CONFIG).read_text())
     algo = read_config(run).get("algo", run.name)
+    rows, start = read_metrics(run, key="iteration"), first_collected(state)
     if "switch_fraction" in state:  # H-PG: the switch; with --pretrain-batches the first phase was offline
         mark = "switch" + (", offline before" if state.get("pretrain_batches") else "")
-        return algo, read_metrics(run, key="iteration"), (round(state["switch_fraction"] * state["iterations"]), mark)
-    return algo, read_metrics(run, key="iteration"), None
+        return algo, rows, (round(state["switch_fraction"] * state["iterations"]), mark), start
+    return algo, rows, None, start
+
+
+SMOOTHING = 10
+"""Iterations per point of the training attempts' curve (a clutter iteration of 8 rounds holds about 40)."""
+
+
+def first_collected(state: dict) -> int:
+    """The first iteration whose grasps a run collected with its own policy (sampled, with epsilon's heuristic
+    grasps) rather than read from logs or inherited: the branch point (the source's switch) of a branched run,
+    the switch of an H-PG run whose first phase was offline, else 0."""
+    from hybridgrasp.train.run import TRAIN_CONFIG
+
+    source = Path(state["branch_from"]) / TRAIN_CONFIG if state.get("branch_from") else None
+    if source is not None and source.is_file():
+        state = json.loads(source.read_text())
+        return round(state["switch_fraction"] * state["iterations"]) if "switch_fraction" in state else 0
+    if state.get("pretrain_batches") and "switch_fraction" in state:
+        return round(state["switch_fraction"] * state["iterations"])
+    return 0
+
+
+def attempts_curve(rows: list[dict]) -> tuple[list[int], list[float]]:
+    """The collected iterations' success, averaged over consecutive blocks of SMOOTHING iterations (at each
+    block's last iteration, 1-based)."""
+    blocks = [rows[i:i + SMOOTHING] for i in range(0, len(rows) - SMOOTHING + 1, SMOOTHING)]
+    return ([b[-1]["iteration"] + 1 for b in blocks],
+            [sum(r["train_success"] for r in b) / len(b) for b in blocks])
 
 
 def interval(row: dict) -> tuple[float, float]:
@@ -62,9 +90,9 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
     fig, ax = plt.subplots(figsize=(7, 4))
     summary = {}
     loaded = [_rows(Path(run)) for run in runs]  # each run's metrics read once
-    algos = [algo for algo, _, _ in loaded]
-    clutter = any(r.get("eval_dr") is not None for _, rows, _ in loaded for r in rows)
-    for run, (algo, rows, switch) in zip(runs, loaded, strict=True):
+    algos = [algo for algo, *_ in loaded]
+    clutter = any(r.get("eval_dr") is not None for _, rows, *_ in loaded for r in rows)
+    for run, (algo, rows, switch, start) in zip(runs, loaded, strict=True):
         evals = [r for r in rows if r.get("eval_success") is not None]
         label = {"hpg": "H-PG", "vpg": "Vanilla-PG"}.get(algo, algo)
         if algos.count(algo) > 1:  # two runs of one method: tell them apart by their directories
@@ -79,10 +107,15 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
             dr = [r for r in evals if r.get("eval_dr") is not None]
             ax.plot([r["iteration"] + 1 for r in dr], [r["eval_dr"] for r in dr], marker=".", linestyle=":",
                     color=line.get_color(), label=f"{label} DR")
+        x, y = attempts_curve([r for r in rows if r["iteration"] >= start and r.get("train_success") is not None])
+        if x:
+            ax.plot(x, y, linewidth=1, alpha=0.6, color=line.get_color(),
+                    label=f"{label}: training {'rounds' if clutter else 'grasps'}, {SMOOTHING}-iteration means")
         summary[str(run)] = {"algo": algo, "evaluations": len(evals),
                              "final": evals[-1]["eval_success"] if evals else None,
-                             "switch": switch[0] if switch and algo == "hpg" else None}
-    switches = [switch for _, _, switch in loaded]
+                             "switch": switch[0] if switch and algo == "hpg" else None,
+                             "training_success": dict(zip(x, y, strict=True))}
+    switches = [switch for _, _, switch, _ in loaded]
     for k, switch in enumerate(dict.fromkeys(s for s in switches if s is not None)):  # one mark per switch point
         (at, mark), shared = switch, [Path(r).name for r, s in zip(runs, switches, strict=True) if s == switch]
         ax.axvline(at, linestyle="--", color="grey", alpha=0.7)
@@ -90,7 +123,8 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
                 color="grey", fontsize=8)
     ax.set(xlabel="iteration", ylabel="evaluation GSR and DR (clutter rounds)" if clutter else
            "average evaluation reward", ylim=(0, 1),
-           title="Success rate while training (shaded: its 95 % Wilson interval)")
+           title="Success while training: greedy evaluations (shaded: 95 % Wilson interval)\n"
+                 "and the run's own training attempts (thin: sampled, with epsilon's heuristic grasps)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
