@@ -110,7 +110,7 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
         x, y = attempts_curve([r for r in rows if r["iteration"] >= start and r.get("train_success") is not None])
         if x:
             ax.plot(x, y, linewidth=1, alpha=0.6, color=line.get_color(),
-                    label=f"{label}: training {'rounds' if clutter else 'grasps'}, {SMOOTHING}-iteration means")
+                    label=f"{label}: training {'rounds, GSR' if clutter else 'grasps'}, {SMOOTHING}-iteration means")
         summary[str(run)] = {"algo": algo, "evaluations": len(evals),
                              "final": evals[-1]["eval_success"] if evals else None,
                              "switch": switch[0] if switch and algo == "hpg" else None,
@@ -123,8 +123,8 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
                 color="grey", fontsize=8)
     ax.set(xlabel="iteration", ylabel="evaluation GSR and DR (clutter rounds)" if clutter else
            "average evaluation reward", ylim=(0, 1),
-           title="Success while training: greedy evaluations (shaded: 95 % Wilson interval)\n"
-                 "and the run's own training attempts (thin: sampled, with epsilon's heuristic grasps)")
+           title="Success while training: greedy evaluations (band: 95 % Wilson interval)\n"
+                 "and the run's own training attempts (thin: sampled, epsilon-heuristic)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
