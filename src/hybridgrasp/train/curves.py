@@ -36,11 +36,17 @@ def _rows(run: Path) -> tuple[str, list[dict], tuple[int, str] | None, int]:
         raise UserError(f"{run} is not a training run (no metrics.jsonl)")
     state = json.loads((run / TRAIN_CONFIG).read_text())
     algo = read_config(run).get("algo", run.name)
-    rows, start = read_metrics(run, key="iteration"), first_collected(state)
-    if "switch_fraction" in state:  # H-PG: the switch; with --pretrain-batches the first phase was offline
+    rows, start, switch = read_metrics(run, key="iteration"), first_collected(state), switch_of(state)
+    if switch is not None:  # H-PG: the switch; with --pretrain-batches the first phase was offline
         mark = "switch" + (", offline before" if state.get("pretrain_batches") else "")
-        return algo, rows, (round(state["switch_fraction"] * state["iterations"]), mark), start
+        return algo, rows, (switch, mark), start
     return algo, rows, None, start
+
+
+def switch_of(state: dict) -> int | None:
+    """The switch iteration of an H-PG run's recorded config (``train.hpg.switch_iteration`` of the config it was
+    written from); None for a run without one (Vanilla-PG)."""
+    return round(state["switch_fraction"] * state["iterations"]) if "switch_fraction" in state else None
 
 
 SMOOTHING = 10
@@ -55,11 +61,8 @@ def first_collected(state: dict) -> int:
 
     source = Path(state["branch_from"]) / TRAIN_CONFIG if state.get("branch_from") else None
     if source is not None and source.is_file():
-        state = json.loads(source.read_text())
-        return round(state["switch_fraction"] * state["iterations"]) if "switch_fraction" in state else 0
-    if state.get("pretrain_batches") and "switch_fraction" in state:
-        return round(state["switch_fraction"] * state["iterations"])
-    return 0
+        return switch_of(json.loads(source.read_text())) or 0
+    return (switch_of(state) or 0) if state.get("pretrain_batches") else 0
 
 
 def attempts_curve(rows: list[dict]) -> tuple[list[int], list[float]]:
