@@ -18,7 +18,6 @@ from hybridgrasp.train.hpg import (
     Batch,
     JawFootprint,
     advantages,
-    clipped_steps,
     epsilon,
     footprint_log_prob,
     freeze_encoder,
@@ -227,55 +226,6 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
         TrainHPGConfig(angle_target="disk")
 
 
-def test_clipped_online_steps_take_eq5s_step_first_then_stop_pulling_past_the_clip():
-    """--online-epochs: the first of the steps on one batch is pg_step's exactly (the ratio is 1); later ones
-    follow the clipped surrogate, written out here by hand, in which a grasp moved past 1 -/+ clip the way its
-    advantage asks pulls no more, so a tighter clip moves the policy less."""
-    rng = np.random.default_rng(4)
-    batch = Batch(rng.random((4, 32, 32), dtype=np.float32), np.array([3, 50, 900, 7]), np.array([0.3, -0.2, 1.0, 0.0]),
-                  np.array([1.0, 0.0, 1.0, 0.0]), np.arange(4))
-    natural = AngleTerm("natural")
-
-    def actor():
-        torch.manual_seed(0)
-        model = HybridActor()
-        freeze_encoder(model)
-        return model, torch.optim.SGD([p for p in model.parameters() if p.requires_grad], lr=0.01)
-
-    (plain, sgd_plain), (once, sgd_once) = actor(), actor()
-    pg_step(plain, sgd_plain, batch, FROZEN, 0.2, natural)
-    clipped_steps(once, sgd_once, batch, 0.2, natural, 1.0, "batch", 1, 0.05)
-    for (name, a), b in zip(plain.state_dict().items(), once.state_dict().values(), strict=True):
-        assert torch.allclose(a, b, atol=1e-7), name
-    (tight, sgd_tight), (loose, sgd_loose), (by_hand, sgd) = actor(), actor(), actor()
-    stats = clipped_steps(tight, sgd_tight, batch, 0.2, natural, 1.0, "batch", 6, 0.05)
-    wide = clipped_steps(loose, sgd_loose, batch, 0.2, natural, 1.0, "batch", 6, 0.5)
-    adv = torch.tensor([0.5, -0.5, 0.5, -0.5])
-    pixel, phi = torch.as_tensor(batch.pixel), torch.as_tensor(batch.angle, dtype=torch.float32)
-
-    def objective():
-        log_p, log_phi = hybrid_log_prob(*by_hand(preprocess(batch.depth)), pixel, phi, 0.2)
-        return log_p + 0.04 * log_phi
-
-    old = objective().detach()
-    for _ in range(6):
-        ratio = torch.exp(objective() - old)
-        loss = -torch.minimum(ratio * adv, ratio.clamp(0.95, 1.05) * adv).mean()
-        sgd.zero_grad()
-        loss.backward()
-        sgd.step()
-    for (name, a), b in zip(tight.state_dict().items(), by_hand.state_dict().values(), strict=True):
-        assert torch.allclose(a, b, atol=1e-6), name
-    moved = (objective() - old).detach()
-    assert stats["beyond_clip"] == pytest.approx(float((moved.abs() > math.log(1.05)).float().mean()))
-    assert 0 < stats["beyond_clip"] < 1 and wide["beyond_clip"] == 0  # the tight clip caught some grasps
-    assert stats["mean_log_ratio"] < wide["mean_log_ratio"] / 2
-    with pytest.raises(ValueError, match="online_epochs"):
-        TrainHPGConfig(online_epochs=0)
-    with pytest.raises(ValueError, match="clip"):
-        TrainHPGConfig(clip=1.5)
-
-
 def tiny(out, algo="hpg", **kw):
     """A CI-sized run's config: 4 iterations of 2 grasps at 32 px (H-PG's switch at 2)."""
     base = dict(out=out, iterations=4, batch=2, explore_fraction=0.5, eval_every=2, eval_episodes=2,
@@ -362,34 +312,6 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     train_pg(tiny(tmp_path / "e", stop_after=1), "hpg")
     with pytest.raises(UserError, match="first-phase"):
         train_pg(tiny(tmp_path / "d", "vpg", branch_from=tmp_path / "e"), "vpg")
-
-
-@pytest.mark.slow
-def test_several_clipped_online_steps_branch_resume_exactly_and_move_the_heads(tmp_path, monkeypatch):
-    """--online-epochs 3, branched from a first phase (a branch may set it: it acts after the switch only), moves
-    the heads beyond the single step, resumes to the uninterrupted run's weights, and refuses to resume with
-    another number of steps. Each online grasp's reward is set alternately to 1 and 0, so that every batch
-    carries signal."""
-    import dataclasses
-
-    from hybridgrasp.errors import UserError
-    from hybridgrasp.train import hpg
-
-    real = hpg.Batch.of
-    monkeypatch.setattr(hpg.Batch, "of", lambda episodes: dataclasses.replace(
-        real(episodes), reward=(np.arange(sum(len(e.steps) for e in episodes)) % 2 == 0).astype(float)))
-    train_pg(tiny(tmp_path / "h"), "hpg")
-    train_pg(tiny(tmp_path / "o", branch_from=tmp_path / "h", online_epochs=3), "hpg")
-    train_pg(tiny(tmp_path / "p", branch_from=tmp_path / "h", online_epochs=3, stop_after=3), "hpg")
-    with pytest.raises(UserError, match="--online-epochs"):
-        train_pg(tiny(tmp_path / "p", online_epochs=2, resume=True), "hpg")
-    train_pg(tiny(tmp_path / "p", online_epochs=3, resume=True), "hpg")
-    several, resumed, once = weights(tmp_path / "o"), weights(tmp_path / "p"), weights(tmp_path / "h")
-    assert all(torch.equal(several[k], resumed[k]) for k in several)
-    assert all(torch.equal(several[k], once[k]) for k in several if k.startswith("encoder."))
-    assert not torch.equal(several["position_head.4.weight"], once["position_head.4.weight"])
-    rows = [json.loads(line) for line in (tmp_path / "o" / "metrics.jsonl").read_text().splitlines()]
-    assert [("beyond_clip" in r) for r in rows] == [False, False, True, True]  # the clipped steps are after the switch
 
 
 @pytest.mark.slow

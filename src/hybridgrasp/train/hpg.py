@@ -44,9 +44,9 @@ PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
 RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline", "online_epochs", "clip")
-"""A branch may also set --frozen-lr, --baseline, --online-epochs and --clip: they act only after the switch, which
-the first phase never saw."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline")
+"""A branch may also set --frozen-lr and --baseline: they act only after the switch, which the first phase never
+saw."""
 
 
 # 1. Schedules ----------------------------------------------------------------------------------------------
@@ -202,26 +202,14 @@ class AngleTerm:
     def factor(self, sigma: float) -> float:
         return sigma ** 2 if self.step == "natural" else 1.0
 
-    def targets(self, batch: Batch, keep: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """The kept grasps' pixels, angles and (reading over the footprint) footprint weights."""
+    def log_probs(self, logits, mean, batch: Batch, keep: np.ndarray, sigma: float):
+        """log pi(p|s) and the angle term of the kept grasps."""
         pixel = torch.as_tensor(batch.pixel[keep], dtype=torch.long)
         phi = torch.as_tensor(batch.angle[keep], dtype=torch.float32)
         if self.footprint is None:
-            return pixel, phi, None
-        return pixel, phi, torch.from_numpy(self.footprint.weights(batch.depth[keep], batch.pixel[keep],
-                                                              batch.angle[keep]))
-
-    def log_probs(self, logits, mean, targets, sigma: float):
-        """log pi(p|s) and the angle term of the grasps of ``targets``."""
-        pixel, phi, weights = targets
-        if weights is None:
             return hybrid_log_prob(logits, mean, pixel, phi, sigma)
+        weights = torch.from_numpy(self.footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep]))
         return position_log_prob(logits, pixel), footprint_log_prob(mean, weights, phi, sigma)
-
-    def objective(self, logits, mean, targets, sigma: float):
-        """log pi(p|s), and what the update ascends: log pi(p|s) + w log pi(phi|s, p) (Eq. 4)."""
-        log_p, log_phi = self.log_probs(logits, mean, targets, sigma)
-        return log_p, log_p + self.factor(sigma) * log_phi
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
@@ -236,47 +224,13 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
     model.train()
     logits, mean = model(preprocess(batch.depth[keep]))
-    log_p, log_pi = angle.objective(logits, mean, angle.targets(batch, keep), sigma)
-    loss = -(log_pi * adv).sum() / len(adv_all)
+    log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
+    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
     return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), **_diagnostics(logits, mean, batch, keep,
                                                                                         adv, log_p)}
-
-
-def clipped_steps(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, sigma: float,
-                  angle: AngleTerm, gamma: float, baseline: str, epochs: int, clip: float) -> dict:
-    """After the switch, ``epochs`` optimizer steps on one online batch instead of one (``--online-epochs``),
-    each on PPO's clipped surrogate (Schulman et al. 2017): loss = -mean_i min(rho_i A_i, clip(rho_i, 1 -/+ clip)
-    A_i), rho_i = exp(o_i - o_i,old), with o = log pi(p|s) + w log pi(phi|s, p) the objective Eq. 4 ascends. A
-    grasp stops pulling once its probability has moved ``clip`` the way its advantage asks, so the batch's
-    signal is reused without running away. Its first step is Eq. 5's exactly (rho = 1). The encoder is frozen,
-    so its features are computed once."""
-    adv_all = advantages(batch, FROZEN, gamma, baseline)
-    keep = np.flatnonzero(adv_all != 0)
-    if keep.size == 0:
-        return _step_without_signal(model, optimizer, adv_all)
-    adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
-    targets, size = angle.targets(batch, keep), batch.depth.shape[1:]
-    model.train()
-    with torch.no_grad():
-        features = model.features(preprocess(batch.depth[keep]))
-        old = angle.objective(*model.heads(features, size), targets, sigma)[1]
-    for epoch in range(epochs):
-        logits, mean = model.heads(features, size)
-        log_p, log_pi = angle.objective(logits, mean, targets, sigma)
-        ratio = torch.exp(log_pi - old)
-        loss = -torch.minimum(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).sum() / len(adv_all)
-        if epoch == 0:
-            first = {"loss": loss.item(), **_diagnostics(logits, mean, batch, keep, adv, log_p)}
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-    with torch.no_grad():
-        moved = angle.objective(*model.heads(features, size), targets, sigma)[1] - old
-    return {**first, "mean_advantage": float(adv_all.mean()),
-            "beyond_clip": float((moved.abs() > np.log1p(clip)).float().mean()), "mean_log_ratio": float(moved.mean())}
 
 
 def _step_without_signal(model: HybridActor, optimizer: torch.optim.Optimizer, adv_all: np.ndarray) -> dict:
@@ -405,13 +359,8 @@ class Trainer:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        baseline, epochs = getattr(cfg, "baseline", "batch"), getattr(cfg, "online_epochs", 1)
-        if phase == FROZEN and epochs > 1:
-            stats = clipped_steps(self.model, self.optimizer, batch, sigma(cfg, it), self.angle_term, cfg.gamma,
-                                  baseline, epochs, cfg.clip)
-        else:
-            stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma,
-                            baseline)
+        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma,
+                        getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:

@@ -173,12 +173,6 @@ class TrainHPGConfig(PGConfig):
     """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
     (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the
     same as 'batch' on single objects)."""
-    online_epochs: int = 1
-    """Optimizer steps on each online batch after the switch (1: Eq. 5's single step, as written); more take PPO's
-    clipped surrogate, so that every online round is reused without the policy running away from the batch."""
-    clip: float = 0.2
-    """With --online-epochs above 1: how far (as a probability ratio, 1 -/+ clip) an update may move a grasp's
-    probability before the grasp stops pulling."""
     pretrain_batches: str | None = None
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
     directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
@@ -193,9 +187,6 @@ class TrainHPGConfig(PGConfig):
         require_choice("baseline", self.baseline, BASELINES)
         if self.frozen_lr is not None:
             require_positive("frozen_lr", self.frozen_lr)
-        require_int("online_epochs", self.online_epochs, 1)
-        if not 0.0 < self.clip < 1.0:
-            raise ValueError(f"clip must be in (0, 1), got {self.clip}")
         if self.pretrain_batch is not None:
             require_int("pretrain_batch", self.pretrain_batch, 1)
         if self.recipe == "ours" and self.pretrain_batches is None and self.branch_from is None:
