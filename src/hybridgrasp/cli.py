@@ -53,6 +53,8 @@ COMMANDS: tuple[Command, ...] = (
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("train", "agreement"), "hybridgrasp.train.agreement:AgreementConfig", "hybridgrasp.train.agreement:run",
             "how closely a hybrid actor's greedy pixel and mean angle match logged successful grasps"),
+    Command(("train", "noise"), "hybridgrasp.train.noise:NoiseConfig", "hybridgrasp.train.noise:run",
+            "how much of H-PG's online gradient is signal: batches needed, over a run's own online rounds"),
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
     Command(("evaluate", "paired"), "hybridgrasp.evaluate.paired:PairedConfig", "hybridgrasp.evaluate.paired:run",

@@ -212,25 +212,32 @@ class AngleTerm:
         return position_log_prob(logits, pixel), footprint_log_prob(mean, weights, phi, sigma)
 
 
+def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: float, angle: AngleTerm = AngleTerm()):
+    """Eq. 5's loss, -sum_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) A_i / N, over the grasps whose advantage
+    is not zero (a zero adds nothing to the gradient: left out of the forward and backward passes, the mean
+    still over the whole batch); with what ``_diagnostics`` reads. None where no grasp carries signal."""
+    keep = np.flatnonzero(adv_all != 0)
+    if keep.size == 0:
+        return None, None
+    adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
+    logits, mean = model(preprocess(batch.depth[keep]))
+    log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
+    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
+    return loss, (logits, mean, batch, keep, adv, log_p)
+
+
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
             sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch") -> dict:
     """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
     adv_all = advantages(batch, phase, gamma, baseline)
-    # A grasp whose advantage is zero (a failure under Eq. 6) adds nothing to the gradient: leave it out of
-    # the forward and backward passes, keeping the mean over the whole batch (the same step, exactly).
-    keep = np.flatnonzero(adv_all != 0)
-    if keep.size == 0:
-        return _step_without_signal(model, optimizer, adv_all)
-    adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
     model.train()
-    logits, mean = model(preprocess(batch.depth[keep]))
-    log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
-    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
+    loss, parts = policy_loss(model, batch, adv_all, sigma, angle)
+    if loss is None:
+        return _step_without_signal(model, optimizer, adv_all)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
-    return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), **_diagnostics(logits, mean, batch, keep,
-                                                                                        adv, log_p)}
+    return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), **_diagnostics(*parts)}
 
 
 def _step_without_signal(model: HybridActor, optimizer: torch.optim.Optimizer, adv_all: np.ndarray) -> dict:
