@@ -56,15 +56,27 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
         heads = [p for p in model.parameters() if p.requires_grad]
         pg_step(model, torch.optim.SGD(heads, lr=1.0), hpg.Batch.of([e for e in rounds if e.iteration == it]), FROZEN,
                 cfg.sigma_end, AngleTerm(), cfg.gamma, "batch")
-        steps.append(torch.cat([(before[k] - v).reshape(-1) for k, v in model.state_dict().items()
-                                if k.startswith("position_head")]).numpy())
+        position = [k for k in model.state_dict() if k.startswith("position_head")]
+        steps.append(torch.cat([(before[k] - model.state_dict()[k]).reshape(-1) for k in position]).numpy())
     cosine = steps[0] @ steps[1] / np.linalg.norm(steps[0]) / np.linalg.norm(steps[1])
     eq7 = result["variants"][0]
     assert eq7["baseline"] == "batch" and eq7["position_head"]["halves_cosine"] == pytest.approx(cosine, abs=1e-4)
     assert eq7["position_head"]["batches"] == 2
     assert main(["train", "noise", str(tmp_path / "h")]) == 0
     assert "batches for signal = noise" in capsys.readouterr().out
-    assert load_file(str(tmp_path / "h" / "model.safetensors"))  # the run itself is left as it was
+    # --step-out: the first phase with each head moved --step-move of its norm down the mean gradient
+    stepped = measure(NoiseConfig(tmp_path / "h", step_out=tmp_path / "s", step_advantage="batch", step_move=0.05))
+    first = load_file(str(tmp_path / "h" / "first-phase" / "model.safetensors"))
+    moved = load_file(str(tmp_path / "s" / "model.safetensors"))
+    assert all(torch.equal(first[k], moved[k]) for k in first if k.startswith("encoder."))
+    delta = torch.cat([(moved[k] - first[k]).reshape(-1) for k in position])  # in the order of steps
+    norm = torch.cat([first[k].reshape(-1) for k in position]).norm()
+    assert float(delta.norm() / norm) == pytest.approx(0.05, rel=1e-4)
+    mean_step = (steps[0] + steps[1]) / 2  # the gradients (SGD of lr 1 steps minus them): the move goes down them
+    assert float(delta.numpy() @ mean_step / np.linalg.norm(mean_step) / delta.norm()) == pytest.approx(-1, abs=1e-4)
+    assert stepped["step"]["moved"]["position_head"] == pytest.approx(0.05, rel=1e-4)
+    assert load_actor(tmp_path / "s")[1]["noise_step"]["advantage"] == "batch"
+    assert (tmp_path / "s" / "objects.json").read_text() == (tmp_path / "h" / "objects.json").read_text()
 
 
 def test_train_noise_refuses_what_is_not_a_run_past_its_switch(tmp_path, capsys):

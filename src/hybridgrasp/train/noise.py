@@ -26,12 +26,12 @@ from pathlib import Path
 import numpy as np
 from tyro.conf import Positional
 
-from hybridgrasp.config import Validated, require_int
+from hybridgrasp.config import Validated, require_choice, require_int, require_positive
 
-VARIANTS = (("reward-to-go less the batch mean (Eq. 7)", None, "batch"),
-            ("reward-to-go less the mean per attempt number", None, "step"),
-            ("the grasp's own reward less the mean per attempt number", 0.0, "step"))
-"""(name, gamma, baseline) of the advantages compared; gamma None: the run's own (the paper's 1)."""
+VARIANTS = {"batch": ("reward-to-go less the batch mean (Eq. 7)", None, "batch"),
+            "step": ("reward-to-go less the mean per attempt number", None, "step"),
+            "immediate": ("the grasp's own reward less the mean per attempt number", 0.0, "step")}
+"""The advantages compared: (name, gamma, baseline); gamma None: the run's own (the paper's 1)."""
 HEADS = ("position_head", "angle_head")
 
 
@@ -43,12 +43,22 @@ class NoiseConfig(Validated):
     """A `train hpg` run directory that went past its switch (it keeps first-phase/ and its rollout logs)."""
     limit: int | None = None
     """Use at most this many online iterations (the first ones)."""
+    step_out: Path | None = None
+    """Also write, here, the first phase with its heads moved along the mean gradient of all the online batches
+    (one step on all of the run's online rounds at once: what the online phase would do if its gradient carried
+    no noise), to evaluate like any checkpoint."""
+    step_advantage: str = "immediate"
+    """The advantage whose mean gradient --step-out follows: batch, step or immediate."""
+    step_move: float = 0.01
+    """How far --step-out moves each head: this fraction of its norm."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
     def validate(self) -> None:
         if self.limit is not None:
             require_int("limit", self.limit, 2)
+        require_choice("step_advantage", self.step_advantage, tuple(VARIANTS))
+        require_positive("step_move", self.step_move)
 
 
 def signal_and_noise(gradients: np.ndarray) -> dict:
@@ -119,10 +129,10 @@ def measure(cfg: NoiseConfig) -> dict:
     metrics = (cfg.run / "metrics.jsonl").read_text().splitlines()
     recorded = {r["iteration"]: r["sigma"] for r in map(json.loads, metrics)}
     params = {head: [p for name, p in model.named_parameters() if name.startswith(head)] for head in HEADS}
-    grads = {(v, head): [] for v in range(len(VARIANTS)) for head in HEADS}
+    grads = {(v, head): [] for v in VARIANTS for head in HEADS}
     for it, batch in batches:
         sigma = float(recorded.get(it, config.get("sigma_end", 0.1)))  # the angle's sigma the update used
-        for v, (_, gamma, baseline) in enumerate(VARIANTS):
+        for v, (_, gamma, baseline) in VARIANTS.items():
             adv = advantages(batch, FROZEN, config.get("gamma", 1.0) if gamma is None else gamma, baseline)
             model.zero_grad(set_to_none=True)
             loss, _ = policy_loss(model, batch, adv, sigma, angle)
@@ -131,12 +141,46 @@ def measure(cfg: NoiseConfig) -> dict:
             for head in HEADS:
                 grads[v, head].append(torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
                                                  for p in params[head]]).numpy().copy())
-    rows = [{"advantage": name, "gamma": config.get("gamma", 1.0) if gamma is None else gamma,
-             "baseline": baseline,
-             **{head: signal_and_noise(np.stack(grads[v, head])) for head in HEADS}}
-            for v, (name, gamma, baseline) in enumerate(VARIANTS)]
-    return {"run": str(cfg.run), "switch": switch, "iterations": [it for it, _ in batches],
-            "attempts": int(sum(len(b.reward) for _, b in batches)), "variants": rows}
+    rows = [{"key": v, "advantage": name, "gamma": config.get("gamma", 1.0) if gamma is None else gamma,
+             "baseline": baseline, **{head: signal_and_noise(np.stack(grads[v, head])) for head in HEADS}}
+            for v, (name, gamma, baseline) in VARIANTS.items()]
+    result = {"run": str(cfg.run), "switch": switch, "iterations": [it for it, _ in batches],
+              "attempts": int(sum(len(b.reward) for _, b in batches)), "variants": rows}
+    if cfg.step_out is not None:
+        mean = {head: np.mean(grads[cfg.step_advantage, head], axis=0) for head in HEADS}
+        result["step"] = write_step(cfg, first_phase(cfg.run, config), model, params, mean)
+    return result
+
+
+def write_step(cfg: NoiseConfig, source: Path, model, params: dict, mean: dict) -> dict:
+    """The first phase with each head moved --step-move of its norm down its mean loss gradient, written as a
+    checkpoint (the first phase's records beside it, so `evaluate` checks its seeds and objects as the run's)."""
+    import shutil
+
+    import torch
+
+    from hybridgrasp.policies.checkpoint import read_config, save_weights
+
+    moved = {}
+    with torch.no_grad():
+        for head in HEADS:
+            weights = torch.cat([p.reshape(-1) for p in params[head]])
+            direction = torch.as_tensor(mean[head], dtype=weights.dtype)
+            if float(direction.norm()) == 0:
+                continue
+            delta = -cfg.step_move * float(weights.norm()) * direction / direction.norm()
+            offset = 0
+            for p in params[head]:
+                p += delta[offset:offset + p.numel()].reshape(p.shape)
+                offset += p.numel()
+            moved[head] = float(delta.norm() / weights.norm())
+    cfg.step_out.mkdir(parents=True, exist_ok=True)
+    for record in ("train_config.json", "objects.json"):
+        if (source / record).is_file():
+            shutil.copy2(source / record, cfg.step_out / record)
+    save_weights(cfg.step_out, model.state_dict(), {**read_config(source), "noise_step": {
+        "from": str(source), "advantage": cfg.step_advantage, "move": cfg.step_move}})
+    return {"out": str(cfg.step_out), "advantage": cfg.step_advantage, "moved": moved}
 
 
 def run(cfg: NoiseConfig) -> tuple[dict, str]:
@@ -144,12 +188,15 @@ def run(cfg: NoiseConfig) -> tuple[dict, str]:
     n = len(result["iterations"])
     lines = [f"train noise: {cfg.run}, the heads at the switch (iteration {result['switch']}), on its {n} online "
              f"batches ({result['attempts']} attempts)",
-             f"  {'advantage':64s} {'head':8s} {'batches for signal = noise':>27s} {'halves cosine':>14s}"]
+             f"  {'advantage':75s} {'head':8s} {'batches for signal = noise':>27s} {'halves cosine':>14s}"]
     for row in result["variants"]:
-        name = f"{row['advantage']} (gamma {row['gamma']:g})"
+        name = f"{row['key']}: {row['advantage']} (gamma {row['gamma']:g})"
         for head in HEADS:
             s = row[head]
             need = f"none detected in {n}" if s["batches_for_signal"] is None else f"{s['batches_for_signal']:.0f}"
             cos = "-" if s["halves_cosine"] is None else f"{s['halves_cosine']:+.3f}"
-            lines.append(f"  {name:64s} {head.split('_')[0]:8s} {need:>27s} {cos:>14s}")
+            lines.append(f"  {name:75s} {head.split('_')[0]:8s} {need:>27s} {cos:>14s}")
+    if "step" in result:
+        lines.append(f"  the first phase moved along the mean gradient of '{result['step']['advantage']}' -> "
+                     f"{result['step']['out']}")
     return result, "\n".join(lines)
