@@ -75,6 +75,8 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     mean_step = (steps[0] + steps[1]) / 2  # the gradients (SGD of lr 1 steps minus them): the move goes down them
     assert float(delta.numpy() @ mean_step / np.linalg.norm(mean_step) / delta.norm()) == pytest.approx(-1, abs=1e-4)
     assert stepped["step"]["moved"]["position_head"] == pytest.approx(0.05, rel=1e-4)
+    assert stepped["step"]["states"] == 4 and 0 <= stepped["step"]["argmax_changed"] <= 1
+    assert stepped["step"]["entropy_before"] != stepped["step"]["entropy_after"]
     assert load_actor(tmp_path / "s")[1]["noise_step"]["advantage"] == "batch"
     assert (tmp_path / "s" / "objects.json").read_text() == (tmp_path / "h" / "objects.json").read_text()
 

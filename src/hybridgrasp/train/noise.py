@@ -148,8 +148,29 @@ def measure(cfg: NoiseConfig) -> dict:
               "attempts": int(sum(len(b.reward) for _, b in batches)), "variants": rows}
     if cfg.step_out is not None:
         mean = {head: np.mean(grads[cfg.step_advantage, head], axis=0) for head in HEADS}
+        depth = np.concatenate([b.depth for _, b in batches])
+        before = greedy_maps(model, depth)
         result["step"] = write_step(cfg, first_phase(cfg.run, config), model, params, mean)
+        after = greedy_maps(model, depth)
+        result["step"].update({"states": len(depth), "argmax_changed": float(np.mean(before[0] != after[0])),
+                               "entropy_before": float(before[1].mean()), "entropy_after": float(after[1].mean())})
     return result
+
+
+def greedy_maps(model, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The greedy pixel and the position map's entropy (nats) of each state."""
+    import torch
+
+    from hybridgrasp.policies.nets import preprocess
+
+    best, entropy = [], []
+    with torch.inference_mode():
+        for start in range(0, len(depth), 64):
+            logits, _ = model(preprocess(depth[start:start + 64]))
+            log_p = torch.log_softmax(logits, -1)
+            best.append(logits.argmax(1).numpy())
+            entropy.append(-(log_p.exp() * log_p).sum(-1).numpy())
+    return np.concatenate(best), np.concatenate(entropy)
 
 
 def write_step(cfg: NoiseConfig, source: Path, model, params: dict, mean: dict) -> dict:
@@ -197,6 +218,8 @@ def run(cfg: NoiseConfig) -> tuple[dict, str]:
             cos = "-" if s["halves_cosine"] is None else f"{s['halves_cosine']:+.3f}"
             lines.append(f"  {name:75s} {head.split('_')[0]:8s} {need:>27s} {cos:>14s}")
     if "step" in result:
-        lines.append(f"  the first phase moved along the mean gradient of '{result['step']['advantage']}' -> "
-                     f"{result['step']['out']}")
+        step = result["step"]
+        lines.append(f"  the first phase moved along the mean gradient of '{step['advantage']}' -> {step['out']}: "
+                     f"the greedy pixel changed in {step['argmax_changed']:.1%} of the {step['states']} online states, "
+                     f"the position map's entropy {step['entropy_before']:.3f} -> {step['entropy_after']:.3f} nats")
     return result, "\n".join(lines)
