@@ -64,21 +64,23 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     assert eq7["position_head"]["batches"] == 2
     assert main(["train", "noise", str(tmp_path / "h")]) == 0
     assert "batches for signal = noise" in capsys.readouterr().out
-    # --step-out: the first phase with each head moved --step-move of its norm down the mean gradient
-    stepped = measure(NoiseConfig(tmp_path / "h", step_out=tmp_path / "s", step_advantage="batch", step_move=0.05))
+    # --step-out: the first phase with its position head moved down the mean gradient to a KL of 0.01
+    stepped = measure(NoiseConfig(tmp_path / "h", step_out=tmp_path / "s", step_advantage=("batch",),
+                                  step_kl=(0.01,)))
+    (step,) = stepped["steps"]
+    assert step["out"] == str(tmp_path / "s" / "batch-kl0.01") and step["reached_kl"] == pytest.approx(0.01, rel=1e-3)
     first = load_file(str(tmp_path / "h" / "first-phase" / "model.safetensors"))
-    moved = load_file(str(tmp_path / "s" / "model.safetensors"))
-    assert all(torch.equal(first[k], moved[k]) for k in first if k.startswith("encoder."))
-    delta = torch.cat([(moved[k] - first[k]).reshape(-1) for k in position])  # in the order of steps
-    norm = torch.cat([first[k].reshape(-1) for k in position]).norm()
-    assert float(delta.norm() / norm) == pytest.approx(0.05, rel=1e-4)
-    mean_step = (steps[0] + steps[1]) / 2  # the gradients (SGD of lr 1 steps minus them): the move goes down them
-    assert float(delta.numpy() @ mean_step / np.linalg.norm(mean_step) / delta.norm()) == pytest.approx(-1, abs=1e-4)
-    assert stepped["step"]["moved"]["position_head"] == pytest.approx(0.05, rel=1e-4)
-    assert stepped["step"]["states"] == 4 and 0 <= stepped["step"]["argmax_changed"] <= 1
-    assert stepped["step"]["entropy_before"] != stepped["step"]["entropy_after"]
-    assert load_actor(tmp_path / "s")[1]["noise_step"]["advantage"] == "batch"
-    assert (tmp_path / "s" / "objects.json").read_text() == (tmp_path / "h" / "objects.json").read_text()
+    moved = load_file(str(tmp_path / "s" / "batch-kl0.01" / "model.safetensors"))
+    assert all(torch.equal(first[k], moved[k]) for k in first if not k.startswith("position_head"))
+    delta = torch.cat([(moved[k] - first[k]).reshape(-1) for k in position]).numpy()  # in the order of steps
+    mean_gradient = (steps[0] + steps[1]) / 2  # an SGD step of lr 1 is the gradient; the move goes down it
+    assert delta @ mean_gradient / np.linalg.norm(mean_gradient) / np.linalg.norm(delta) == pytest.approx(-1, abs=1e-4)
+    norm = np.linalg.norm(torch.cat([first[k].reshape(-1) for k in position]).numpy())
+    assert step["moved"] == pytest.approx(np.linalg.norm(delta) / norm, rel=1e-4)
+    assert step["states"] == 4 and 0 <= step["argmax_changed"] <= 1 and step["entropy_before"] != step["entropy_after"]
+    assert load_actor(tmp_path / "s" / "batch-kl0.01")[1]["noise_step"]["advantage"] == "batch"
+    kept = tmp_path / "s" / "batch-kl0.01" / "objects.json"
+    assert kept.read_text() == (tmp_path / "h" / "objects.json").read_text()
 
 
 def test_train_noise_refuses_what_is_not_a_run_past_its_switch(tmp_path, capsys):

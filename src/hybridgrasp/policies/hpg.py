@@ -103,8 +103,15 @@ class HybridActor(nn.Module):
 
     def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in [-pi/2, pi/2), (N, H*W)."""
-        n, _, h, w = depth.shape
-        features = self.encoder((depth * INPUT_SCALE).contiguous(memory_format=self.memory_format))
+        return self.heads(self.features(depth), depth.shape[-2:])
+
+    def features(self, depth: torch.Tensor) -> torch.Tensor:
+        """The encoder's features of (N, 1, H, W) zero-mean depth: what both heads read."""
+        return self.encoder((depth * INPUT_SCALE).contiguous(memory_format=self.memory_format))
+
+    def heads(self, features: torch.Tensor, size) -> tuple[torch.Tensor, torch.Tensor]:
+        """The two heads on encoder features, at the image's size (H, W): logits and angle means, each (N, H*W)."""
+        n, (h, w) = features.shape[0], size
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
         both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)

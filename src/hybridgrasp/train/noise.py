@@ -44,21 +44,26 @@ class NoiseConfig(Validated):
     limit: int | None = None
     """Use at most this many online iterations (the first ones)."""
     step_out: Path | None = None
-    """Also write, here, the first phase with its heads moved along the mean gradient of all the online batches
-    (one step on all of the run's online rounds at once: what the online phase would do if its gradient carried
-    no noise), to evaluate like any checkpoint."""
-    step_advantage: str = "immediate"
-    """The advantage whose mean gradient --step-out follows: batch, step or immediate."""
-    step_move: float = 0.01
-    """How far --step-out moves each head: this fraction of its norm."""
+    """Also write, under this directory, the first phase with its position head moved along the mean gradient of
+    all the online batches (one step on all of the run's online rounds at once: what the online phase would do
+    if its gradient carried no noise), one checkpoint per --step-advantage and --step-kl (ADVANTAGE-klKL/), to
+    evaluate like any other. Only the position head moves: the angle head's mean gradient is mostly its last
+    bias (a turn of every jaw angle at once)."""
+    step_advantage: tuple[str, ...] = ("immediate", "step")
+    """The advantages whose mean gradient --step-out follows: batch, step, immediate."""
+    step_kl: tuple[float, ...] = (0.01, 0.1)
+    """How far each step goes: the mean KL divergence (nats) of the position map after it from the map before,
+    over up to 512 of the online states."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
     def validate(self) -> None:
         if self.limit is not None:
             require_int("limit", self.limit, 2)
-        require_choice("step_advantage", self.step_advantage, tuple(VARIANTS))
-        require_positive("step_move", self.step_move)
+        for advantage in self.step_advantage:
+            require_choice("step_advantage", advantage, tuple(VARIANTS))
+        for kl in self.step_kl:
+            require_positive("step_kl", kl)
 
 
 def signal_and_noise(gradients: np.ndarray) -> dict:
@@ -147,61 +152,77 @@ def measure(cfg: NoiseConfig) -> dict:
     result = {"run": str(cfg.run), "switch": switch, "iterations": [it for it, _ in batches],
               "attempts": int(sum(len(b.reward) for _, b in batches)), "variants": rows}
     if cfg.step_out is not None:
-        mean = {head: np.mean(grads[cfg.step_advantage, head], axis=0) for head in HEADS}
         depth = np.concatenate([b.depth for _, b in batches])
-        before = greedy_maps(model, depth)
-        result["step"] = write_step(cfg, first_phase(cfg.run, config), model, params, mean)
-        after = greedy_maps(model, depth)
-        result["step"].update({"states": len(depth), "argmax_changed": float(np.mean(before[0] != after[0])),
-                               "entropy_before": float(before[1].mean()), "entropy_after": float(after[1].mean())})
+        states = depth[np.unique(np.linspace(0, len(depth) - 1, min(512, len(depth))).round().astype(int))]
+        source = first_phase(cfg.run, config)
+        result["steps"] = [write_step(cfg.step_out / f"{advantage}-kl{kl:g}", source, model, states,
+                                      np.mean(grads[advantage, "position_head"], axis=0), kl,
+                                      {"advantage": advantage, "kl": kl})
+                           for advantage in cfg.step_advantage for kl in cfg.step_kl]
     return result
 
 
-def greedy_maps(model, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The greedy pixel and the position map's entropy (nats) of each state."""
+def position_maps(model, features, size):
+    """log pi(p|s) of every pixel of each state, from the encoder's features."""
     import torch
 
-    from hybridgrasp.policies.nets import preprocess
-
-    best, entropy = [], []
     with torch.inference_mode():
-        for start in range(0, len(depth), 64):
-            logits, _ = model(preprocess(depth[start:start + 64]))
-            log_p = torch.log_softmax(logits, -1)
-            best.append(logits.argmax(1).numpy())
-            entropy.append(-(log_p.exp() * log_p).sum(-1).numpy())
-    return np.concatenate(best), np.concatenate(entropy)
+        return torch.log_softmax(model.heads(features, size)[0], -1)
 
 
-def write_step(cfg: NoiseConfig, source: Path, model, params: dict, mean: dict) -> dict:
-    """The first phase with each head moved --step-move of its norm down its mean loss gradient, written as a
-    checkpoint (the first phase's records beside it, so `evaluate` checks its seeds and objects as the run's)."""
+def write_step(out: Path, source: Path, model, states: np.ndarray, gradient: np.ndarray, kl: float,
+               record: dict) -> dict:
+    """The first phase with its position head moved down ``gradient`` (its mean loss gradient) until the
+    position map is ``kl`` nats from the first phase's on average over ``states``, written as a checkpoint with
+    the first phase's records beside it (so that `evaluate` checks its seeds and objects as the run's); the
+    model is left as it was."""
     import shutil
 
     import torch
 
     from hybridgrasp.policies.checkpoint import read_config, save_weights
+    from hybridgrasp.policies.nets import preprocess
 
-    moved = {}
-    with torch.no_grad():
-        for head in HEADS:
-            weights = torch.cat([p.reshape(-1) for p in params[head]])
-            direction = torch.as_tensor(mean[head], dtype=weights.dtype)
-            if float(direction.norm()) == 0:
-                continue
-            delta = -cfg.step_move * float(weights.norm()) * direction / direction.norm()
-            offset = 0
-            for p in params[head]:
-                p += delta[offset:offset + p.numel()].reshape(p.shape)
+    params = [p for name, p in model.named_parameters() if name.startswith("position_head")]
+    base = [p.detach().clone() for p in params]
+    direction = -torch.as_tensor(gradient, dtype=torch.float32)
+    direction /= direction.norm()
+    size = states.shape[1:]
+    with torch.inference_mode():
+        features = model.features(preprocess(states))
+    before = position_maps(model, features, size)
+
+    def place(eta: float) -> float:
+        """Move the head eta along the direction; the mean KL of the maps from before."""
+        offset = 0
+        with torch.no_grad():
+            for p, b in zip(params, base, strict=True):
+                p.copy_(b + eta * direction[offset:offset + p.numel()].reshape(p.shape))
                 offset += p.numel()
-            moved[head] = float(delta.norm() / weights.norm())
-    cfg.step_out.mkdir(parents=True, exist_ok=True)
-    for record in ("train_config.json", "objects.json"):
-        if (source / record).is_file():
-            shutil.copy2(source / record, cfg.step_out / record)
-    save_weights(cfg.step_out, model.state_dict(), {**read_config(source), "noise_step": {
-        "from": str(source), "advantage": cfg.step_advantage, "move": cfg.step_move}})
-    return {"out": str(cfg.step_out), "advantage": cfg.step_advantage, "moved": moved}
+        after = position_maps(model, features, size)
+        return float((before.exp() * (before - after)).sum(-1).mean())
+
+    low, high = 0.0, 1e-3
+    while place(high) < kl and high < 1e6:
+        low, high = high, high * 2
+    for _ in range(30):
+        mid = (low + high) / 2
+        low, high = (mid, high) if place(mid) < kl else (low, mid)
+    reached = place(high)
+    after = position_maps(model, features, size)
+    norm = float(torch.cat([b.reshape(-1) for b in base]).norm())
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("train_config.json", "objects.json"):
+        if (source / name).is_file():
+            shutil.copy2(source / name, out / name)
+    save_weights(out, model.state_dict(), {**read_config(source), "noise_step": {"from": str(source), **record}})
+    entropy = [float(-(m.exp() * m).sum(-1).mean()) for m in (before, after)]
+    with torch.no_grad():
+        for p, b in zip(params, base, strict=True):
+            p.copy_(b)
+    return {"out": str(out), **record, "reached_kl": reached, "moved": high / norm, "states": len(states),
+            "argmax_changed": float((before.argmax(-1) != after.argmax(-1)).float().mean()),
+            "entropy_before": entropy[0], "entropy_after": entropy[1]}
 
 
 def run(cfg: NoiseConfig) -> tuple[dict, str]:
@@ -217,9 +238,9 @@ def run(cfg: NoiseConfig) -> tuple[dict, str]:
             need = f"none detected in {n}" if s["batches_for_signal"] is None else f"{s['batches_for_signal']:.0f}"
             cos = "-" if s["halves_cosine"] is None else f"{s['halves_cosine']:+.3f}"
             lines.append(f"  {name:75s} {head.split('_')[0]:8s} {need:>27s} {cos:>14s}")
-    if "step" in result:
-        step = result["step"]
-        lines.append(f"  the first phase moved along the mean gradient of '{step['advantage']}' -> {step['out']}: "
-                     f"the greedy pixel changed in {step['argmax_changed']:.1%} of the {step['states']} online states, "
-                     f"the position map's entropy {step['entropy_before']:.3f} -> {step['entropy_after']:.3f} nats")
+    for step in result.get("steps", []):
+        lines.append(f"  {step['out']}: down the mean gradient of '{step['advantage']}' to KL {step['reached_kl']:.3g} "
+                     f"(the position head moved {step['moved']:.2%}): the greedy pixel changed in "
+                     f"{step['argmax_changed']:.1%} of {step['states']} online states, the map's entropy "
+                     f"{step['entropy_before']:.3f} -> {step['entropy_after']:.3f} nats")
     return result, "\n".join(lines)
