@@ -212,15 +212,20 @@ class AngleTerm:
         return position_log_prob(logits, pixel), footprint_log_prob(mean, weights, phi, sigma)
 
 
-def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: float, angle: AngleTerm = AngleTerm()):
+def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: float, angle: AngleTerm = AngleTerm(),
+                features: torch.Tensor | None = None):
     """Eq. 5's loss, -sum_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) A_i / N, over the grasps whose advantage
     is not zero (a zero adds nothing to the gradient: left out of the forward and backward passes, the mean
-    still over the whole batch); with what ``_diagnostics`` reads. None where no grasp carries signal."""
+    still over the whole batch); with what ``_diagnostics`` reads. None where no grasp carries signal.
+    ``features``: the batch's encoder features, computed once where the encoder is frozen."""
     keep = np.flatnonzero(adv_all != 0)
     if keep.size == 0:
         return None, None
     adv = torch.as_tensor(adv_all[keep], dtype=torch.float32)
-    logits, mean = model(preprocess(batch.depth[keep]))
+    if features is None:
+        logits, mean = model(preprocess(batch.depth[keep]))
+    else:
+        logits, mean = model.heads(features[torch.as_tensor(keep)], batch.depth.shape[1:])
     log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
     loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     return loss, (logits, mean, batch, keep, adv, log_p)

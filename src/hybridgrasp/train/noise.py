@@ -117,6 +117,7 @@ def measure(cfg: NoiseConfig) -> dict:
 
     from hybridgrasp.errors import UserError
     from hybridgrasp.policies.hpg import load_actor
+    from hybridgrasp.policies.nets import preprocess
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
     from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder, policy_loss
@@ -137,10 +138,12 @@ def measure(cfg: NoiseConfig) -> dict:
     grads = {(v, head): [] for v in VARIANTS for head in HEADS}
     for it, batch in batches:
         sigma = float(recorded.get(it, config.get("sigma_end", 0.1)))  # the angle's sigma the update used
+        with torch.no_grad():
+            features = model.features(preprocess(batch.depth))  # the encoder is frozen: once for every advantage
         for v, (_, gamma, baseline) in VARIANTS.items():
             adv = advantages(batch, FROZEN, config.get("gamma", 1.0) if gamma is None else gamma, baseline)
             model.zero_grad(set_to_none=True)
-            loss, _ = policy_loss(model, batch, adv, sigma, angle)
+            loss, _ = policy_loss(model, batch, adv, sigma, angle, features)
             if loss is not None:
                 loss.backward()
             for head in HEADS:
