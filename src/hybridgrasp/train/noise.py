@@ -12,8 +12,8 @@ online batches a run logged, with the heads' weights held at the switch (the kep
 - the cosine between the mean gradients of the even and the odd batches: two halves of the data agreeing on a
   direction (near 0: each half's mean is mostly its own noise).
 
-For the run's own advantage and for others on the same grasps (Eq. 7's batch mean, the mean per attempt
-number, the immediate reward), each head apart. The rounds were collected by the online policy as it moved,
+For three advantages on the same grasps (the run's return less Eq. 7's batch mean, less the mean per attempt
+number, and the grasp's own reward less that mean), each head apart. The rounds were collected by the online policy as it moved,
 which the recipe's small steps keep close to the first phase (docs/results.md measures how close).
 """
 
