@@ -65,9 +65,13 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     assert main(["train", "noise", str(tmp_path / "h")]) == 0
     assert "batches for signal = noise" in capsys.readouterr().out
     # --step-out: the first phase with its position head moved down the mean gradient to a KL of 0.01
-    stepped = measure(NoiseConfig(tmp_path / "h", step_out=tmp_path / "s", step_advantage=("batch",),
+    stepped = measure(NoiseConfig(tmp_path / "h", step_out=tmp_path / "s", step_advantage=("batch", "random"),
                                   step_kl=(0.01,)))
-    (step,) = stepped["steps"]
+    step, control = stepped["steps"]
+    assert control["reached_kl"] == pytest.approx(0.01, rel=1e-3)  # the control: a random direction, as far
+    control_delta = torch.cat([(load_file(str(tmp_path / "s" / "random-kl0.01" / "model.safetensors"))[k]
+                                - load_file(str(tmp_path / "h" / "first-phase" / "model.safetensors"))[k]).reshape(-1)
+                               for k in position]).numpy()
     assert step["out"] == str(tmp_path / "s" / "batch-kl0.01") and step["reached_kl"] == pytest.approx(0.01, rel=1e-3)
     first = load_file(str(tmp_path / "h" / "first-phase" / "model.safetensors"))
     moved = load_file(str(tmp_path / "s" / "batch-kl0.01" / "model.safetensors"))
@@ -75,6 +79,7 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     delta = torch.cat([(moved[k] - first[k]).reshape(-1) for k in position]).numpy()  # in the order of steps
     mean_gradient = (steps[0] + steps[1]) / 2  # an SGD step of lr 1 is the gradient; the move goes down it
     assert delta @ mean_gradient / np.linalg.norm(mean_gradient) / np.linalg.norm(delta) == pytest.approx(-1, abs=1e-4)
+    assert abs(control_delta @ delta) / np.linalg.norm(control_delta) / np.linalg.norm(delta) < 0.5
     norm = np.linalg.norm(torch.cat([first[k].reshape(-1) for k in position]).numpy())
     assert step["moved"] == pytest.approx(np.linalg.norm(delta) / norm, rel=1e-4)
     assert step["states"] == 4 and 0 <= step["argmax_changed"] <= 1 and step["entropy_before"] != step["entropy_after"]

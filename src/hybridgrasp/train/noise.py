@@ -13,8 +13,9 @@ online batches a run logged, with the heads' weights held at the switch (the kep
   direction (near 0: each half's mean is mostly its own noise).
 
 For three advantages on the same grasps (the run's return less Eq. 7's batch mean, less the mean per attempt
-number, and the grasp's own reward less that mean), each head apart. The rounds were collected by the online policy as it moved,
-which the recipe's small steps keep close to the first phase (docs/results.md measures how close).
+number, and the grasp's own reward less that mean), each head apart. The rounds were collected by the online
+policy as it moved, which the recipe's small steps keep close to the first phase (docs/results.md measures how
+close).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ VARIANTS = {"batch": ("reward-to-go less the batch mean (Eq. 7)", None, "batch")
             "immediate": ("the grasp's own reward less the mean per attempt number", 0.0, "step")}
 """The advantages compared: (name, gamma, baseline); gamma None: the run's own (the paper's 1)."""
 HEADS = ("position_head", "angle_head")
+RANDOM = "random"
+"""--step-advantage's control: a seeded random direction instead of a mean gradient."""
 
 
 @dataclass(frozen=True)
@@ -50,7 +53,8 @@ class NoiseConfig(Validated):
     evaluate like any other. Only the position head moves: the angle head's mean gradient is mostly its last
     bias (a turn of every jaw angle at once)."""
     step_advantage: tuple[str, ...] = ("immediate", "step")
-    """The advantages whose mean gradient --step-out follows: batch, step, immediate."""
+    """The advantages whose mean gradient --step-out follows: batch, step, immediate; or random, the control: a
+    direction drawn at random (seeded), taken as far, to tell what a step of that size does on its own."""
     step_kl: tuple[float, ...] = (0.01, 0.1)
     """How far each step goes: the mean KL divergence (nats) of the position map after it from the map before,
     over up to 512 of the online states."""
@@ -61,7 +65,7 @@ class NoiseConfig(Validated):
         if self.limit is not None:
             require_int("limit", self.limit, 2)
         for advantage in self.step_advantage:
-            require_choice("step_advantage", advantage, tuple(VARIANTS))
+            require_choice("step_advantage", advantage, (*VARIANTS, RANDOM))
         for kl in self.step_kl:
             require_positive("step_kl", kl)
 
@@ -158,9 +162,10 @@ def measure(cfg: NoiseConfig) -> dict:
         depth = np.concatenate([b.depth for _, b in batches])
         states = depth[np.unique(np.linspace(0, len(depth) - 1, min(512, len(depth))).round().astype(int))]
         source = first_phase(cfg.run, config)
+        gradient = {v: np.mean(grads[v, "position_head"], axis=0) for v in VARIANTS}
+        gradient[RANDOM] = np.random.default_rng(0).standard_normal(gradient["step"].shape)
         result["steps"] = [write_step(cfg.step_out / f"{advantage}-kl{kl:g}", source, model, states,
-                                      np.mean(grads[advantage, "position_head"], axis=0), kl,
-                                      {"advantage": advantage, "kl": kl})
+                                      gradient[advantage], kl, {"advantage": advantage, "kl": kl})
                            for advantage in cfg.step_advantage for kl in cfg.step_kl]
     return result
 
