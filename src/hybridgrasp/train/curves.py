@@ -129,9 +129,9 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
            title="Success while training: greedy evaluations (band: 95 % Wilson interval)\n"
                  "and the run's own training attempts (thin: sampled, epsilon-heuristic)")
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, fontsize=8)  # below: clear of the marks
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return summary
 
