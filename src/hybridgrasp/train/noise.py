@@ -87,24 +87,29 @@ def signal_and_noise(gradients: np.ndarray) -> dict:
 def first_phase(run: Path, config: dict) -> Path:
     """The run's kept checkpoint at the switch: its own, or for a branch its source's."""
     from hybridgrasp.errors import UserError
+    from hybridgrasp.policies.checkpoint import WEIGHTS
     from hybridgrasp.train.hpg import FIRST_PHASE
 
     for source in (run, config.get("branch_from")):
-        if source is not None and (Path(source) / FIRST_PHASE / "model.safetensors").is_file():
+        if source is not None and (Path(source) / FIRST_PHASE / WEIGHTS).is_file():
             return Path(source) / FIRST_PHASE
     raise UserError(f"{run} has no {FIRST_PHASE}/ checkpoint (nor a run it branched from): it is not a `train hpg` "
                     "run past its switch")
 
 
 def online_batches(run: Path, limit: int | None):
-    """The run's online training batches (its own rounds after the switch), iteration by iteration."""
+    """The run's config, its first phase, its switch and its online training batches (its own rounds after the
+    switch), iteration by iteration."""
     from hybridgrasp.errors import UserError
     from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.train.hpg import Batch
+    from hybridgrasp.train.run import STATE, TRAIN_CONFIG
 
-    config = json.loads((run / "train_config.json").read_text())
-    state = json.loads((first_phase(run, config) / "state.json").read_text())
-    switch = int(state["iteration"])
+    if not (run / TRAIN_CONFIG).is_file():
+        raise UserError(f"{run} is not a `train hpg` run directory (no {TRAIN_CONFIG})")
+    config = json.loads((run / TRAIN_CONFIG).read_text())
+    source = first_phase(run, config)
+    switch = int(json.loads((source / STATE).read_text())["iteration"])
     by_iteration: dict[int, list] = {}
     for episode in read_episodes(sorted(run.glob("rollouts-*.mcap"))):
         if episode.planner == "hpg" and episode.iteration is not None and episode.iteration >= switch:
@@ -113,39 +118,38 @@ def online_batches(run: Path, limit: int | None):
     if len(iterations) < 2:
         raise UserError(f"{run} logged {len(iterations)} online iteration(s) after its switch at {switch}; "
                         "the noise needs at least 2")
-    return config, switch, [(it, Batch.of(by_iteration[it])) for it in iterations]
+    return config, source, switch, [(it, Batch.of(by_iteration[it])) for it in iterations]
 
 
 def measure(cfg: NoiseConfig) -> dict:
     import torch
 
-    from hybridgrasp.errors import UserError
     from hybridgrasp.policies.hpg import load_actor
     from hybridgrasp.policies.nets import preprocess
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
     from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder, policy_loss
+    from hybridgrasp.train.run import read_metrics
 
-    if not (cfg.run / "train_config.json").is_file():
-        raise UserError(f"{cfg.run} is not a `train hpg` run directory (no train_config.json)")
-    config, switch, batches = online_batches(cfg.run, cfg.limit)
-    model, _ = load_actor(first_phase(cfg.run, config))
+    config, source, switch, batches = online_batches(cfg.run, cfg.limit)
+    model, _ = load_actor(source)
     freeze_encoder(model)
     footprint = None
     if config.get("angle_target") == "footprint":
         sim = sim_config_from_dict(config["sim"])
         footprint = JawFootprint(make_camera(sim), sim.gripper)
     angle = AngleTerm(config.get("angle_step", "score"), footprint)
-    metrics = (cfg.run / "metrics.jsonl").read_text().splitlines()
-    recorded = {r["iteration"]: r["sigma"] for r in map(json.loads, metrics)}
+    recorded = {r["iteration"]: r["sigma"] for r in read_metrics(cfg.run, key="iteration")}
+    variants = {v: (name, config.get("gamma", 1.0) if gamma is None else gamma, baseline)  # the run's gamma resolved
+                for v, (name, gamma, baseline) in VARIANTS.items()}
     params = {head: [p for name, p in model.named_parameters() if name.startswith(head)] for head in HEADS}
     grads = {(v, head): [] for v in VARIANTS for head in HEADS}
     for it, batch in batches:
         sigma = float(recorded.get(it, config.get("sigma_end", 0.1)))  # the angle's sigma the update used
         with torch.no_grad():
             features = model.features(preprocess(batch.depth))  # the encoder is frozen: once for every advantage
-        for v, (_, gamma, baseline) in VARIANTS.items():
-            adv = advantages(batch, FROZEN, config.get("gamma", 1.0) if gamma is None else gamma, baseline)
+        for v, (_, gamma, baseline) in variants.items():
+            adv = advantages(batch, FROZEN, gamma, baseline)
             model.zero_grad(set_to_none=True)
             loss, _ = policy_loss(model, batch, adv, sigma, angle, features)
             if loss is not None:
@@ -153,15 +157,14 @@ def measure(cfg: NoiseConfig) -> dict:
             for head in HEADS:
                 grads[v, head].append(torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
                                                  for p in params[head]]).numpy().copy())
-    rows = [{"key": v, "advantage": name, "gamma": config.get("gamma", 1.0) if gamma is None else gamma,
-             "baseline": baseline, **{head: signal_and_noise(np.stack(grads[v, head])) for head in HEADS}}
-            for v, (name, gamma, baseline) in VARIANTS.items()]
+    rows = [{"key": v, "advantage": name, "gamma": gamma, "baseline": baseline,
+             **{head: signal_and_noise(np.stack(grads[v, head])) for head in HEADS}}
+            for v, (name, gamma, baseline) in variants.items()]
     result = {"run": str(cfg.run), "switch": switch, "iterations": [it for it, _ in batches],
               "attempts": int(sum(len(b.reward) for _, b in batches)), "variants": rows}
     if cfg.step_out is not None:
         depth = np.concatenate([b.depth for _, b in batches])
         states = depth[np.unique(np.linspace(0, len(depth) - 1, min(512, len(depth))).round().astype(int))]
-        source = first_phase(cfg.run, config)
         gradient = {v: np.mean(grads[v, "position_head"], axis=0) for v in VARIANTS}
         gradient[RANDOM] = np.random.default_rng(0).standard_normal(gradient["step"].shape)
         result["steps"] = [write_step(cfg.step_out / f"{advantage}-kl{kl:g}", source, model, states,
@@ -190,6 +193,7 @@ def write_step(out: Path, source: Path, model, states: np.ndarray, gradient: np.
 
     from hybridgrasp.policies.checkpoint import read_config, save_weights
     from hybridgrasp.policies.nets import preprocess
+    from hybridgrasp.train.run import SEEN_OBJECTS, TRAIN_CONFIG
 
     params = [p for name, p in model.named_parameters() if name.startswith("position_head")]
     base = [p.detach().clone() for p in params]
@@ -200,34 +204,35 @@ def write_step(out: Path, source: Path, model, states: np.ndarray, gradient: np.
         features = model.features(preprocess(states))
     before = position_maps(model, features, size)
 
-    def place(eta: float) -> float:
-        """Move the head eta along the direction; the mean KL of the maps from before."""
+    def place(eta: float):
+        """Move the head eta along the direction (0: back to the first phase); its maps there."""
         offset = 0
         with torch.no_grad():
             for p, b in zip(params, base, strict=True):
                 p.copy_(b + eta * direction[offset:offset + p.numel()].reshape(p.shape))
                 offset += p.numel()
-        after = position_maps(model, features, size)
+        return position_maps(model, features, size)
+
+    def distance(after) -> float:
+        """The mean KL of the maps ``after`` from the first phase's."""
         return float((before.exp() * (before - after)).sum(-1).mean())
 
     low, high = 0.0, 1e-3
-    while place(high) < kl and high < 1e6:
+    while distance(place(high)) < kl and high < 1e6:
         low, high = high, high * 2
     for _ in range(30):
         mid = (low + high) / 2
-        low, high = (mid, high) if place(mid) < kl else (low, mid)
-    reached = place(high)
-    after = position_maps(model, features, size)
+        low, high = (mid, high) if distance(place(mid)) < kl else (low, mid)
+    after = place(high)
+    reached = distance(after)
     norm = float(torch.cat([b.reshape(-1) for b in base]).norm())
     out.mkdir(parents=True, exist_ok=True)
-    for name in ("train_config.json", "objects.json"):
+    for name in (TRAIN_CONFIG, SEEN_OBJECTS):
         if (source / name).is_file():
             shutil.copy2(source / name, out / name)
     save_weights(out, model.state_dict(), {**read_config(source), "noise_step": {"from": str(source), **record}})
     entropy = [float(-(m.exp() * m).sum(-1).mean()) for m in (before, after)]
-    with torch.no_grad():
-        for p, b in zip(params, base, strict=True):
-            p.copy_(b)
+    place(0.0)
     return {"out": str(out), **record, "reached_kl": reached, "moved": high / norm, "states": len(states),
             "argmax_changed": float((before.argmax(-1) != after.argmax(-1)).float().mean()),
             "entropy_before": entropy[0], "entropy_after": entropy[1]}
