@@ -48,20 +48,39 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     from hybridgrasp.policies.hpg import load_actor
 
     rounds = [e for e in read_episodes(sorted((tmp_path / "h").glob("rollouts-*.mcap"))) if e.planner == "hpg"]
-    steps = []
-    for it in (2, 3):
-        model, _ = load_actor(tmp_path / "h" / "first-phase")
-        freeze_encoder(model)
-        before = {k: v.clone() for k, v in model.state_dict().items()}
-        heads = [p for p in model.parameters() if p.requires_grad]
-        pg_step(model, torch.optim.SGD(heads, lr=1.0), hpg.Batch.of([e for e in rounds if e.iteration == it]), FROZEN,
-                cfg.sigma_end, AngleTerm(), cfg.gamma, "batch")
-        position = [k for k in model.state_dict() if k.startswith("position_head")]
-        steps.append(torch.cat([(before[k] - model.state_dict()[k]).reshape(-1) for k in position]).numpy())
-    cosine = steps[0] @ steps[1] / np.linalg.norm(steps[0]) / np.linalg.norm(steps[1])
+
+    def sgd_steps(baseline, critic=None):
+        """The position head's SGD step of lr 1 from the first phase on each online batch."""
+        steps = []
+        for it in (2, 3):
+            model, _ = load_actor(tmp_path / "h" / "first-phase")
+            freeze_encoder(model)
+            before = {k: v.clone() for k, v in model.state_dict().items()}
+            heads = [p for p in model.parameters() if p.requires_grad]
+            pg_step(model, torch.optim.SGD(heads, lr=1.0), hpg.Batch.of([e for e in rounds if e.iteration == it]),
+                    FROZEN, cfg.sigma_end, AngleTerm(), cfg.gamma, baseline, critic)
+            position = [k for k in model.state_dict() if k.startswith("position_head")]
+            steps.append(torch.cat([(before[k] - model.state_dict()[k]).reshape(-1) for k in position]).numpy())
+        return steps, position
+
+    def cosine(a, b):
+        return a @ b / np.linalg.norm(a) / np.linalg.norm(b)
+
+    steps, position = sgd_steps("batch")
     eq7 = result["variants"][0]
-    assert eq7["baseline"] == "batch" and eq7["position_head"]["halves_cosine"] == pytest.approx(cosine, abs=1e-4)
+    assert eq7["baseline"] == "batch" and eq7["position_head"]["halves_cosine"] == pytest.approx(cosine(*steps),
+                                                                                                 abs=1e-4)
     assert eq7["position_head"]["batches"] == 2
+    # --critic: a fourth advantage, the TD errors `train hpg --baseline critic` steps on
+    from hybridgrasp.train.hpg import CriticCredit
+    from tests.train.test_pg import saved_critic
+
+    critic = saved_critic(tmp_path / "c")
+    with_critic = measure(NoiseConfig(tmp_path / "h", critic=critic))
+    row = with_critic["variants"][-1]
+    assert [r["key"] for r in with_critic["variants"]] == ["batch", "step", "immediate", "critic"]
+    assert row["gamma"] == 0.5 and row["position_head"]["halves_cosine"] == pytest.approx(
+        cosine(*sgd_steps("critic", CriticCredit(critic))[0]), abs=1e-4)
     assert main(["train", "noise", str(tmp_path / "h")]) == 0
     assert "batches for signal = noise" in capsys.readouterr().out
     # --step-out: the first phase with its position head moved down the mean gradient to a KL of 0.01

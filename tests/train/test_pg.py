@@ -594,3 +594,93 @@ def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exact
     train_pg(tiny(tmp_path / "a", sim=pile, gamma=0.9, resume=True), "hpg")
     resumed, straight = weights(tmp_path / "a"), weights(tmp_path / "b")
     assert all(torch.equal(resumed[k], straight[k]) for k in straight)
+
+
+def saved_critic(run, q_max: float = 2.0):
+    """An untrained `train hac` network saved as a run directory (its values are what CriticCredit reads)."""
+    from hybridgrasp.policies.checkpoint import save_weights
+    from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic
+
+    torch.manual_seed(3)
+    model = HybridCritic(q_max=q_max)
+    save_weights(run, model.state_dict(), {"architecture": ARCHITECTURE, "hidden": 64, "upsample": "resize",
+                                           "q_max": q_max})
+    return run
+
+
+def test_td_advantages_by_hand():
+    """--baseline critic: a round of 3 attempts (fail, success, success) and a single grasp, V = 0.8, 1.0, 0.4,
+    0.6, gamma 0.5: r + 0.5 V(next) - V, no next value at a round's end, centred on the batch mean."""
+    from hybridgrasp.train.hpg import next_in_episode, td_advantages
+
+    episode = np.array([4, 4, 4, 9])
+    assert next_in_episode(episode).tolist() == [1, 2, -1, -1]
+    delta = [0 + 0.5 * 1.0 - 0.8, 1 + 0.5 * 0.4 - 1.0, 1 - 0.4, 1 - 0.6]  # -0.3, 0.2, 0.6, 0.4: mean 0.225
+    got = td_advantages(np.array([0.0, 1, 1, 1]), episode, np.array([0.8, 1.0, 0.4, 0.6]), 0.5)
+    assert got.tolist() == pytest.approx([d - 0.225 for d in delta])
+    assert next_in_episode(np.array([2, 2, 5, 5, 5])).tolist() == [1, -1, 3, 4, -1]
+
+
+def test_the_critic_credit_reads_its_runs_greedy_value_and_discount(tmp_path):
+    """CriticCredit: V(s) = max_p Q(s, p, x_p(s)) of the `train hac` network over its feature grid, gamma
+    1 - 1 / Q_max; the frozen phase's advantages are its TD errors, the first phase's still reward-to-go."""
+    from hybridgrasp.policies.hac import load_critic
+    from hybridgrasp.train.hpg import CriticCredit, td_advantages
+
+    credit = CriticCredit(saved_critic(tmp_path / "c", q_max=2.0))
+    assert credit.gamma == 0.5
+    depth = np.random.default_rng(0).uniform(0.5, 0.6, (3, 32, 32)).astype(np.float32)
+    model, _ = load_critic(tmp_path / "c")
+    with torch.no_grad():
+        q, _ = model.grid(model.features(preprocess(depth)))
+    value = credit.values(depth)
+    assert value == pytest.approx(q.max(-1).values.double().numpy()) and np.ptp(value) > 0
+    batch = Batch(depth, np.zeros(3, int), np.zeros(3), np.array([0.0, 1, 1]), np.array([0, 0, 1]))
+    assert advantages(batch, FROZEN, baseline="critic", critic=credit).tolist() == pytest.approx(
+        td_advantages(batch.reward, batch.episode, value, 0.5).tolist())
+    assert advantages(batch, PRETRAIN, baseline="critic", critic=credit).tolist() == [1.0, 1.0, 1.0]
+    with pytest.raises(ValueError, match="--critic"):
+        advantages(batch, FROZEN, baseline="critic")
+    assert CriticCredit(saved_critic(tmp_path / "single", q_max=1.0)).gamma == 0.0  # a critic of single grasps
+
+
+def test_baseline_critic_and_critic_go_together_and_a_missing_critic_is_one_line(tmp_path, capsys):
+    from hybridgrasp.cli import main
+
+    with pytest.raises(ValueError, match="go together"):
+        TrainHPGConfig(baseline="critic")
+    with pytest.raises(ValueError, match="go together"):
+        TrainHPGConfig(critic=tmp_path)
+    assert main(["train", "hpg", "--baseline", "critic", "--critic", str(tmp_path / "no-such-run"), "--iterations",
+                 "2", "--sim.scene.image-size", "32", "--out", str(tmp_path / "h"), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no-such-run" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+@pytest.mark.slow
+def test_an_online_phase_credited_by_a_critic_branches_from_a_first_phase_in_clutter(tmp_path):
+    """train hpg --baseline critic --critic RUN on pile rounds, branched from a first phase: its online step on
+    each iteration's rounds is pg_step's with the critic's TD errors, and it differs from the batch baseline's."""
+    from hybridgrasp.logs.reader import read_episodes
+    from hybridgrasp.policies.hpg import load_actor
+    from hybridgrasp.train.hpg import CriticCredit, second_phase
+    from hybridgrasp.train.run import load_training_state
+
+    pile = SimConfig(scene=SceneConfig(image_size=32, layout="pile", num_objects=3))
+    train_pg(tiny(tmp_path / "h", sim=pile, iterations=3), "hpg")  # the switch at 2 (round(0.5 * 3))
+    critic = saved_critic(tmp_path / "c")
+    cfg = tiny(tmp_path / "k", sim=pile, iterations=3, baseline="critic", critic=critic, branch_from=tmp_path / "h")
+    train_pg(cfg, "hpg")
+    train_pg(tiny(tmp_path / "b", sim=pile, iterations=3, branch_from=tmp_path / "h"), "hpg")
+    rounds = [e for e in read_episodes(sorted((tmp_path / "k").glob("rollouts-*.mcap")))
+              if e.planner == "hpg" and e.iteration == 2]
+    assert any(len(e.steps) > 1 for e in rounds)  # rounds of several attempts: V(s_t+1) enters the credit
+    model, _ = load_actor(tmp_path / "h" / "first-phase")
+    optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    load_training_state(tmp_path / "h" / "first-phase", optimizer)  # Adam's moments at the switch
+    second_phase(cfg, model, optimizer)
+    pg_step(model, optimizer, Batch.of(rounds), FROZEN, sigma(cfg, 2), AngleTerm(), cfg.gamma, "critic",
+            CriticCredit(critic))
+    got, other = weights(tmp_path / "k"), weights(tmp_path / "b")
+    assert all(torch.allclose(got[k], v, atol=1e-6) for k, v in model.state_dict().items())
+    assert any(not torch.equal(got[k], other[k]) for k in got if k.startswith("position_head"))

@@ -13,7 +13,8 @@ online batches a run logged, with the heads' weights held at the switch (the kep
   direction (near 0: each half's mean is mostly its own noise).
 
 For three advantages on the same grasps (the run's return less Eq. 7's batch mean, less the mean per attempt
-number, and the grasp's own reward less that mean), each head apart. The rounds were collected by the online
+number, and the grasp's own reward less that mean), and with --critic a fourth (each grasp's TD error under a
+`train hac` critic, as `train hpg --baseline critic`), each head apart. The rounds were collected by the online
 policy as it moved, which the recipe's small steps keep close to the first phase (docs/results.md measures how
 close).
 """
@@ -33,6 +34,8 @@ VARIANTS = {"batch": ("reward-to-go less the batch mean (Eq. 7)", None, "batch")
             "step": ("reward-to-go less the mean per attempt number", None, "step"),
             "immediate": ("the grasp's own reward less the mean per attempt number", 0.0, "step")}
 """The advantages compared: (name, gamma, baseline); gamma None: the run's own (the paper's 1)."""
+CRITIC = ("critic", ("the grasp's TD error under --critic, less the batch mean", None, "critic"))
+"""The fourth, with --critic."""
 HEADS = ("position_head", "angle_head")
 RANDOM = "random"
 """--step-advantage's control: a seeded random direction instead of a mean gradient."""
@@ -58,6 +61,8 @@ class NoiseConfig(Validated):
     step_kl: tuple[float, ...] = (0.01, 0.1)
     """How far each step goes: the mean KL divergence (nats) of the position map after it from the map before,
     over up to 512 of the online states."""
+    critic: Path | None = None
+    """A `train hac` run: also measure (and --step-advantage critic follows) the TD errors under its critic."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -65,9 +70,13 @@ class NoiseConfig(Validated):
         if self.limit is not None:
             require_int("limit", self.limit, 2)
         for advantage in self.step_advantage:
-            require_choice("step_advantage", advantage, (*VARIANTS, RANDOM))
+            require_choice("step_advantage", advantage, (*self.variants(), RANDOM))
         for kl in self.step_kl:
             require_positive("step_kl", kl)
+
+    def variants(self) -> dict:
+        """The advantages measured: VARIANTS, and with --critic the critic's."""
+        return dict(VARIANTS) | (dict([CRITIC]) if self.critic is not None else {})
 
 
 def signal_and_noise(gradients: np.ndarray) -> dict:
@@ -128,7 +137,15 @@ def measure(cfg: NoiseConfig) -> dict:
     from hybridgrasp.policies.nets import preprocess
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
-    from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder, policy_loss
+    from hybridgrasp.train.hpg import (
+        FROZEN,
+        AngleTerm,
+        CriticCredit,
+        JawFootprint,
+        advantages,
+        freeze_encoder,
+        policy_loss,
+    )
     from hybridgrasp.train.run import read_metrics
 
     config, source, switch, batches = online_batches(cfg.run, cfg.limit)
@@ -140,16 +157,19 @@ def measure(cfg: NoiseConfig) -> dict:
         footprint = JawFootprint(make_camera(sim), sim.gripper)
     angle = AngleTerm(config.get("angle_step", "score"), footprint)
     recorded = {r["iteration"]: r["sigma"] for r in read_metrics(cfg.run, key="iteration")}
+    critic = None if cfg.critic is None else CriticCredit(cfg.critic)
     variants = {v: (name, config.get("gamma", 1.0) if gamma is None else gamma, baseline)  # the run's gamma resolved
-                for v, (name, gamma, baseline) in VARIANTS.items()}
+                for v, (name, gamma, baseline) in cfg.variants().items()}
+    if critic is not None:
+        variants["critic"] = (variants["critic"][0], critic.gamma, "critic")
     params = {head: [p for name, p in model.named_parameters() if name.startswith(head)] for head in HEADS}
-    grads = {(v, head): [] for v in VARIANTS for head in HEADS}
+    grads = {(v, head): [] for v in variants for head in HEADS}
     for it, batch in batches:
         sigma = float(recorded.get(it, config.get("sigma_end", 0.1)))  # the angle's sigma the update used
         with torch.no_grad():
             features = model.features(preprocess(batch.depth))  # the encoder is frozen: once for every advantage
         for v, (_, gamma, baseline) in variants.items():
-            adv = advantages(batch, FROZEN, gamma, baseline)
+            adv = advantages(batch, FROZEN, gamma, baseline, critic)
             model.zero_grad(set_to_none=True)
             loss, _ = policy_loss(model, batch, adv, sigma, angle, features)
             if loss is not None:
@@ -165,7 +185,7 @@ def measure(cfg: NoiseConfig) -> dict:
     if cfg.step_out is not None:
         depth = np.concatenate([b.depth for _, b in batches])
         states = depth[np.unique(np.linspace(0, len(depth) - 1, min(512, len(depth))).round().astype(int))]
-        gradient = {v: np.mean(grads[v, "position_head"], axis=0) for v in VARIANTS}
+        gradient = {v: np.mean(grads[v, "position_head"], axis=0) for v in variants}
         gradient[RANDOM] = np.random.default_rng(0).standard_normal(gradient["step"].shape)
         result["steps"] = [write_step(cfg.step_out / f"{advantage}-kl{kl:g}", source, model, states,
                                       gradient[advantage], kl, {"advantage": advantage, "kl": kl})
