@@ -8,7 +8,16 @@ import torch
 from safetensors.torch import load_file
 
 from hybridgrasp.cli import main
-from hybridgrasp.train.noise import NoiseConfig, measure, signal_and_noise
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.train.hpg import Batch
+from hybridgrasp.train.noise import (
+    CriticCredit,
+    NoiseConfig,
+    measure,
+    next_in_episode,
+    signal_and_noise,
+    td_advantages,
+)
 from hybridgrasp.train.recipes import TrainHPGConfig
 from tests.train.test_pg import TINY
 
@@ -27,6 +36,48 @@ def test_signal_and_noise_by_hand():
     assert pure["halves_cosine"] == pytest.approx(-1)  # even batches' mean (0.5, 0.5), odd ones' the opposite
 
 
+def saved_critic(run, q_max: float = 2.0):
+    """An untrained `train hac` network saved as a run directory (its values are what CriticCredit reads)."""
+    from hybridgrasp.policies.checkpoint import save_weights
+    from hybridgrasp.policies.hac import ARCHITECTURE, HybridCritic
+
+    torch.manual_seed(3)
+    model = HybridCritic(q_max=q_max)
+    save_weights(run, model.state_dict(), {"architecture": ARCHITECTURE, "hidden": 64, "upsample": "resize",
+                                           "q_max": q_max})
+    return run
+
+
+def test_td_advantages_by_hand():
+    """The critic's credit: a round of 3 attempts (fail, success, success) and a single grasp, V = 0.8, 1.0, 0.4,
+    0.6, gamma 0.5: r + 0.5 V(next) - V, no next value at a round's end, centred on the batch mean."""
+    episode = np.array([4, 4, 4, 9])
+    assert next_in_episode(episode).tolist() == [1, 2, -1, -1]
+    delta = [0 + 0.5 * 1.0 - 0.8, 1 + 0.5 * 0.4 - 1.0, 1 - 0.4, 1 - 0.6]  # -0.3, 0.2, 0.6, 0.4: mean 0.225
+    got = td_advantages(np.array([0.0, 1, 1, 1]), episode, np.array([0.8, 1.0, 0.4, 0.6]), 0.5)
+    assert got.tolist() == pytest.approx([d - 0.225 for d in delta])
+    assert next_in_episode(np.array([2, 2, 5, 5, 5])).tolist() == [1, -1, 3, 4, -1]
+
+
+def test_the_critic_credit_reads_its_runs_greedy_value_and_discount(tmp_path):
+    """CriticCredit: V(s) = max_p Q(s, p, x_p(s)) of the `train hac` network over its feature grid, gamma
+    1 - 1 / Q_max, and a batch's advantages its TD errors under them."""
+    from hybridgrasp.policies.hac import load_critic
+
+    credit = CriticCredit(saved_critic(tmp_path / "c", q_max=2.0))
+    assert credit.gamma == 0.5
+    depth = np.random.default_rng(0).uniform(0.5, 0.6, (3, 32, 32)).astype(np.float32)
+    model, _ = load_critic(tmp_path / "c")
+    with torch.no_grad():
+        q, _ = model.grid(model.features(preprocess(depth)))
+    value = credit.values(depth)
+    assert value == pytest.approx(q.max(-1).values.double().numpy()) and np.ptp(value) > 0
+    batch = Batch(depth, np.zeros(3, int), np.zeros(3), np.array([0.0, 1, 1]), np.array([0, 0, 1]))
+    assert credit.advantages(batch).tolist() == pytest.approx(
+        td_advantages(batch.reward, batch.episode, value, 0.5).tolist())
+    assert CriticCredit(saved_critic(tmp_path / "single", q_max=1.0)).gamma == 0.0  # a critic of single grasps
+
+
 @pytest.mark.slow
 def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_update_follows(tmp_path, monkeypatch,
                                                                                              capsys):
@@ -34,7 +85,7 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     online batches' gradients, as `train noise` measures them, are the steps a plain SGD update of lr 1 would
     take from the first phase (their cosine, which is the halves' cosine with two batches)."""
     from hybridgrasp.train import hpg
-    from hybridgrasp.train.hpg import FROZEN, AngleTerm, freeze_encoder, pg_step
+    from hybridgrasp.train.hpg import FROZEN, AngleTerm, freeze_encoder, pg_step, policy_loss
 
     real = hpg.Batch.of
     monkeypatch.setattr(hpg.Batch, "of", lambda episodes: dataclasses.replace(
@@ -49,16 +100,21 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
 
     rounds = [e for e in read_episodes(sorted((tmp_path / "h").glob("rollouts-*.mcap"))) if e.planner == "hpg"]
 
-    def sgd_steps(baseline, critic=None):
-        """The position head's SGD step of lr 1 from the first phase on each online batch."""
+    def sgd_steps(credit=None):
+        """The position head's SGD step of lr 1 from the first phase on each online batch: pg_step's with Eq. 7's
+        batch mean, or on Eq. 5's loss under ``credit(batch)``'s advantages."""
         steps = []
         for it in (2, 3):
             model, _ = load_actor(tmp_path / "h" / "first-phase")
             freeze_encoder(model)
             before = {k: v.clone() for k, v in model.state_dict().items()}
             heads = [p for p in model.parameters() if p.requires_grad]
-            pg_step(model, torch.optim.SGD(heads, lr=1.0), hpg.Batch.of([e for e in rounds if e.iteration == it]),
-                    FROZEN, cfg.sigma_end, AngleTerm(), cfg.gamma, baseline, critic)
+            optimizer, batch = torch.optim.SGD(heads, lr=1.0), hpg.Batch.of([e for e in rounds if e.iteration == it])
+            if credit is None:
+                pg_step(model, optimizer, batch, FROZEN, cfg.sigma_end, AngleTerm(), cfg.gamma, "batch")
+            else:
+                policy_loss(model, batch, credit(batch), cfg.sigma_end, AngleTerm())[0].backward()
+                optimizer.step()
             position = [k for k in model.state_dict() if k.startswith("position_head")]
             steps.append(torch.cat([(before[k] - model.state_dict()[k]).reshape(-1) for k in position]).numpy())
         return steps, position
@@ -66,21 +122,18 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     def cosine(a, b):
         return a @ b / np.linalg.norm(a) / np.linalg.norm(b)
 
-    steps, position = sgd_steps("batch")
+    steps, position = sgd_steps()
     eq7 = result["variants"][0]
     assert eq7["baseline"] == "batch" and eq7["position_head"]["halves_cosine"] == pytest.approx(cosine(*steps),
                                                                                                  abs=1e-4)
     assert eq7["position_head"]["batches"] == 2
-    # --critic: a fourth advantage, the TD errors `train hpg --baseline critic` steps on
-    from hybridgrasp.train.hpg import CriticCredit
-    from tests.train.test_pg import saved_critic
-
+    # --critic: a fourth advantage, each grasp's TD error under a `train hac` critic
     critic = saved_critic(tmp_path / "c")
     with_critic = measure(NoiseConfig(tmp_path / "h", critic=critic))
     row = with_critic["variants"][-1]
     assert [r["key"] for r in with_critic["variants"]] == ["batch", "step", "immediate", "critic"]
     assert row["gamma"] == 0.5 and row["position_head"]["halves_cosine"] == pytest.approx(
-        cosine(*sgd_steps("critic", CriticCredit(critic))[0]), abs=1e-4)
+        cosine(*sgd_steps(CriticCredit(critic).advantages)[0]), abs=1e-4)
     assert main(["train", "noise", str(tmp_path / "h")]) == 0
     assert "batches for signal = noise" in capsys.readouterr().out
     # --step-out: the first phase with its position head moved down the mean gradient to a KL of 0.01
@@ -111,3 +164,11 @@ def test_train_noise_refuses_what_is_not_a_run_past_its_switch(tmp_path, capsys)
     assert main(["train", "noise", str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err.strip()
     assert "nothing" in err and "Traceback" not in err and len(err.splitlines()) == 1
+    with pytest.raises(ValueError, match="step_advantage"):  # the critic's step needs --critic
+        NoiseConfig(tmp_path, step_advantage=("critic",))
+
+
+def test_a_missing_critic_is_one_line(tmp_path, capsys):
+    assert main(["train", "noise", str(tmp_path), "--critic", str(tmp_path / "no-such-run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no-such-run" in err and "Traceback" not in err and len(err.splitlines()) == 1

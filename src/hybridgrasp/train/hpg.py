@@ -3,7 +3,7 @@
 1. Schedules (section 3): heuristic epsilon-greedy exploration decaying over the first 30 % of iterations,
    the angle's sigma with it, and H-PG's switch.
 2. A batch of grasps and its advantages: reward-to-go (Eq. 6), then, after the switch, centred on the batch
-   mean (Eq. 7), or (--baseline critic) each grasp's one-step TD advantage under a `train hac` critic.
+   mean (Eq. 7).
 3. The update (Eqs. 4-5): one REINFORCE step on log pi(p|s) + w log pi(phi|s, p), the angle term read at the
    grasp's pixel (Eq. 4) or over its jaw footprint (our deviation, docs/hpg.md).
 4. The two phases (section 4.2): all weights learn, then the encoder freezes and only the heads learn.
@@ -44,9 +44,9 @@ PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
 RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline", "critic")
-"""A branch may also set --frozen-lr, --baseline and --critic: they act only after the switch, which the first
-phase never saw."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline")
+"""A branch may also set --frozen-lr and --baseline: they act only after the switch, which the first phase never
+saw."""
 
 
 # 1. Schedules ----------------------------------------------------------------------------------------------
@@ -133,61 +133,9 @@ def centred_by_step(returns: np.ndarray, episode: np.ndarray) -> np.ndarray:
     return out
 
 
-def next_in_episode(episode: np.ndarray) -> np.ndarray:
-    """Each row's next attempt in its episode (rows of an episode are in time order), -1 at an episode's end."""
-    out = np.full(len(episode), -1, dtype=np.int64)
-    for e in np.unique(episode):
-        idx = np.flatnonzero(episode == e)
-        out[idx[:-1]] = idx[1:]
-    return out
-
-
-def td_advantages(reward: np.ndarray, episode: np.ndarray, value: np.ndarray, gamma: float) -> np.ndarray:
-    """Each grasp's one-step TD error r_t + gamma V(s_t+1) - V(s_t) (V(s_t+1) = 0 at a round's end, as the
-    critic's own target), centred on the batch mean as Eq. 7 centres returns."""
-    nxt = next_in_episode(episode)
-    after = np.where(nxt >= 0, np.asarray(value, dtype=np.float64)[np.maximum(nxt, 0)], 0.0)
-    return centred(np.asarray(reward, dtype=np.float64) + gamma * after - np.asarray(value, dtype=np.float64))
-
-
-class CriticCredit:
-    """--baseline critic: each online grasp's credit from a `train hac` run's critic (the network it acts with),
-    V(s) = max_p Q(s, p, x_p(s)) over the feature grid (the value its own target bootstraps from), and
-    gamma = 1 - 1 / Q_max, the critic's own discount (0 for a critic of single grasps). The TD error uses the
-    grasp's own reward and the next state its attempt left; a failure that scattered the pile is charged for
-    what it left, a success for nothing after it. V(s_t) is a baseline (it does not depend on the action); the
-    bootstrapped V(s_t+1) is the critic's greedy value, not the sampling policy's: a bias traded for the
-    reward-to-go's noise (docs/hpg.md)."""
-
-    CHUNK = 64
-
-    def __init__(self, run: Path) -> None:
-        from hybridgrasp.policies.hac import load_critic
-
-        self.model, meta = load_critic(Path(run))
-        self.model.eval()
-        self.gamma = 1.0 - 1.0 / float(meta.get("q_max", 1.0))
-
-    @torch.inference_mode()
-    def values(self, depth: np.ndarray) -> np.ndarray:
-        """V(s) of each (N, H, W) depth image."""
-        out = [self.model.grid(self.model.features(preprocess(depth[i:i + self.CHUNK])))[0].amax(-1)
-               for i in range(0, len(depth), self.CHUNK)]
-        return torch.cat(out).double().numpy()
-
-    def advantages(self, batch: Batch) -> np.ndarray:
-        return td_advantages(batch.reward, batch.episode, self.values(batch.depth), self.gamma)
-
-
-def advantages(batch: Batch, phase: str, gamma: float = 1.0, baseline: str = "batch",
-               critic: CriticCredit | None = None) -> np.ndarray:
+def advantages(batch: Batch, phase: str, gamma: float = 1.0, baseline: str = "batch") -> np.ndarray:
     """Eq. 6 (reward-to-go within each episode, discounted by ``gamma``); in the frozen phase, Eq. 7 (centred
-    on the batch mean; ``baseline`` "step": on the mean at the same attempt number of a round; "critic": the
-    critic's TD errors instead of returns)."""
-    if phase == FROZEN and baseline == "critic":
-        if critic is None:
-            raise ValueError("--baseline critic needs a critic (--critic RUN)")
-        return critic.advantages(batch)
+    on the batch mean; ``baseline`` "step": on the mean at the same attempt number of a round)."""
     if batch.returns is not None:
         out = np.asarray(batch.returns, dtype=np.float64)
     else:
@@ -284,10 +232,9 @@ def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: fl
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch",
-            critic: CriticCredit | None = None) -> dict:
+            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch") -> dict:
     """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
-    adv_all = advantages(batch, phase, gamma, baseline, critic)
+    adv_all = advantages(batch, phase, gamma, baseline)
     model.train()
     loss, parts = policy_loss(model, batch, adv_all, sigma, angle)
     if loss is None:
@@ -383,8 +330,6 @@ class Trainer:
         self.angle_term = AngleTerm(cfg.angle_step, footprint)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})
         self.stream = None
-        critic = getattr(cfg, "critic", None)
-        self.critic = None if critic is None else CriticCredit(critic)
 
     def start(self) -> int:
         """The first iteration to run: 0, the last checkpoint's when resuming, the switch when branching."""
@@ -427,7 +372,7 @@ class Trainer:
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
         stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma,
-                        getattr(cfg, "baseline", "batch"), self.critic)
+                        getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:

@@ -13,8 +13,8 @@ online batches a run logged, with the heads' weights held at the switch (the kep
   direction (near 0: each half's mean is mostly its own noise).
 
 For three advantages on the same grasps (the run's return less Eq. 7's batch mean, less the mean per attempt
-number, and the grasp's own reward less that mean), and with --critic a fourth (each grasp's TD error under a
-`train hac` critic, as `train hpg --baseline critic`), each head apart. The rounds were collected by the online
+number, and the grasp's own reward less that mean), and with --critic a fourth (each grasp's one-step TD error
+under a `train hac` critic, ``CriticCredit``), each head apart. The rounds were collected by the online
 policy as it moved, which the recipe's small steps keep close to the first phase (docs/results.md measures how
 close).
 """
@@ -34,7 +34,7 @@ VARIANTS = {"batch": ("reward-to-go less the batch mean (Eq. 7)", None, "batch")
             "step": ("reward-to-go less the mean per attempt number", None, "step"),
             "immediate": ("the grasp's own reward less the mean per attempt number", 0.0, "step")}
 """The advantages compared: (name, gamma, baseline); gamma None: the run's own (the paper's 1)."""
-CRITIC = ("critic", ("the grasp's TD error under --critic, less the batch mean", None, "critic"))
+CRITIC = ("critic", ("the grasp's TD error under --critic, less the batch mean", None, "batch"))
 """The fourth, with --critic."""
 HEADS = ("position_head", "angle_head")
 RANDOM = "random"
@@ -93,6 +93,59 @@ def signal_and_noise(gradients: np.ndarray) -> dict:
             "halves_cosine": float(even @ odd / norms) if norms > 0 else None}
 
 
+def next_in_episode(episode: np.ndarray) -> np.ndarray:
+    """Each row's next attempt in its episode (rows of an episode are in time order), -1 at an episode's end."""
+    out = np.full(len(episode), -1, dtype=np.int64)
+    for e in np.unique(episode):
+        idx = np.flatnonzero(episode == e)
+        out[idx[:-1]] = idx[1:]
+    return out
+
+
+def td_advantages(reward: np.ndarray, episode: np.ndarray, value: np.ndarray, gamma: float) -> np.ndarray:
+    """Each grasp's one-step TD error r_t + gamma V(s_t+1) - V(s_t) (V(s_t+1) = 0 at a round's end, as the
+    critic's own target), centred on the batch mean as Eq. 7 centres returns."""
+    from hybridgrasp.train.hpg import centred
+
+    value = np.asarray(value, dtype=np.float64)
+    nxt = next_in_episode(episode)
+    after = np.where(nxt >= 0, value[np.maximum(nxt, 0)], 0.0)
+    return centred(np.asarray(reward, dtype=np.float64) + gamma * after - value)
+
+
+class CriticCredit:
+    """--critic: each online grasp's credit from a `train hac` run's critic (the network it acts with),
+    V(s) = max_p Q(s, p, x_p(s)) over the feature grid (the value its own target bootstraps from), and
+    gamma = 1 - 1 / Q_max, the critic's own discount (0 for a critic of single grasps). The TD error uses the
+    grasp's own reward and the scene its attempt left, so a failure that scattered the pile is charged for what
+    it left. V(s_t) is a baseline (it does not depend on the action); the bootstrapped V(s_t+1) is the
+    critic's greedy value, not the sampling policy's: a bias traded for the reward-to-go's noise. (`train hpg
+    --baseline critic` stepped on it, measured and removed: docs/results.md.)"""
+
+    CHUNK = 64
+
+    def __init__(self, run: Path) -> None:
+        from hybridgrasp.policies.hac import load_critic
+
+        self.model, meta = load_critic(Path(run))
+        self.model.eval()
+        self.gamma = 1.0 - 1.0 / float(meta.get("q_max", 1.0))
+
+    def values(self, depth: np.ndarray) -> np.ndarray:
+        """V(s) of each (N, H, W) depth image."""
+        import torch
+
+        from hybridgrasp.policies.nets import preprocess
+
+        with torch.inference_mode():
+            out = [self.model.grid(self.model.features(preprocess(depth[i:i + self.CHUNK])))[0].amax(-1)
+                   for i in range(0, len(depth), self.CHUNK)]
+        return torch.cat(out).double().numpy()
+
+    def advantages(self, batch) -> np.ndarray:
+        return td_advantages(batch.reward, batch.episode, self.values(batch.depth), self.gamma)
+
+
 def first_phase(run: Path, config: dict) -> Path:
     """The run's kept checkpoint at the switch: its own, or for a branch its source's."""
     from hybridgrasp.errors import UserError
@@ -137,17 +190,10 @@ def measure(cfg: NoiseConfig) -> dict:
     from hybridgrasp.policies.nets import preprocess
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
-    from hybridgrasp.train.hpg import (
-        FROZEN,
-        AngleTerm,
-        CriticCredit,
-        JawFootprint,
-        advantages,
-        freeze_encoder,
-        policy_loss,
-    )
+    from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder, policy_loss
     from hybridgrasp.train.run import read_metrics
 
+    critic = None if cfg.critic is None else CriticCredit(cfg.critic)  # before the logs: a bad path fails at once
     config, source, switch, batches = online_batches(cfg.run, cfg.limit)
     model, _ = load_actor(source)
     freeze_encoder(model)
@@ -157,11 +203,10 @@ def measure(cfg: NoiseConfig) -> dict:
         footprint = JawFootprint(make_camera(sim), sim.gripper)
     angle = AngleTerm(config.get("angle_step", "score"), footprint)
     recorded = {r["iteration"]: r["sigma"] for r in read_metrics(cfg.run, key="iteration")}
-    critic = None if cfg.critic is None else CriticCredit(cfg.critic)
     variants = {v: (name, config.get("gamma", 1.0) if gamma is None else gamma, baseline)  # the run's gamma resolved
                 for v, (name, gamma, baseline) in cfg.variants().items()}
     if critic is not None:
-        variants["critic"] = (variants["critic"][0], critic.gamma, "critic")
+        variants["critic"] = (variants["critic"][0], critic.gamma, "batch")  # centred on the batch mean
     params = {head: [p for name, p in model.named_parameters() if name.startswith(head)] for head in HEADS}
     grads = {(v, head): [] for v in variants for head in HEADS}
     for it, batch in batches:
@@ -169,7 +214,7 @@ def measure(cfg: NoiseConfig) -> dict:
         with torch.no_grad():
             features = model.features(preprocess(batch.depth))  # the encoder is frozen: once for every advantage
         for v, (_, gamma, baseline) in variants.items():
-            adv = advantages(batch, FROZEN, gamma, baseline, critic)
+            adv = critic.advantages(batch) if v == "critic" else advantages(batch, FROZEN, gamma, baseline)
             model.zero_grad(set_to_none=True)
             loss, _ = policy_loss(model, batch, adv, sigma, angle, features)
             if loss is not None:

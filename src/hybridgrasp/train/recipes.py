@@ -19,7 +19,7 @@ from hybridgrasp.sim.config import SimConfig
 
 ANGLE_STEPS = ("score", "natural")
 ANGLE_TARGETS = ("pixel", "footprint")
-BASELINES = ("batch", "step", "critic")
+BASELINES = ("batch", "step")
 
 
 @dataclass(frozen=True)
@@ -172,10 +172,7 @@ class TrainHPGConfig(PGConfig):
     baseline: str = "batch"
     """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
     (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the
-    same as 'batch' on single objects), or 'critic': each grasp's one-step TD error under --critic's value
-    instead of its return, centred on the batch mean (docs/hpg.md)."""
-    critic: Path | None = None
-    """`train hac` run directory whose critic gives --baseline critic its values (the network the run acts with)."""
+    same as 'batch' on single objects)."""
     pretrain_batches: str | None = None
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
     directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
@@ -188,9 +185,6 @@ class TrainHPGConfig(PGConfig):
         if not 0.0 <= self.switch_fraction <= 1.0:
             raise ValueError(f"switch_fraction must be in [0, 1], got {self.switch_fraction}")
         require_choice("baseline", self.baseline, BASELINES)
-        if (self.baseline == "critic") != (self.critic is not None):
-            raise ValueError("--baseline critic and --critic RUN go together: the critic gives that baseline its "
-                             "values, and no other baseline reads one")
         if self.frozen_lr is not None:
             require_positive("frozen_lr", self.frozen_lr)
         if self.pretrain_batch is not None:
