@@ -204,9 +204,9 @@ def measure(cfg: NoiseConfig) -> dict:
     angle = AngleTerm(config.get("angle_step", "score"), footprint)
     recorded = {r["iteration"]: r["sigma"] for r in read_metrics(cfg.run, key="iteration")}
     variants = {v: (name, config.get("gamma", 1.0) if gamma is None else gamma, baseline)  # the run's gamma resolved
-                for v, (name, gamma, baseline) in cfg.variants().items()}
-    if critic is not None:
-        variants["critic"] = (variants["critic"][0], critic.gamma, "batch")  # centred on the batch mean
+                for v, (name, gamma, baseline) in VARIANTS.items()}
+    if critic is not None:  # its own discount, centred on the batch mean
+        variants[CRITIC[0]] = (CRITIC[1][0], critic.gamma, "batch")
     params = {head: [p for name, p in model.named_parameters() if name.startswith(head)] for head in HEADS}
     grads = {(v, head): [] for v in variants for head in HEADS}
     for it, batch in batches:
