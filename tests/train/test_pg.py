@@ -18,6 +18,7 @@ from hybridgrasp.train.hpg import (
     Batch,
     JawFootprint,
     advantages,
+    discount,
     epsilon,
     footprint_log_prob,
     freeze_encoder,
@@ -306,6 +307,8 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
     assert all(torch.equal(weights(tmp_path / "k")[k], straight[k]) for k in straight)
     with pytest.raises(UserError, match="--lr"):
         train_pg(tiny(tmp_path / "c", "vpg", branch_from=tmp_path / "h", lr=1e-3), "vpg")
+    with pytest.raises(UserError, match="--batch"):  # its first phase collected online: --batch fed it
+        train_pg(tiny(tmp_path / "c", branch_from=tmp_path / "h", batch=3), "hpg")
     # --frozen-lr acts only after the switch: an H-PG branch may set it, and its second phase differs
     train_pg(tiny(tmp_path / "f", branch_from=tmp_path / "h", frozen_lr=1e-5), "hpg")
     assert any(not torch.equal(weights(tmp_path / "f")[k], v) for k, v in weights(tmp_path / "h").items())
@@ -420,6 +423,19 @@ def test_pretrain_batches_replace_the_first_phase_only(tmp_path, monkeypatch):
     with pytest.raises(UserError, match="32x32"):
         train_pg(tiny(tmp_path / "q", pretrain_batches=tmp_path / "pg",
                       sim=SimConfig(scene=SceneConfig(image_size=48))), "hpg")
+    # a branch of it may collect more rounds per online iteration (its first phase's rows are --pretrain-batch's)
+    # and credit them with another discount: --frozen-gamma reaches Eq. 7's step after the switch only
+    from hybridgrasp.train import hpg
+
+    seen = []
+    monkeypatch.setattr(hpg, "pg_step", lambda *a: seen.append((a[3], a[6])) or {"loss": 0.0})
+    train_pg(tiny(tmp_path / "r", pretrain_batches=tmp_path / "pg", pretrain_batch=5, eval_every=4, batch=3,
+                  frozen_gamma=0.0, branch_from=tmp_path / "p"), "hpg")
+    assert seen == [(FROZEN, 0.0), (FROZEN, 0.0)]
+    episodes = [e for e in read_episodes(sorted((tmp_path / "r").glob("rollouts-*.mcap"))) if e.planner == "hpg"]
+    assert sorted(e.iteration for e in episodes) == [2, 2, 2, 3, 3, 3]
+    with pytest.raises(UserError, match="--batch 3"):  # without --pretrain-batch, --batch sizes its first phase
+        train_pg(tiny(tmp_path / "s", pretrain_batches=tmp_path / "pg", batch=3, branch_from=tmp_path / "p"), "hpg")
 
 
 def test_agreement_measures_pixel_and_angle_against_logged_successes(tmp_path):
@@ -536,6 +552,12 @@ def test_round_level_advantages_and_discounted_returns_by_hand():
     assert advantages(batch, FROZEN).tolist() == pytest.approx([0.6, 0.6, -0.4, -0.4, -0.4])
     # --baseline step: each return less the mean at its attempt number (first attempts: 2 and 1, mean 1.5)
     assert advantages(batch, FROZEN, baseline="step").tolist() == pytest.approx([0.5, 0, 0, 0, -0.5])
+    # --frozen-gamma 0: each attempt's own reward, less the mean at its attempt number (first attempts: 0 and 1)
+    assert advantages(batch, FROZEN, gamma=0.0, baseline="step").tolist() == pytest.approx([-0.5, 0, 0, 0, 0.5])
+    assert [discount(TrainHPGConfig(gamma=0.9, frozen_gamma=0.0), p) for p in (PRETRAIN, FROZEN)] == [0.9, 0.0]
+    assert discount(TrainHPGConfig(gamma=0.9), FROZEN) == 0.9
+    with pytest.raises(ValueError, match="frozen_gamma"):
+        TrainHPGConfig(frozen_gamma=1.5)
     single = Batch(np.zeros((3, 2, 2), np.float32), np.zeros(3, int), np.zeros(3), np.array([1.0, 0, 1]),
                    np.array([0, 1, 2]))
     assert advantages(single, FROZEN, baseline="step").tolist() == advantages(single, FROZEN).tolist()  # exactly

@@ -44,9 +44,16 @@ PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
 RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "baseline")
-"""A branch may also set --frozen-lr and --baseline: they act only after the switch, which the first phase never
-saw."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline")
+"""A branch may also set --frozen-lr, --frozen-gamma and --baseline: they act only after the switch, which the
+first phase never saw."""
+
+
+def branch_may_change(cfg: PGConfig) -> tuple[str, ...]:
+    """What a branch of ``cfg`` may set anew: BRANCH_MAY_CHANGE, and --batch where a logged first phase of its
+    own --pretrain-batch rows (itself checked) leaves --batch acting only on the online iterations."""
+    pinned = getattr(cfg, "pretrain_batches", None) is not None and getattr(cfg, "pretrain_batch", None) is not None
+    return (*BRANCH_MAY_CHANGE, "batch") if pinned else BRANCH_MAY_CHANGE
 
 
 # 1. Schedules ----------------------------------------------------------------------------------------------
@@ -54,6 +61,12 @@ saw."""
 def switch_iteration(cfg: PGConfig) -> int | None:
     """First iteration of H-PG's second phase (frozen encoder, Eq. 7); None for Vanilla-PG, which has none."""
     return round(cfg.switch_fraction * cfg.iterations) if isinstance(cfg, TrainHPGConfig) else None
+
+
+def discount(cfg: PGConfig, phase: str) -> float:
+    """The return's discount in ``phase``: --frozen-gamma after H-PG's switch where given, else --gamma."""
+    frozen = getattr(cfg, "frozen_gamma", None)
+    return frozen if phase == FROZEN and frozen is not None else cfg.gamma
 
 
 def phase_of(cfg: PGConfig, iteration: int) -> str:
@@ -339,7 +352,7 @@ class Trainer:
             if not (source / STATE).is_file():
                 raise UserError(f"cannot branch from {self.cfg.branch_from}: it has no {FIRST_PHASE}/ checkpoint "
                                 "(a run keeps one when it reaches its switch)")
-            start = self.run.branch(source, self.model, self.optimizer, BRANCH_MAY_CHANGE)
+            start = self.run.branch(source, self.model, self.optimizer, branch_may_change(self.cfg))
         start = start or 0
         self.run.prepare()
         if not self.run.checkpointed:  # a new or branched run: resumable before its first interval
@@ -371,7 +384,7 @@ class Trainer:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, cfg.gamma,
+        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, discount(cfg, phase),
                         getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}

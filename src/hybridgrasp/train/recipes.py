@@ -169,6 +169,9 @@ class TrainHPGConfig(PGConfig):
     frozen_lr: float | None = None
     """Learning rate of the heads after the switch (default: --lr). The second phase's centred advantages are
     noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
+    frozen_gamma: float | None = None
+    """Discount of the return after the switch (default: --gamma): 0 credits each clutter grasp with its own
+    reward only, a per-grasp credit with far less noise than the round's reward-to-go (docs/results.md)."""
     baseline: str = "batch"
     """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
     (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the
@@ -187,6 +190,8 @@ class TrainHPGConfig(PGConfig):
         require_choice("baseline", self.baseline, BASELINES)
         if self.frozen_lr is not None:
             require_positive("frozen_lr", self.frozen_lr)
+        if self.frozen_gamma is not None and not 0.0 <= self.frozen_gamma <= 1.0:
+            raise ValueError(f"frozen_gamma must be in [0, 1], got {self.frozen_gamma}")
         if self.pretrain_batch is not None:
             require_int("pretrain_batch", self.pretrain_batch, 1)
         if self.recipe == "ours" and self.pretrain_batches is None and self.branch_from is None:
