@@ -172,3 +172,17 @@ def test_a_missing_critic_is_one_line(tmp_path, capsys):
     assert main(["train", "noise", str(tmp_path), "--critic", str(tmp_path / "no-such-run")]) == 2
     err = capsys.readouterr().err.strip()
     assert "no-such-run" in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_only_the_segments_that_can_hold_the_online_iterations_are_read(tmp_path):
+    """A segment holds the iterations from its first to the next segment's: after a switch at 15, the segment
+    from 10 still holds 15-19, the one from 0 cannot."""
+    from hybridgrasp.train.run import segments, segments_from
+
+    for first in (20, 0, 10):
+        (tmp_path / f"rollouts-{first:05d}.mcap").touch()
+    assert [first for first, _ in segments(tmp_path)] == [0, 10, 20]
+    names = lambda it: [p.name for p in segments_from(tmp_path, it)]  # noqa: E731
+    assert names(15) == names(10) == ["rollouts-00010.mcap", "rollouts-00020.mcap"]
+    assert names(9) == ["rollouts-00000.mcap", "rollouts-00010.mcap", "rollouts-00020.mcap"]
+    assert names(99) == ["rollouts-00020.mcap"]

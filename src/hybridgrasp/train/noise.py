@@ -165,7 +165,7 @@ def online_batches(run: Path, limit: int | None):
     from hybridgrasp.errors import UserError
     from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.train.hpg import Batch
-    from hybridgrasp.train.run import STATE, TRAIN_CONFIG
+    from hybridgrasp.train.run import STATE, TRAIN_CONFIG, segments_from
 
     if not (run / TRAIN_CONFIG).is_file():
         raise UserError(f"{run} is not a `train hpg` run directory (no {TRAIN_CONFIG})")
@@ -173,7 +173,7 @@ def online_batches(run: Path, limit: int | None):
     source = first_phase(run, config)
     switch = int(json.loads((source / STATE).read_text())["iteration"])
     by_iteration: dict[int, list] = {}
-    for episode in read_episodes(sorted(run.glob("rollouts-*.mcap"))):
+    for episode in read_episodes(segments_from(run, switch)):  # the first phase's segments are not decoded
         if episode.planner == "hpg" and episode.iteration is not None and episode.iteration >= switch:
             by_iteration.setdefault(episode.iteration, []).append(episode)
     iterations = sorted(by_iteration)[:limit]

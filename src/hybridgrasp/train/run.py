@@ -194,8 +194,8 @@ class RunDir:
             print(f"warning: resuming {self.out} with {self.threads} training threads where it ran with "
                   f"{state['threads']}: the weights will not be bit for bit an uninterrupted run's (--threads "
                   f"{state['threads']} gives those)", file=sys.stderr)
-        for seg in self.out.glob("rollouts-*.mcap"):
-            if int(seg.stem.split("-")[1]) >= start:
+        for first, seg in segments(self.out):
+            if first >= start:
                 seg.unlink()
         rewrite_metrics(self.out, read_metrics(self.out, upto=start, key=self.key))
         return start
@@ -209,8 +209,8 @@ class RunDir:
         start = int(state[self.key])
         self.out.mkdir(parents=True, exist_ok=True)
         rewrite_metrics(self.out, read_metrics(source, key=self.key))
-        for seg in sorted(source.parent.glob("rollouts-*.mcap")):
-            if int(seg.stem.split("-")[1]) < start:
+        for first, seg in segments(source.parent):
+            if first < start:
                 shutil.copy2(seg, self.out / seg.name)
         return start
 
@@ -248,6 +248,19 @@ class RunDir:
 
     def append(self, row: dict) -> None:
         append_metrics(self.out, row)
+
+
+def segments(out: Path) -> list[tuple[int, Path]]:
+    """A run's rollout segments (``SegmentLogs``) as (first iteration, path), in order: each holds the iterations
+    from its first to the next segment's."""
+    return sorted((int(p.stem.split("-")[1]), p) for p in Path(out).glob("rollouts-*.mcap"))
+
+
+def segments_from(out: Path, iteration: int) -> list[Path]:
+    """The segments that can hold iterations at or after ``iteration`` (the last one before it among them)."""
+    found = segments(out)
+    ends = [first for first, _ in found[1:]] + [None]
+    return [path for (_, path), end in zip(found, ends, strict=True) if end is None or end > iteration]
 
 
 class SegmentLogs:
