@@ -93,6 +93,23 @@ def test_sampling_planners_repeat_their_draws_and_only_those(scene, checkpoints,
     assert len(set(grasps(range(6)))) > 1
 
 
+@pytest.mark.parametrize("name", planner_names())
+def test_the_list_of_sampling_planners_is_the_planners_that_read_sample(scene, checkpoints, name):
+    """policies.base.SAMPLING_PLANNERS is kept by hand (it is checked before any planner's module loads): a
+    planner on it plans otherwise with sample=True for some seed, one off it the same grasp for every seed."""
+    from hybridgrasp.policies.base import SAMPLING_PLANNERS
+
+    env, depth, info = scene
+
+    def grasps(sample):
+        context = PlannerContext(env.camera, env.config.gripper, checkpoints.get(name), sample=sample)
+        planner = make_planner(name, context)
+        return [planner.plan(depth, np.random.default_rng(s), segmentation=info["segmentation"]).grasp
+                for s in range(6)]
+
+    assert (grasps(True) != grasps(False)) == (name in SAMPLING_PLANNERS)
+
+
 def test_unknown_planner_is_a_user_error(scene):
     env, _, _ = scene
     with pytest.raises(UserError, match="unknown policy"):
