@@ -186,3 +186,4 @@ def test_only_the_segments_that_can_hold_the_online_iterations_are_read(tmp_path
     assert names(15) == names(10) == ["rollouts-00010.mcap", "rollouts-00020.mcap"]
     assert names(9) == ["rollouts-00000.mcap", "rollouts-00010.mcap", "rollouts-00020.mcap"]
     assert names(99) == ["rollouts-00020.mcap"]
+    assert [p.name for p in segments_from(tmp_path, 15, stop=20)] == ["rollouts-00010.mcap"]  # 20's not begun

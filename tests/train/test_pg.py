@@ -616,3 +616,29 @@ def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exact
     train_pg(tiny(tmp_path / "a", sim=pile, gamma=0.9, resume=True), "hpg")
     resumed, straight = weights(tmp_path / "a"), weights(tmp_path / "b")
     assert all(torch.equal(resumed[k], straight[k]) for k in straight)
+
+
+@pytest.mark.slow
+def test_trust_kl_holds_the_heads_and_steps_once_on_the_whole_online_phase(tmp_path):
+    """--trust-kl: after the switch the online iterations only collect; at the last one the position head moves
+    once along the mean gradient over all their batches (read back from closed segments and held since the
+    last checkpoint) to the KL asked for. It is the step `train noise --step-out` takes from the kept first
+    phase on the same rounds, and a run interrupted in its online phase resumes to the same weights."""
+    from hybridgrasp.train.noise import NoiseConfig, measure
+
+    cfg = tiny(tmp_path / "t", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4)
+    train_pg(cfg, "hpg")
+    first, final = weights(tmp_path / "t" / "first-phase"), weights(tmp_path / "t")
+    assert all(torch.equal(final[k], v) for k, v in first.items() if not k.startswith("position_head"))
+    assert all(not torch.equal(final[k], v) for k, v in first.items() if k.startswith("position_head."))
+    rows = [json.loads(line) for line in (tmp_path / "t" / "metrics.jsonl").read_text().splitlines()]
+    assert "loss" not in rows[2] and rows[3]["trust_batches"] == 2 and rows[3]["trust_attempts"] == 8
+    assert rows[3]["trust_reached_kl"] == pytest.approx(0.2, rel=1e-3)
+    measure(NoiseConfig(tmp_path / "t", step_out=tmp_path / "steps", step_advantage=("immediate",), step_kl=(0.2,)))
+    noiseless = weights(tmp_path / "steps" / "immediate-kl0.2")
+    assert all(torch.allclose(noiseless[k], final[k], atol=1e-6) for k in final)
+    train_pg(tiny(tmp_path / "r", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4, stop_after=3), "hpg")
+    train_pg(tiny(tmp_path / "r", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4, resume=True), "hpg")
+    assert all(torch.equal(weights(tmp_path / "r")[k], v) for k, v in final.items())
+    with pytest.raises(ValueError, match="trust_kl"):
+        TrainHPGConfig(trust_kl=0.0)

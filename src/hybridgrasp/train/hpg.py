@@ -44,9 +44,9 @@ PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
 RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline")
-"""A branch may also set --frozen-lr, --frozen-gamma and --baseline: they act only after the switch, which the
-first phase never saw."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline", "trust_kl")
+"""A branch may also set --frozen-lr, --frozen-gamma, --baseline and --trust-kl: they act only after the switch,
+which the first phase never saw."""
 
 
 def branch_may_change(cfg: PGConfig) -> tuple[str, ...]:
@@ -343,6 +343,8 @@ class Trainer:
         self.angle_term = AngleTerm(cfg.angle_step, footprint)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})
         self.stream = None
+        self.pending: list[tuple[int, Batch]] = []
+        """--trust-kl: the online batches since the last checkpoint (their segment is still being written)."""
 
     def start(self) -> int:
         """The first iteration to run: 0, the last checkpoint's when resuming, the switch when branching."""
@@ -378,14 +380,22 @@ class Trainer:
         return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
                                self.logs, f"{self.algo}-eval", self.cfg.out, self.stream)
 
+    @property
+    def trusting(self) -> bool:
+        return getattr(self.cfg, "trust_kl", None) is not None
+
     def iteration(self, runner, it: int) -> dict:
         cfg = self.cfg
         if it == self.switch:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term, discount(cfg, phase),
-                        getattr(cfg, "baseline", "batch"))
+        if phase == FROZEN and self.trusting:  # the heads held: the rounds kept for one step at the end
+            self.pending.append((it, batch))
+            stats = self.trust_step(it) if it + 1 == cfg.iterations else {}
+        else:
+            stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term,
+                            discount(cfg, phase), getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
         if (it + 1) % cfg.eval_every == 0 or it + 1 == cfg.iterations:
@@ -394,12 +404,30 @@ class Trainer:
         self.run.append(row)
         return row
 
+    def trust_step(self, it: int) -> dict:
+        """--trust-kl: the position head moved once along the mean gradient of Eq. 5 over every online batch (those
+        logged in closed segments, read back, and those since the last checkpoint, still held: a resumed run
+        collects those again), at the held heads; the step's figures for the metrics row."""
+        from hybridgrasp.train import trust
+
+        cfg = self.cfg
+        first = self.pending[0][0]
+        batches = trust.logged_batches(cfg.out, self.algo, self.switch, first) + self.pending
+        gamma, baseline = discount(cfg, FROZEN), cfg.baseline
+        gradients = [trust.batch_gradients(self.model, b, {"a": advantages(b, FROZEN, gamma, baseline)},
+                                           sigma(cfg, i), self.angle_term)["a", trust.HEAD] for i, b in batches]
+        stats = trust.kl_step(self.model, trust.kl_states([b.depth for _, b in batches]),
+                              np.mean(gradients, axis=0), cfg.trust_kl)
+        return {f"trust_{k}": v for k, v in {**stats, "batches": len(batches),
+                                              "attempts": int(sum(len(b.reward) for _, b in batches))}.items()}
+
     def checkpoint_after(self, it: int, end: int) -> None:
         """Checkpoint every --checkpoint-every iterations, at the end and at the switch (kept for branches)."""
         at_switch = self.switch is not None and it + 1 == self.switch < self.cfg.iterations
         if (it + 1) % self.cfg.checkpoint_every == 0 or it + 1 == end or at_switch:
             self.logs.close()
             self.run.checkpoint(self.model, self.optimizer, it + 1, self.meta)
+            self.pending = []  # logged in a closed segment now
             if at_switch:
                 self.run.keep(FIRST_PHASE)
             if it + 1 < end:

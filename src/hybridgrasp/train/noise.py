@@ -163,35 +163,28 @@ def online_batches(run: Path, limit: int | None):
     """The run's config, its first phase, its switch and its online training batches (its own rounds after the
     switch), iteration by iteration."""
     from hybridgrasp.errors import UserError
-    from hybridgrasp.logs.reader import read_episodes
-    from hybridgrasp.train.hpg import Batch
-    from hybridgrasp.train.run import STATE, TRAIN_CONFIG, segments_from
+    from hybridgrasp.train.run import STATE, TRAIN_CONFIG
+    from hybridgrasp.train.trust import logged_batches
 
     if not (run / TRAIN_CONFIG).is_file():
         raise UserError(f"{run} is not a `train hpg` run directory (no {TRAIN_CONFIG})")
     config = json.loads((run / TRAIN_CONFIG).read_text())
     source = first_phase(run, config)
     switch = int(json.loads((source / STATE).read_text())["iteration"])
-    by_iteration: dict[int, list] = {}
-    for episode in read_episodes(segments_from(run, switch)):  # the first phase's segments are not decoded
-        if episode.planner == "hpg" and episode.iteration is not None and episode.iteration >= switch:
-            by_iteration.setdefault(episode.iteration, []).append(episode)
-    iterations = sorted(by_iteration)[:limit]
-    if len(iterations) < 2:
-        raise UserError(f"{run} logged {len(iterations)} online iteration(s) after its switch at {switch}; "
+    batches = logged_batches(run, "hpg", switch)[:limit]  # the first phase's segments are not decoded
+    if len(batches) < 2:
+        raise UserError(f"{run} logged {len(batches)} online iteration(s) after its switch at {switch}; "
                         "the noise needs at least 2")
-    return config, source, switch, [(it, Batch.of(by_iteration[it])) for it in iterations]
+    return config, source, switch, batches
 
 
 def measure(cfg: NoiseConfig) -> dict:
-    import torch
-
     from hybridgrasp.policies.hpg import load_actor
-    from hybridgrasp.policies.nets import preprocess
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
-    from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder, policy_loss
+    from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder
     from hybridgrasp.train.run import read_metrics
+    from hybridgrasp.train.trust import batch_gradients, kl_states
 
     critic = None if cfg.critic is None else CriticCredit(cfg.critic)  # before the logs: a bad path fails at once
     config, source, switch, batches = online_batches(cfg.run, cfg.limit)
@@ -207,29 +200,20 @@ def measure(cfg: NoiseConfig) -> dict:
                 for v, (name, gamma, baseline) in VARIANTS.items()}
     if critic is not None:  # its own discount, centred on the batch mean
         variants[CRITIC[0]] = (CRITIC[1][0], critic.gamma, "batch")
-    params = {head: [p for name, p in model.named_parameters() if name.startswith(head)] for head in HEADS}
     grads = {(v, head): [] for v in variants for head in HEADS}
     for it, batch in batches:
         sigma = float(recorded.get(it, config.get("sigma_end", 0.1)))  # the angle's sigma the update used
-        with torch.no_grad():
-            features = model.features(preprocess(batch.depth))  # the encoder is frozen: once for every advantage
-        for v, (_, gamma, baseline) in variants.items():
-            adv = critic.advantages(batch) if v == "critic" else advantages(batch, FROZEN, gamma, baseline)
-            model.zero_grad(set_to_none=True)
-            loss, _ = policy_loss(model, batch, adv, sigma, angle, features)
-            if loss is not None:
-                loss.backward()
-            for head in HEADS:
-                grads[v, head].append(torch.cat([(p.grad if p.grad is not None else torch.zeros_like(p)).reshape(-1)
-                                                 for p in params[head]]).numpy().copy())
+        adv = {v: critic.advantages(batch) if v == "critic" else advantages(batch, FROZEN, gamma, baseline)
+               for v, (_, gamma, baseline) in variants.items()}
+        for key, gradient in batch_gradients(model, batch, adv, sigma, angle, HEADS).items():
+            grads[key].append(gradient)
     rows = [{"key": v, "advantage": name, "gamma": gamma, "baseline": baseline,
              **{head: signal_and_noise(np.stack(grads[v, head])) for head in HEADS}}
             for v, (name, gamma, baseline) in variants.items()]
     result = {"run": str(cfg.run), "switch": switch, "iterations": [it for it, _ in batches],
               "attempts": int(sum(len(b.reward) for _, b in batches)), "variants": rows}
     if cfg.step_out is not None:
-        depth = np.concatenate([b.depth for _, b in batches])
-        states = depth[np.unique(np.linspace(0, len(depth) - 1, min(512, len(depth))).round().astype(int))]
+        states = kl_states([b.depth for _, b in batches])
         gradient = {v: np.mean(grads[v, "position_head"], axis=0) for v in variants}
         gradient[RANDOM] = np.random.default_rng(0).standard_normal(gradient["step"].shape)
         result["steps"] = [write_step(cfg.step_out / f"{advantage}-kl{kl:g}", source, model, states,
@@ -238,69 +222,32 @@ def measure(cfg: NoiseConfig) -> dict:
     return result
 
 
-def position_maps(model, features, size):
-    """log pi(p|s) of every pixel of each state, from the encoder's features."""
-    import torch
-
-    with torch.inference_mode():
-        return torch.log_softmax(model.heads(features, size)[0], -1)
-
-
 def write_step(out: Path, source: Path, model, states: np.ndarray, gradient: np.ndarray, kl: float,
                record: dict) -> dict:
     """The first phase with its position head moved down ``gradient`` (its mean loss gradient) until the
-    position map is ``kl`` nats from the first phase's on average over ``states``, written as a checkpoint with
-    the first phase's records beside it (so that `evaluate` checks its seeds and objects as the run's); the
-    model is left as it was."""
+    position map is ``kl`` nats from the first phase's on average over ``states`` (``trust.kl_step``), written
+    as a checkpoint with the first phase's records beside it (so that `evaluate` checks its seeds and objects
+    as the run's); the model is left as it was."""
     import shutil
 
     import torch
 
     from hybridgrasp.policies.checkpoint import read_config, save_weights
-    from hybridgrasp.policies.nets import preprocess
     from hybridgrasp.train.run import SEEN_OBJECTS, TRAIN_CONFIG
+    from hybridgrasp.train.trust import head_parameters, kl_step
 
-    params = [p for name, p in model.named_parameters() if name.startswith("position_head")]
+    params = head_parameters(model)
     base = [p.detach().clone() for p in params]
-    direction = -torch.as_tensor(gradient, dtype=torch.float32)
-    direction /= direction.norm()
-    size = states.shape[1:]
-    with torch.inference_mode():
-        features = model.features(preprocess(states))
-    before = position_maps(model, features, size)
-
-    def place(eta: float):
-        """Move the head eta along the direction (0: back to the first phase); its maps there."""
-        offset = 0
-        with torch.no_grad():
-            for p, b in zip(params, base, strict=True):
-                p.copy_(b + eta * direction[offset:offset + p.numel()].reshape(p.shape))
-                offset += p.numel()
-        return position_maps(model, features, size)
-
-    def distance(after) -> float:
-        """The mean KL of the maps ``after`` from the first phase's."""
-        return float((before.exp() * (before - after)).sum(-1).mean())
-
-    low, high = 0.0, 1e-3
-    while distance(place(high)) < kl and high < 1e6:
-        low, high = high, high * 2
-    for _ in range(30):
-        mid = (low + high) / 2
-        low, high = (mid, high) if distance(place(mid)) < kl else (low, mid)
-    after = place(high)
-    reached = distance(after)
-    norm = float(torch.cat([b.reshape(-1) for b in base]).norm())
+    stats = kl_step(model, states, gradient, kl)
     out.mkdir(parents=True, exist_ok=True)
     for name in (TRAIN_CONFIG, SEEN_OBJECTS):
         if (source / name).is_file():
             shutil.copy2(source / name, out / name)
     save_weights(out, model.state_dict(), {**read_config(source), "noise_step": {"from": str(source), **record}})
-    entropy = [float(-(m.exp() * m).sum(-1).mean()) for m in (before, after)]
-    place(0.0)
-    return {"out": str(out), **record, "reached_kl": reached, "moved": high / norm, "states": len(states),
-            "argmax_changed": float((before.argmax(-1) != after.argmax(-1)).float().mean()),
-            "entropy_before": entropy[0], "entropy_after": entropy[1]}
+    with torch.no_grad():
+        for p, b in zip(params, base, strict=True):
+            p.copy_(b)
+    return {"out": str(out), **record, **stats}
 
 
 def run(cfg: NoiseConfig) -> tuple[dict, str]:

@@ -176,6 +176,12 @@ class TrainHPGConfig(PGConfig):
     """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
     (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the
     same as 'batch' on single objects)."""
+    trust_kl: float | None = None
+    """After the switch, hold the first phase's heads while the online iterations collect their rounds, then at
+    the last iteration move the position head once along the mean gradient of Eq. 5 over all of them (under
+    --frozen-gamma and --baseline), as far as this mean KL (nats) of its position map from the first phase's:
+    one trust-region step on the whole online phase instead of one noisy step per batch (--frozen-lr is not
+    used; docs/hpg.md)."""
     pretrain_batches: str | None = None
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
     directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
@@ -192,6 +198,8 @@ class TrainHPGConfig(PGConfig):
             require_positive("frozen_lr", self.frozen_lr)
         if self.frozen_gamma is not None and not 0.0 <= self.frozen_gamma <= 1.0:
             raise ValueError(f"frozen_gamma must be in [0, 1], got {self.frozen_gamma}")
+        if self.trust_kl is not None:
+            require_positive("trust_kl", self.trust_kl)
         if self.pretrain_batch is not None:
             require_int("pretrain_batch", self.pretrain_batch, 1)
         if self.recipe == "ours" and self.pretrain_batches is None and self.branch_from is None:

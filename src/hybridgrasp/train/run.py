@@ -256,11 +256,13 @@ def segments(out: Path) -> list[tuple[int, Path]]:
     return sorted((int(p.stem.split("-")[1]), p) for p in Path(out).glob("rollouts-*.mcap"))
 
 
-def segments_from(out: Path, iteration: int) -> list[Path]:
-    """The segments that can hold iterations at or after ``iteration`` (the last one before it among them)."""
+def segments_from(out: Path, iteration: int, stop: int | None = None) -> list[Path]:
+    """The segments that can hold iterations at or after ``iteration`` (the last one before it among them), and
+    before ``stop`` where given."""
     found = segments(out)
     ends = [first for first, _ in found[1:]] + [None]
-    return [path for (_, path), end in zip(found, ends, strict=True) if end is None or end > iteration]
+    return [path for (first, path), end in zip(found, ends, strict=True)
+            if (end is None or end > iteration) and (stop is None or first < stop)]
 
 
 class SegmentLogs:
