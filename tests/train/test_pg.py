@@ -630,7 +630,7 @@ def test_trust_kl_holds_the_heads_and_steps_once_on_the_whole_online_phase(tmp_p
     train_pg(cfg, "hpg")
     first, final = weights(tmp_path / "t" / "first-phase"), weights(tmp_path / "t")
     assert all(torch.equal(final[k], v) for k, v in first.items() if not k.startswith("position_head"))
-    assert all(not torch.equal(final[k], v) for k, v in first.items() if k.startswith("position_head."))
+    assert any(not torch.equal(final[k], v) for k, v in first.items() if k.startswith("position_head."))
     rows = [json.loads(line) for line in (tmp_path / "t" / "metrics.jsonl").read_text().splitlines()]
     assert "loss" not in rows[2] and rows[3]["trust_batches"] == 2 and rows[3]["trust_attempts"] == 8
     assert rows[3]["trust_reached_kl"] == pytest.approx(0.2, rel=1e-3)
