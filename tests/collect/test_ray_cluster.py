@@ -1,10 +1,14 @@
 """A two-node Ray cluster on this machine (`ray start --head` and a second `ray start --address`, one CPU
 each, on 127.0.0.1): a collect joins it, its actors live on both nodes, and its log has the pool's payloads."""
 
+import contextlib
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -26,24 +30,36 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _ray(*args: str) -> None:
-    subprocess.run([RAY, *args], check=True, capture_output=True, text=True, timeout=120)
+def _ray_start(*args: str) -> int:
+    """`ray start ARGS` in a session of its own: its nodes' processes stay in its process group, so the test
+    stops them, and only them, with one signal (`ray stop` would stop every Ray on this machine)."""
+    start = subprocess.Popen([RAY, "start", *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             start_new_session=True)
+    _, err = start.communicate(timeout=120)
+    assert start.returncode == 0, err[-2000:]
+    return start.pid  # the leader of the new session's process group
 
 
 @pytest.fixture(scope="module")
-def cluster(tmp_path_factory):
-    """The head and a worker node, each with one CPU and a small object store; `ray stop` at the end."""
+def cluster():
+    """The head and a worker node, each with one CPU and a small object store, in a temporary folder of their
+    own (so a Ray started elsewhere on this machine never finds them); their process groups killed at the end."""
     if shutil.which(RAY) is None:
         pytest.skip("the ray command is not installed beside this Python")
     port = free_port()
+    temp = tempfile.mkdtemp(prefix="hg-ray-")  # short: Ray's Unix sockets live under it
     common = ["--num-cpus", "1", "--object-store-memory", str(100 * 1024 * 1024), "--disable-usage-stats",
-              "--node-ip-address", "127.0.0.1"]
+              "--node-ip-address", "127.0.0.1", "--temp-dir", temp]
+    groups = []
     try:
-        _ray("start", "--head", "--port", str(port), "--include-dashboard=false", *common)
-        _ray("start", "--address", f"127.0.0.1:{port}", *common)
+        groups.append(_ray_start("--head", "--port", str(port), "--include-dashboard=false", *common))
+        groups.append(_ray_start("--address", f"127.0.0.1:{port}", *common))
         yield f"127.0.0.1:{port}"
     finally:
-        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+        for group in groups:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(group, signal.SIGKILL)
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 def test_a_collect_spreads_its_actors_over_both_nodes(cluster, tmp_path):

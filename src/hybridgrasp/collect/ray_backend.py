@@ -57,7 +57,8 @@ def connect(address: str | None):
     if address not in (None, "auto"):
         _reachable(address)
     try:
-        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+        # No address: a Ray of this run's own, even beside another on this machine (Ray would join that one).
+        ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, configure_logging=False,
                  **({} if address else {"num_cpus": os.cpu_count()}))
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise UserError(f"cannot reach a Ray cluster at {address!r}: {str(exc).splitlines()[0]}") from None
