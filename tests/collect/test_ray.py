@@ -2,6 +2,7 @@
 with nothing lost or doubled, and the bad inputs. One local Ray (127.0.0.1) for the whole module."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -25,18 +26,22 @@ RAY = BackendOptions("ray")
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():
+    """A Ray of this module's own (never one already running here), whose actors make their temporary folders
+    in a folder of its own, so that what the tests find there is theirs alone. Yields that folder."""
+    actors_tmp = Path(tempfile.mkdtemp(prefix="hg-ray-actors-"))
     ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False,
-             object_store_memory=200 * 1024 * 1024, _node_ip_address="127.0.0.1")
-    yield
+             object_store_memory=200 * 1024 * 1024, _node_ip_address="127.0.0.1",
+             runtime_env={"env_vars": {"TMPDIR": str(actors_tmp)}})
+    yield actors_tmp
     ray.shutdown()
+    shutil.rmtree(actors_tmp, ignore_errors=True)
 
 
 @pytest.mark.parametrize("policy", ["heuristic", "hpg"])
-def test_ray_logs_have_the_pools_payloads(tmp_path, untrained_hpg, objects, policy):
+def test_ray_logs_have_the_pools_payloads(tmp_path, untrained_hpg, objects, policy, local_ray):
     """The same seed through the pool (2 workers) and through 2 Ray actors: every topic's payload digest
     equal, for the heuristic and for a sampling learned planner, on each object set (YCB's files shipped
     through the object store); the actors' unpacked files are gone after it."""
-    leftovers = set(Path(tempfile.gettempdir()).glob("hybridgrasp-actor-*"))
     logs = {}
     for backend in ("local", "ray"):
         logs[backend] = tmp_path / f"{backend}.mcap"
@@ -44,7 +49,7 @@ def test_ray_logs_have_the_pools_payloads(tmp_path, untrained_hpg, objects, poli
                               objects=objects, progress=False, sim=SMALL, sample=policy == "hpg",
                               checkpoint=untrained_hpg if policy == "hpg" else None))
     assert topic_digests(logs["ray"]) == topic_digests(logs["local"])
-    assert set(Path(tempfile.gettempdir()).glob("hybridgrasp-actor-*")) == leftovers
+    assert not list(local_ray.glob("hybridgrasp-actor-*"))
 
 
 def test_training_on_ray_gives_the_weights_of_training_in_process(tmp_path):
@@ -69,13 +74,14 @@ def test_training_on_ray_gives_the_weights_of_training_in_process(tmp_path):
     assert a == b
 
 
-def test_a_killed_actor_is_replaced_and_nothing_is_lost_or_doubled():
+def test_a_killed_actor_is_replaced_and_nothing_is_lost_or_doubled(local_ray):
     """SIGKILL one actor's process after the first record: its episodes run again on a new actor, every
     index comes back once, in order, with the payload an uninterrupted run gives."""
     spec = RolloutSpec("heuristic", "builtin", SMALL, seed=11)
     expected = list(run_episodes(spec, list(range(10))))
     with make_runner(spec, 2, RAY) as runner:
         victim = runner.where()[1][0]
+        assert len(list(local_ray.glob(f"hybridgrasp-actor-{victim}-*"))) == 1  # the actors' folders are there
         got = []
         for record in runner.run(list(range(10))):
             if not got:
@@ -84,7 +90,7 @@ def test_a_killed_actor_is_replaced_and_nothing_is_lost_or_doubled():
         assert runner.replaced >= 1
         assert victim not in {pid for pid, _ in runner.where()}
     assert [r.episode for r in got] == list(range(10))
-    assert not list(Path(tempfile.gettempdir()).glob(f"hybridgrasp-actor-{victim}-*"))  # its successor swept it
+    assert not list(local_ray.glob(f"hybridgrasp-actor-{victim}-*"))  # its successor swept it
     for a, b in zip(got, expected, strict=True):
         assert a.seed == b.seed and [s.grasp for s in a.steps] == [s.grasp for s in b.steps]
         assert all((sa.depth == sb.depth).all() for sa, sb in zip(a.steps, b.steps, strict=True))

@@ -1,5 +1,6 @@
 """A two-node Ray cluster on this machine (`ray start --head` and a second `ray start --address`, one CPU
-each, on 127.0.0.1): a collect joins it, its actors live on both nodes, and its log has the pool's payloads."""
+each, on 127.0.0.1): a collect joins it (by --ray-address or $RAY_ADDRESS), its actors live on both nodes, and its
+log has the pool's payloads."""
 
 import contextlib
 import os
@@ -62,17 +63,23 @@ def cluster():
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_a_collect_spreads_its_actors_over_both_nodes(cluster, tmp_path):
+@pytest.mark.parametrize("joined_by", ["--ray-address", "RAY_ADDRESS"])
+def test_a_collect_spreads_its_actors_over_both_nodes(cluster, tmp_path, joined_by):
     """Two workers on a cluster of two one-CPU nodes: one actor on each; the log equals the pool's. The
-    collect runs in its own process, a driver joining the cluster by address, as a user's would."""
+    collect runs in its own process, a driver joining the cluster by address (the option, or Ray's
+    environment variable with no option), as a user's would."""
+    address = f"'{cluster}'" if joined_by == "--ray-address" else "None"
     code = ("import json, sys; from pathlib import Path; from hybridgrasp.collect.stage import CollectConfig, collect; "
             "from hybridgrasp.sim import SceneConfig, SimConfig; "
             f"r = collect(CollectConfig(out=Path(sys.argv[1]), policy='heuristic', episodes=6, seed=4, workers=2, "
-            f"backend='ray', ray_address='{cluster}', progress=False, "
+            f"backend='ray', ray_address={address}, progress=False, "
             "sim=SimConfig(scene=SceneConfig(image_size=48)))); "
             "print(json.dumps({'nodes': r['ray_nodes']}))")
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    if joined_by == "RAY_ADDRESS":
+        env["RAY_ADDRESS"] = cluster
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ray.mcap")], capture_output=True, text=True,
-                         timeout=300)
+                         timeout=300, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
     assert '"nodes": 2' in out.stdout
     collect(CollectConfig(out=tmp_path / "pool.mcap", policy="heuristic", episodes=6, seed=4, workers=2,

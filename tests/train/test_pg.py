@@ -526,7 +526,7 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
         plain = _config(_match(argv), ["--iterations", "7"])
     assert (plain.recipe, plain.angle, plain.switch_fraction) == ("paper", "tanh", 0.1)
     # the scene's sizes follow the layout given beside a recipe, as without one (a bug trained 1-object "piles")
-    for recipe in ("ours", "paper"):
+    for recipe in ("ours", "paper", "clutter"):
         for extra, sizes in (([], (1, 10)), (["--sim.scene.layout", "pile"], (5, 10)),
                              (["--sim.scene.layout", "pile", "--sim.scene.num-objects", "3"], (3, 6))):
             args = [*argv[2:], "--recipe", recipe, *extra]
@@ -538,6 +538,29 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
     assert main(["train", "hpg", "--recipe", "ours", "--out", str(tmp_path / "b")]) == 2
     assert "--pretrain-batches" in capsys.readouterr().err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_step(tmp_path):
+    """--recipe clutter differs from ours only in what the clutter final set's runs set beside it: 650
+    iterations switching at 500, 8 rounds an online iteration, the curve every 50 on 16, and the online phase
+    as one KL 3 step on each grasp's own reward; vpg takes the schedule and none of H-PG's own settings."""
+    from hybridgrasp.cli import _config, _match
+    from hybridgrasp.config import deferred_validation
+    from hybridgrasp.train.hpg import switch_iteration
+
+    def resolved(algo, recipe):
+        argv = ["train", algo, "--recipe", recipe, "--sim.scene.layout", "pile",
+                *(["--pretrain-batches", str(tmp_path)] if algo == "hpg" else [])]
+        with deferred_validation():
+            return _config(_match(argv), argv[2:])
+
+    clutter, ours = resolved("hpg", "clutter"), resolved("hpg", "ours")
+    changed = {k: v for k, v in vars(clutter).items() if v != getattr(ours, k)}
+    assert changed == {"recipe": "clutter", "iterations": 650, "switch_fraction": 500 / 650, "batch": 8,
+                       "eval_every": 50, "eval_episodes": 16, "trust_kl": 3.0, "frozen_gamma": 0.0}
+    assert switch_iteration(clutter) == 500
+    vpg = resolved("vpg", "clutter")
+    assert (vpg.iterations, vpg.batch, vpg.angle) == (650, 8, "vector") and not hasattr(vpg, "trust_kl")
 
 
 def test_round_level_advantages_and_discounted_returns_by_hand():

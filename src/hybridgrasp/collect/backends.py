@@ -25,7 +25,7 @@ class BackendOptions:
     this machine or a cluster; `pip install -e '.[ray]'`)."""
     ray_address: str | None = None
     """--backend ray: the cluster to join (auto: the one `ray start` runs here; HOST:PORT: its head); default:
-    start Ray on this machine for this command."""
+    $RAY_ADDRESS where set, else a Ray of this command's own on this machine."""
 
     def validate_backend(self) -> None:
         require_choice("backend", self.backend, BACKENDS)

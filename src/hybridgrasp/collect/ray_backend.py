@@ -50,14 +50,15 @@ def _reachable(address: str) -> None:
 
 
 def connect(address: str | None):
-    """Join the cluster at ``address`` (``auto``: the one running here) or start Ray on this machine."""
+    """Join the cluster at ``address`` (``auto``: the one running here; None: ``$RAY_ADDRESS`` where set) or
+    start a Ray of this command's own on this machine, even beside another one here (which Ray would join)."""
     ray = import_ray()
     if ray.is_initialized():
         return ray
+    address = address or os.environ.get("RAY_ADDRESS") or None
     if address not in (None, "auto"):
         _reachable(address)
     try:
-        # No address: a Ray of this run's own, even beside another on this machine (Ray would join that one).
         ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, configure_logging=False,
                  **({} if address else {"num_cpus": os.cpu_count()}))
     except (ConnectionError, RuntimeError, ValueError) as exc:

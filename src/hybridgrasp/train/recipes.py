@@ -1,4 +1,4 @@
-"""``train hpg|vpg`` settings, and recipes: named, frozen sets of them (``--recipe paper|ours``).
+"""``train hpg|vpg`` settings, and recipes: named, frozen sets of them (``--recipe paper|ours|clutter``).
 
 A recipe sets the defaults; any option given on the command line overrides it, and the run's
 ``train_config.json`` records both the recipe's name and every resolved setting. ``reproduce --recipe``
@@ -48,6 +48,15 @@ RECIPES = {
          ("frozen_lr", 3e-5), ("baseline", "step"), ("switch_fraction", 0.6), ("iterations", 1000), ("eval_every", 100),
          ("eval_episodes", 32), ("pretrain_batch", 64))),
 }
+RECIPES["clutter"] = Recipe(
+    "clutter", "docs/hpg.md's recipe for clutter rounds (--sim.scene.layout pile|packed), the one measured on the "
+               "clutter final set: ours, 500 offline iterations then 150 online ones of 8 rounds collected with the "
+               "heads held, and at the end one step of the position head on each grasp's own reward to KL 3 "
+               "(--trust-kl 3 --frozen-gamma 0)",
+    (*((k, v) for k, v in RECIPES["ours"].settings if k not in ("iterations", "switch_fraction", "eval_every",
+                                                                 "eval_episodes")),
+     ("iterations", 650), ("switch_fraction", 500 / 650), ("batch", 8), ("eval_every", 50), ("eval_episodes", 16),
+     ("trust_kl", 3.0), ("frozen_gamma", 0.0)))
 
 
 def recipe(name: str, registry: dict[str, Recipe] | None = None) -> Recipe:
@@ -73,7 +82,8 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     """What H-PG and Vanilla-PG share: the network, the update's angle term, exploration, the run."""
 
     recipe: str = "paper"
-    """Named settings: paper (sections 3-4 as written) or ours (docs/hpg.md); the options below override them."""
+    """Named settings: paper (sections 3-4 as written), ours (docs/hpg.md) or clutter (ours for clutter rounds, with
+    the online phase as one --trust-kl step: docs/hpg.md); the options below override them."""
     out: Path = Path("runs/hpg")
     """Run directory."""
     iterations: int = 1500
