@@ -665,36 +665,3 @@ def test_trust_kl_holds_the_heads_and_steps_once_on_the_whole_online_phase(tmp_p
     assert all(torch.equal(weights(tmp_path / "r")[k], v) for k, v in final.items())
     with pytest.raises(ValueError, match="trust_kl"):
         TrainHPGConfig(trust_kl=0.0)
-
-
-def test_trust_every_steps_each_block_from_where_the_last_step_left_the_heads(tmp_path):
-    """--trust-every 2 over online iterations 3-5: a step after iteration 4 on the two batches since the switch
-    (`train noise --limit 2`'s step from the first phase), then one after iteration 5 on its batch alone, taken
-    by hand from the first step's heads; interrupted in either block, the run resumes to the same weights."""
-    from hybridgrasp.policies.hpg import HybridActor
-    from hybridgrasp.train import trust
-    from hybridgrasp.train.noise import NoiseConfig, measure
-
-    # mostly the heuristic's grasps (epsilon 0.9), so that every block holds successes and failures to follow
-    run = dict(iterations=6, trust_kl=0.2, trust_every=2, frozen_gamma=0.0, baseline="step", batch=4, epsilon_end=0.9)
-    cfg = tiny(tmp_path / "t", **run)
-    train_pg(cfg, "hpg")
-    rows = [json.loads(line) for line in (tmp_path / "t" / "metrics.jsonl").read_text().splitlines()]
-    assert [r.get("trust_batches") for r in rows[3:]] == [None, 2, 1]
-    assert [r["trust_reached_kl"] for r in rows[4:]] == pytest.approx([0.2, 0.2], rel=1e-3)
-    measure(NoiseConfig(tmp_path / "t", limit=2, step_out=tmp_path / "steps", step_advantage=("immediate",),
-                        step_kl=(0.2,)))
-    model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
-    model.load_state_dict(weights(tmp_path / "steps" / "immediate-kl0.2"))
-    [(it, batch)] = trust.logged_batches(tmp_path / "t", "hpg", 5)
-    gradient = trust.batch_gradients(model, batch, {"a": advantages(batch, FROZEN, 0.0, "step")}, sigma(cfg, it),
-                                     AngleTerm(cfg.angle_step, None))["a", trust.HEAD]
-    trust.kl_step(model, trust.kl_states([batch.depth]), gradient, 0.2)
-    final = weights(tmp_path / "t")
-    assert all(torch.allclose(model.state_dict()[k], final[k], atol=1e-6) for k in final)
-    for stop in (4, 5):
-        train_pg(tiny(tmp_path / f"r{stop}", **run, stop_after=stop), "hpg")
-        train_pg(tiny(tmp_path / f"r{stop}", **run, resume=True), "hpg")
-        assert all(torch.equal(weights(tmp_path / f"r{stop}")[k], v) for k, v in final.items()), stop
-    with pytest.raises(ValueError, match="trust_every needs --trust-kl"):
-        TrainHPGConfig(trust_every=2)

@@ -44,9 +44,9 @@ PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
 RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
 """Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
-BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline", "trust_kl", "trust_every")
-"""A branch may also set --frozen-lr, --frozen-gamma, --baseline, --trust-kl and --trust-every: they act only
-after the switch, which the first phase never saw."""
+BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline", "trust_kl")
+"""A branch may also set --frozen-lr, --frozen-gamma, --baseline and --trust-kl: they act only after the switch,
+which the first phase never saw."""
 
 
 def branch_may_change(cfg: PGConfig) -> tuple[str, ...]:
@@ -390,9 +390,9 @@ class Trainer:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        if phase == FROZEN and self.trusting:  # the heads held: the rounds kept for the next step
+        if phase == FROZEN and self.trusting:  # the heads held: the rounds kept for one step at the end
             self.pending.append((it, batch))
-            stats = self.trust_step(it) if it + 1 == self.step_due(it) else {}
+            stats = self.trust_step(it) if it + 1 == cfg.iterations else {}
         else:
             stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term,
                             discount(cfg, phase), getattr(cfg, "baseline", "batch"))
@@ -404,35 +404,20 @@ class Trainer:
         self.run.append(row)
         return row
 
-    def step_due(self, it: int) -> int:
-        """--trust-kl: the iteration after which the step that online iteration ``it``'s batch feeds is taken
-        (the last iteration, or with --trust-every M the end of ``it``'s block of M)."""
-        every = getattr(self.cfg, "trust_every", None)
-        if every is None:
-            return self.cfg.iterations
-        return min(self.block_start(it) + every, self.cfg.iterations)
-
-    def block_start(self, it: int) -> int:
-        every = getattr(self.cfg, "trust_every", None) or self.cfg.iterations
-        return self.switch + (it - self.switch) // every * every
-
     def trust_step(self, it: int) -> dict:
-        """--trust-kl: the position head moved once along the mean gradient of Eq. 5 over the online batches since
-        the last step (those logged in closed segments, read back, and those since the last checkpoint, still
-        held: a resumed run collects those again), at the heads that collected them; the step's figures for the
-        metrics row."""
+        """--trust-kl: the position head moved once along the mean gradient of Eq. 5 over every online batch (those
+        logged in closed segments, read back, and those since the last checkpoint, still held: a resumed run
+        collects those again), at the held heads; the step's figures for the metrics row."""
         from hybridgrasp.train import trust
 
         cfg = self.cfg
-        start = self.block_start(it)
-        held = [(i, b) for i, b in self.pending if i >= start]
-        batches = trust.logged_batches(cfg.out, self.algo, start, held[0][0]) + held
+        first = self.pending[0][0]
+        batches = trust.logged_batches(cfg.out, self.algo, self.switch, first) + self.pending
         gamma, baseline = discount(cfg, FROZEN), cfg.baseline
         gradients = [trust.batch_gradients(self.model, b, {"a": advantages(b, FROZEN, gamma, baseline)},
                                            sigma(cfg, i), self.angle_term)["a", trust.HEAD] for i, b in batches]
         stats = trust.kl_step(self.model, trust.kl_states([b.depth for _, b in batches]),
                               np.mean(gradients, axis=0), cfg.trust_kl)
-        self.pending = []  # the next step reads only what is collected after this one
         return {f"trust_{k}": v for k, v in {**stats, "batches": len(batches),
                                               "attempts": int(sum(len(b.reward) for _, b in batches))}.items()}
 

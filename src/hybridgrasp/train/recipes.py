@@ -192,10 +192,6 @@ class TrainHPGConfig(PGConfig):
     --frozen-gamma and --baseline), as far as this mean KL (nats) of its position map from the first phase's:
     one trust-region step on the whole online phase instead of one noisy step per batch (--frozen-lr is not
     used; docs/hpg.md)."""
-    trust_every: int | None = None
-    """--trust-kl: step every this many online iterations instead of once at the end (policy iteration): each
-    step follows the batches collected since the one before, with the heads where that step left them, as far
-    as --trust-kl from them."""
     pretrain_batches: str | None = None
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
     directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
@@ -214,10 +210,6 @@ class TrainHPGConfig(PGConfig):
             raise ValueError(f"frozen_gamma must be in [0, 1], got {self.frozen_gamma}")
         if self.trust_kl is not None:
             require_positive("trust_kl", self.trust_kl)
-        if self.trust_every is not None:
-            require_int("trust_every", self.trust_every, 1)
-            if self.trust_kl is None:
-                raise ValueError("trust_every needs --trust-kl (how far each step goes)")
         if self.pretrain_batch is not None:
             require_int("pretrain_batch", self.pretrain_batch, 1)
         if self.recipe == "ours" and self.pretrain_batches is None and self.branch_from is None:

@@ -34,8 +34,6 @@ def logged_batches(out: Path, planner: str, first: int, stop: int | None = None)
     from hybridgrasp.train.hpg import Batch
     from hybridgrasp.train.run import segments_from
 
-    if stop is not None and stop <= first:
-        return []
     by_iteration: dict[int, list] = {}
     for episode in read_episodes(segments_from(out, first, stop)):
         it = episode.iteration
