@@ -543,7 +543,7 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
 def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_step(tmp_path):
     """--recipe clutter differs from ours only in what the clutter final set's runs set beside it: 650
     iterations switching at 500, 8 rounds an online iteration, the curve every 50 on 16, and the online phase
-    as one KL 3 step on each grasp's own reward; vpg takes the schedule and none of H-PG's own settings."""
+    as one KL 10 step on each grasp's own reward; vpg takes the schedule and none of H-PG's own settings."""
     from hybridgrasp.cli import _config, _match
     from hybridgrasp.config import deferred_validation
     from hybridgrasp.train.hpg import switch_iteration
@@ -557,7 +557,7 @@ def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_s
     clutter, ours = resolved("hpg", "clutter"), resolved("hpg", "ours")
     changed = {k: v for k, v in vars(clutter).items() if v != getattr(ours, k)}
     assert changed == {"recipe": "clutter", "iterations": 650, "switch_fraction": 500 / 650, "batch": 8,
-                       "eval_every": 50, "eval_episodes": 16, "trust_kl": 3.0, "frozen_gamma": 0.0}
+                       "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0}
     assert switch_iteration(clutter) == 500
     vpg = resolved("vpg", "clutter")
     assert (vpg.iterations, vpg.batch, vpg.angle) == (650, 8, "vector") and not hasattr(vpg, "trust_kl")
