@@ -17,6 +17,14 @@ def test_each_scale_says_what_it_shows_and_quick_uses_the_recommended_recipe():
     assert rp.ReproduceConfig(scale="quick").recipe == "ours"
     assert rp.ReproduceConfig(scale="smoke").recipe == rp.ReproduceConfig(scale="paper").recipe == "paper"
     assert rp.ReproduceConfig(scale="quick", recipe="paper").recipe == "paper"
+    from hybridgrasp.errors import UserError
+    from hybridgrasp.sim import SceneConfig, SimConfig
+
+    pile = SimConfig(scene=SceneConfig(layout="pile"))
+    assert rp.ReproduceConfig(scale="quick", sim=pile).recipe == "clutter"  # ours, for clutter rounds
+    assert rp.ReproduceConfig(scale="paper", sim=pile).recipe == "paper"
+    with pytest.raises(UserError, match="--recipe clutter is for clutter rounds"):
+        rp.ReproduceConfig(scale="quick", recipe="clutter")
     assert all(scale.shows for scale in rp.SCALES.values())
     quick = rp.SCALES["quick"]
     assert quick.image_size == 128 and quick.trials == (100,)  # n = 100 per method, the paper's image size
@@ -106,16 +114,23 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
                                                     "pg_batch": 1, "eval_episodes": 1, "trials": (2,), "seeds": 1})
     out = tmp_path / "r"
     pile = SimConfig(scene=SceneConfig(layout="pile", num_objects=3))
-    cfg = rp.ReproduceConfig(out=out, recipe="ours", objects="random-train", workers=1, progress=False, sim=pile)
+    cfg = rp.ReproduceConfig(out=out, recipe="clutter", objects="random-train", workers=1, progress=False, sim=pile)
     assert cfg.test_objects == "random-test" and cfg.sizes().collect_episodes == 4
     result = rp.reproduce(cfg)
     hpg = json.loads((out / "hpg" / "train_config.json").read_text())
     assert hpg["objects"] == "random-train" and hpg["sim"]["scene"]["layout"] == "pile"
-    # the clutter scale sets the first phase's length: 2 offline iterations of 3, then one online (the recipe: 0.6)
+    assert hpg["recipe"] == "clutter" and hpg["trust_kl"] == 10.0 and hpg["frozen_gamma"] == 0.0
+    # the clutter scale sets the first phase's length: 2 offline iterations of 3, then one online, held, whose
+    # round the last iteration's KL step learns from
     from hybridgrasp.train.hpg import FROZEN, PRETRAIN
     from hybridgrasp.train.run import read_metrics
 
-    assert [m["phase"] for m in read_metrics(out / "hpg")] == [PRETRAIN, PRETRAIN, FROZEN]
+    rows = read_metrics(out / "hpg")
+    assert [m["phase"] for m in rows] == [PRETRAIN, PRETRAIN, FROZEN]
+    # (one round of one rollout: its advantages, less their own mean per attempt number, may all be 0: no step)
+    assert rows[-1]["trust_batches"] == 1 and rows[-1]["trust_reached_kl"] in (0.0, pytest.approx(10.0, rel=1e-3))
+    vpg = json.loads((out / "vpg" / "train_config.json").read_text())
+    assert vpg["recipe"] == "clutter" and "trust_kl" not in vpg and vpg["branch_from"] == str(out / "hpg")
     evaluated = json.loads((out / "evaluate" / "evaluate_config.json").read_text())
     assert evaluated["objects"] == "random-test" and evaluated["allow_seen_objects"] is False
     assert "highest" in evaluated["policy"]
@@ -123,6 +138,7 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert "evaluated on `random-test`: objects no method learnt from (held out)" in report
     assert "| H-PG |" in report and "| highest point |" in report
     assert "first 2 iterations offline" in report and "--switch-fraction" not in report
+    assert "--trust-kl 10.0, --frozen-gamma 0.0." in report and "--batch" not in report  # the scale sets the batch
     assert (out / "figure5.png").stat().st_size > 5_000 and (out / "figure3.png").stat().st_size > 5_000
     # one cell, recomputed from its log
     from hybridgrasp.evaluate.stage import EvaluateConfig

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import ThreadOptions, Validated, require_choice, to_jsonable, write_config
+from hybridgrasp.errors import UserError
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -80,6 +81,8 @@ PIPELINES = {
     "paper": Pipeline(),
     "ours": Pipeline(pretrain=True, branch=True, sizes={
         "paper": {"collect_episodes": 28000, "pg_iterations": 1000, "eval_every": 100, "eval_episodes": 32}}),
+    # Clutter rounds only: the scale's CLUTTER_SIZES set its schedule (at paper scale, the recipe's own).
+    "clutter": Pipeline(pretrain=True, branch=True),
 }
 
 
@@ -118,9 +121,10 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
     """smoke (a minute, small images: the plumbing), quick (under ten minutes: the methods learning) or paper
     (the paper's sizes; hours on a CPU)."""
     recipe: str | None = None
-    """How H-PG and Vanilla-PG are trained: paper (sections 3-4 as written) or ours (docs/hpg.md's recommended
-    recipe: its first phase offline on the heuristic log, vector angle head, footprint target). Default: the
-    scale's (ours for quick, paper otherwise)."""
+    """How H-PG and Vanilla-PG are trained: paper (sections 3-4 as written), ours (docs/hpg.md's recommended
+    recipe: its first phase offline on the heuristic log, vector angle head, footprint target) or clutter (ours
+    for clutter rounds, ending in one KL-bounded step of the position head; pile and packed layouts only).
+    Default: the scale's (ours for quick, clutter in its place on a pile or packed layout; paper otherwise)."""
     objects: str = "builtin"
     """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
     out as <name>/model.urdf."""
@@ -143,7 +147,8 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
 
     def __post_init__(self) -> None:
         if self.recipe is None and self.scale in SCALES:
-            object.__setattr__(self, "recipe", SCALES[self.scale].recipe)
+            default = SCALES[self.scale].recipe
+            object.__setattr__(self, "recipe", "clutter" if default == "ours" and self.clutter else default)
         if self.test_objects is None:
             object.__setattr__(self, "test_objects", held_out(self.objects))
         super().__post_init__()
@@ -155,6 +160,9 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
     def validate(self) -> None:
         require_choice("scale", self.scale, SCALES)
         require_choice("recipe", self.recipe, PIPELINES)
+        if self.recipe == "clutter" and not self.clutter:
+            raise UserError("--recipe clutter is for clutter rounds: add --sim.scene.layout pile (or packed), or "
+                            "use --recipe ours on single objects")
         self.validate_backend()
         self.validate_threads()
 
@@ -418,7 +426,7 @@ def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     if not recipe.settings and pipeline == Pipeline():  # no deviation from sections 3-4
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
     settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings
-                         if k not in ("iterations", "eval_every", "eval_episodes", "pretrain_batch", *switch))
+                         if k not in ("iterations", "batch", "eval_every", "eval_episodes", "pretrain_batch", *switch))
     return (f"our recipe (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
             f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if pipeline.branch else ''}; "
             f"{settings}.")
