@@ -187,3 +187,25 @@ def test_only_the_segments_that_can_hold_the_online_iterations_are_read(tmp_path
     assert names(9) == ["rollouts-00000.mcap", "rollouts-00010.mcap", "rollouts-00020.mcap"]
     assert names(99) == ["rollouts-00020.mcap"]
     assert [p.name for p in segments_from(tmp_path, 15, stop=20)] == ["rollouts-00010.mcap"]  # 20's not begun
+
+
+def test_a_step_taken_inside_head_kept_is_undone_on_leaving_even_by_an_error():
+    from hybridgrasp.policies.hpg import HybridActor
+    from hybridgrasp.train.trust import head_kept, head_parameters
+
+    model = HybridActor()
+    before = {k: v.clone() for k, v in model.state_dict().items()}
+
+    def step():
+        with torch.no_grad():
+            for p in head_parameters(model):
+                p.add_(1.0)
+        assert not all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+
+    with head_kept(model):
+        step()
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+    with pytest.raises(RuntimeError, match="mid-step"), head_kept(model):
+        step()
+        raise RuntimeError("mid-step")
+    assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())

@@ -380,17 +380,14 @@ class Trainer:
         return evaluate_greedy(runner, self.model.state_dict(), it, self.cfg.eval_episodes, self.cfg.eval_seed,
                                self.logs, f"{self.algo}-eval", self.cfg.out, self.stream)
 
-    @property
-    def trusting(self) -> bool:
-        return getattr(self.cfg, "trust_kl", None) is not None
-
     def iteration(self, runner, it: int) -> dict:
         cfg = self.cfg
         if it == self.switch:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        if phase == FROZEN and self.trusting:  # the heads held: the rounds kept for one step at the end
+        if phase == FROZEN and getattr(cfg, "trust_kl", None) is not None:
+            # the heads held: the rounds kept for one step at the end
             self.pending.append((it, batch))
             stats = self.trust_step(it) if it + 1 == cfg.iterations else {}
         else:

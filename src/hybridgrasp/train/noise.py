@@ -230,23 +230,17 @@ def write_step(out: Path, source: Path, model, states: np.ndarray, gradient: np.
     as the run's); the model is left as it was."""
     import shutil
 
-    import torch
-
     from hybridgrasp.policies.checkpoint import read_config, save_weights
     from hybridgrasp.train.run import SEEN_OBJECTS, TRAIN_CONFIG
-    from hybridgrasp.train.trust import head_parameters, kl_step
+    from hybridgrasp.train.trust import head_kept, kl_step
 
-    params = head_parameters(model)
-    base = [p.detach().clone() for p in params]
-    stats = kl_step(model, states, gradient, kl)
     out.mkdir(parents=True, exist_ok=True)
     for name in (TRAIN_CONFIG, SEEN_OBJECTS):
         if (source / name).is_file():
             shutil.copy2(source / name, out / name)
-    save_weights(out, model.state_dict(), {**read_config(source), "noise_step": {"from": str(source), **record}})
-    with torch.no_grad():
-        for p, b in zip(params, base, strict=True):
-            p.copy_(b)
+    with head_kept(model):
+        stats = kl_step(model, states, gradient, kl)
+        save_weights(out, model.state_dict(), {**read_config(source), "noise_step": {"from": str(source), **record}})
     return {"out": str(out), **record, **stats}
 
 

@@ -11,6 +11,8 @@ the angle head's mean gradient is mostly its last bias (a turn of every jaw angl
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +27,20 @@ HEAD = "position_head"
 
 def head_parameters(model, head: str = HEAD) -> list[torch.nn.Parameter]:
     return [p for name, p in model.named_parameters() if name.startswith(head)]
+
+
+@contextmanager
+def head_kept(model, head: str = HEAD) -> Iterator[None]:
+    """The head's weights put back as they were when the block ends (a step taken inside it, to be written
+    out, leaves the model as it was)."""
+    params = head_parameters(model, head)
+    kept = [p.detach().clone() for p in params]
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for p, k in zip(params, kept, strict=True):
+                p.copy_(k)
 
 
 def logged_batches(out: Path, planner: str, first: int, stop: int | None = None) -> list[tuple[int, object]]:
