@@ -52,7 +52,7 @@ RECIPES["clutter"] = Recipe(
     "clutter", "docs/hpg.md's recipe for clutter rounds (--sim.scene.layout pile|packed): ours, 500 offline "
                "iterations then 150 online ones of 8 rounds collected with the heads held, and at the end one step "
                "of the position head on each grasp's own reward to KL 10 (--trust-kl 10 --frozen-gamma 0; KL 10 "
-               "chosen over 3 and 5 on development seeds)",
+               "chosen over 3, 5, 20 and 40 on development seeds)",
     tuple({**dict(RECIPES["ours"].settings), "iterations": 650, "switch_fraction": 500 / 650, "batch": 8,
            "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0}.items()))
 
