@@ -138,7 +138,8 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert "evaluated on `random-test`: objects no method learnt from (held out)" in report
     assert "| H-PG |" in report and "| highest point |" in report
     assert "first 2 iterations offline" in report and "--switch-fraction" not in report
-    assert "--trust-kl 10.0, --frozen-gamma 0.0." in report and "--batch" not in report  # the scale sets the batch
+    assert "the clutter recipe (docs/hpg.md)" in report and "--trust-kl 10.0, --frozen-gamma 0.0." in report
+    assert "--batch" not in report  # the scale sets the batch
     assert (out / "figure5.png").stat().st_size > 5_000 and (out / "figure3.png").stat().st_size > 5_000
     # one cell, recomputed from its log
     from hybridgrasp.evaluate.stage import EvaluateConfig

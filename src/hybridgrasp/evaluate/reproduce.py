@@ -427,7 +427,8 @@ def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
     settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings
                          if k not in ("iterations", "batch", "eval_every", "eval_episodes", "pretrain_batch", *switch))
-    return (f"our recipe (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
+    name = "our recipe" if cfg.recipe == "ours" else f"the {cfg.recipe} recipe"
+    return (f"{name} (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
             f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if pipeline.branch else ''}; "
             f"{settings}.")
 
