@@ -50,7 +50,7 @@ SCALES = {
     "quick": Scale(image_size=128, collect_episodes=2000, max_successes=7000, ggcnn_epochs=10, pg_iterations=100,
                    pg_batch=16, eval_every=20, eval_episodes=16, trials=(100,), seeds=2, pretrain_batch=32,
                    recipe="ours",
-                   shows="This scale shows the methods learning, in under ten minutes on 2 cores: GGCNN and H-PG "
+                   shows="This scale shows the methods learning, in 10-16 minutes on 2 cores: GGCNN and H-PG "
                          "(our recipe: its first 60 iterations offline on the heuristic's own grasps) learn from "
                          "2000 heuristic episodes at the paper's image size. What it trades for the time: one "
                          "training run per method, a tenth of the paper's schedule and data, and 2 seeds x 100 "
@@ -118,7 +118,7 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
     with random and oracle as references, and write REPORT.md; rerunning skips the finished stages."""
 
     scale: str = "smoke"
-    """smoke (a minute, small images: the plumbing), quick (under ten minutes: the methods learning) or paper
+    """smoke (a minute, small images: the plumbing), quick (10-16 minutes: the methods learning) or paper
     (the paper's sizes; hours on a CPU)."""
     recipe: str | None = None
     """How H-PG and Vanilla-PG are trained: paper (sections 3-4 as written), ours (docs/hpg.md's recommended
