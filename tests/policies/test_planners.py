@@ -7,7 +7,7 @@ import pytest
 
 from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import GraspPlan, PlannerContext, make_planner, planner_names
+from hybridgrasp.policies.base import GraspPlan, PlannerContext, Probing, make_planner, planner_names
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
 
 
@@ -33,9 +33,13 @@ def checkpoints(tmp_path_factory):
             "hac": root / "hac"}
 
 
-def make(name, scene, checkpoints):
+def make(name, scene, checkpoints, sample=False):
+    """The planner as a rollout makes it: a probing planner gets the environment's probe."""
     env = scene[0]
-    return make_planner(name, PlannerContext(env.camera, env.config.gripper, checkpoints.get(name)))
+    planner = make_planner(name, PlannerContext(env.camera, env.config.gripper, checkpoints.get(name), sample=sample))
+    if isinstance(planner, Probing):
+        planner.bind_probe(env.probe)
+    return planner
 
 
 @pytest.mark.parametrize("name", planner_names())
@@ -102,8 +106,7 @@ def test_the_list_of_sampling_planners_is_the_planners_that_read_sample(scene, c
     env, depth, info = scene
 
     def grasps(sample):
-        context = PlannerContext(env.camera, env.config.gripper, checkpoints.get(name), sample=sample)
-        planner = make_planner(name, context)
+        planner = make(name, scene, checkpoints, sample)
         return [planner.plan(depth, np.random.default_rng(s), segmentation=info["segmentation"]).grasp
                 for s in range(6)]
 

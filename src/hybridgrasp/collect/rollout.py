@@ -20,7 +20,7 @@ import numpy as np
 
 from hybridgrasp.config import to_jsonable
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
-from hybridgrasp.policies.base import Planner, PlannerContext, PlannerSettings, Weights, make_planner
+from hybridgrasp.policies.base import Planner, PlannerContext, PlannerSettings, Probing, Weights, make_planner
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.env import GraspEnv
 
@@ -70,6 +70,8 @@ class Roller:
         self.env = GraspEnv(spec.objects, spec.config)
         context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint, sample=spec.sample)
         self.planner: Planner = make_planner(spec.policy, context)
+        if isinstance(self.planner, Probing):
+            self.planner.bind_probe(self.env.probe)
         self._env = to_jsonable(spec.config)
         self._checkpoint = str(spec.checkpoint) if spec.checkpoint is not None else None
 

@@ -13,7 +13,7 @@ import numpy as np
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.config import GripperConfig
-from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.grasp import Grasp, GraspOutcome
 
 
 @dataclass(frozen=True)
@@ -73,6 +73,18 @@ class Planner(Protocol):
         """Settings for the episodes to come (a planner without training-time behaviour ignores them)."""
 
 
+Probe = Callable[[Grasp], GraspOutcome]
+"""The simulator's look-ahead: what executing a grasp on the current scene would give, the scene left as it is."""
+
+
+@runtime_checkable
+class Probing(Protocol):
+    """A privileged planner that tries grasps in the simulator before it chooses (``search``); whoever runs it
+    in an environment binds that environment's ``probe`` first."""
+
+    def bind_probe(self, probe: Probe) -> None: ...
+
+
 @dataclass(frozen=True)
 class PlannerContext:
     """What a planner factory may use: the camera, the gripper, and an optional checkpoint."""
@@ -103,6 +115,7 @@ _BUILTIN: dict[str, str] = {
     "random": "hybridgrasp.policies.reference",
     "oracle": "hybridgrasp.policies.reference",
     "highest": "hybridgrasp.policies.reference",
+    "search": "hybridgrasp.policies.search",
     "heuristic": "hybridgrasp.policies.heuristic",
     "ggcnn": "hybridgrasp.policies.ggcnn",
     "hpg": "hybridgrasp.policies.hpg",

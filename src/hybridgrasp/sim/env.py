@@ -20,7 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from hybridgrasp.sim.config import SimConfig
-from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.grasp import Grasp, GraspOutcome
 from hybridgrasp.sim.objects import ObjectSet, load_object_set
 from hybridgrasp.sim.world import BinWorld, Frame
 
@@ -127,6 +127,13 @@ class GraspEnv(gym.Env):
             "episode_objects": self.episode_objects,
         }
         return self.frame.depth.copy(), outcome.reward, terminated, truncated, info
+
+    def probe(self, grasp: Grasp) -> GraspOutcome:
+        """What ``step`` would give for ``grasp`` on the current image, with the bin put back as it was: the
+        simulator's look-ahead, for privileged planners (``search``) only."""
+        if self.frame is None:
+            raise RuntimeError("call reset() before probe()")
+        return self.world.probe(grasp, self.frame.depth)
 
     def render(self):
         return None if self.frame is None else self.frame.depth.copy()

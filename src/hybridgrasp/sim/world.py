@@ -77,6 +77,8 @@ class BinWorld:
         self.fell_out: list[str] = []
         """Objects of the last scene that came to rest out of the bin (taken out, counted as lost)."""
         self._steps = 0
+        self._saved: tuple[int, int] | None = None
+        """The bin as the probes of this scene state found it: PyBullet's saved state and the step count."""
 
     @property
     def sim_time(self) -> float:
@@ -87,13 +89,21 @@ class BinWorld:
         self.p.stepSimulation()
         self._steps += 1
 
+    def _forget_probes(self) -> None:
+        """The scene is about to change for real: the state the probes restore is stale."""
+        if self._saved is not None:
+            self.p.removeState(self._saved[0])
+            self._saved = None
+
     def close(self) -> None:
         if self.p is not None:
+            self._forget_probes()
             self.p.disconnect()
             self.p = None
 
     def _build_static(self) -> None:
         p, s = self.p, self.config.scene
+        self._forget_probes()
         p.resetSimulation()
         p.setGravity(0, 0, -9.81)
         p.setPhysicsEngineParameter(fixedTimeStep=self.config.physics.time_step,
@@ -133,6 +143,7 @@ class BinWorld:
         it took."""
         phys = self.config.physics
         steps = int(phys.settle_max_time / phys.time_step)
+        self._forget_probes()
         for i in range(steps):
             self.step()
             if i % 8 == 7 and self._at_rest():
@@ -251,6 +262,26 @@ class BinWorld:
     def execute(self, grasp: Grasp, depth: np.ndarray) -> GraspOutcome:
         """Run the planar grasp of section 3 on the current scene and judge it; the gripper parks after."""
         grasp.check_inside(depth.shape)
+        if self._saved is not None:  # start where the probes started, then let the scene move on for real
+            self.p.restoreState(stateId=self._saved[0])
+            self._forget_probes()
+        return self._run(grasp, depth)
+
+    def probe(self, grasp: Grasp, depth: np.ndarray) -> GraspOutcome:
+        """What ``execute`` would give, with the bin put back afterwards (PyBullet's saved state): a privileged
+        planner's look-ahead. Each probe, and the real grasp after them, starts from the same restored state,
+        so the outcome a probe foresees is the one the grasp gets, to the solver's warm start."""
+        grasp.check_inside(depth.shape)
+        if self._saved is None:
+            self._saved = (self.p.saveState(), self._steps)
+        state, steps = self._saved
+        self.p.restoreState(stateId=state)
+        outcome = self._run(grasp, depth)
+        self.p.restoreState(stateId=state)
+        self._steps = steps
+        return outcome
+
+    def _run(self, grasp: Grasp, depth: np.ndarray) -> GraspOutcome:
         m, grip = self.config.motion, self.gripper
         point, top = self.surface_height(depth, grasp)
         x, y, surface = (float(c) for c in point)
@@ -302,6 +333,7 @@ class BinWorld:
 
     def remove(self, index: int) -> None:
         """Take a (grasped) object out of the bin."""
+        self._forget_probes()
         self.p.removeBody(self.bodies.pop(index))
         self.names.pop(index)
 
