@@ -63,6 +63,23 @@ def test_search_proposes_the_heuristics_grasp_first_without_repeats(pile):
         search.plan(depth, np.random.default_rng(0), segmentation=seg)
 
 
+def test_search_executes_its_first_try_that_lifted_an_object_and_reports_its_tries(pile):
+    env = pile
+    for seed in (11, 12, 13):
+        env.reset(seed=seed)
+        search = make_planner("search", PlannerContext(env.camera, env.config.gripper))
+        search.bind_probe(env.probe)
+        depth, seg = env.frame.depth, env.frame.segmentation
+        plan = search.plan(depth, np.random.default_rng(0), segmentation=seg)
+        candidates = search.candidates(depth, seg)
+        assert [t.grasp for t in plan.tried] == candidates[:len(plan.tried)]
+        assert not any(t.success for t in plan.tried[:-1])
+        if plan.tried[-1].success:
+            assert plan.grasp == plan.tried[-1].grasp
+        else:  # none lifted anything: the heuristic's grasp, every candidate tried
+            assert plan.grasp == candidates[0] and len(plan.tried) == len(candidates)
+
+
 def rounds(policy, **kw):
     spec = RolloutSpec(policy, "builtin", PILE, seed=5, keep_images=False)
     return list(run_episodes(spec, list(range(6)), **kw))

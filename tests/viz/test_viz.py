@@ -142,3 +142,21 @@ def test_a_clutter_round_replays_attempt_by_attempt_and_draws_as_a_strip(tmp_pat
             batch = chunk.to_record_batch()
             labels += [v[2] for v in batch.column("LineStrips2D:labels").to_pylist() if v is not None]
     assert labels == [s.object_name or "nothing" for e in rounds for s in e.steps]
+
+
+def test_a_search_round_logs_its_tries_and_draws_them(tmp_path):
+    """The grasps ``search`` probed come back from the log as they were planned, and Rerun shows them."""
+    sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
+    collect(CollectConfig(out=tmp_path / "s.mcap", policy="search", episodes=2, seed=4, progress=False, sim=sim))
+    from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+    from hybridgrasp.logs import read_episodes
+
+    logged = list(read_episodes(tmp_path / "s.mcap"))
+    fresh = list(run_episodes(RolloutSpec("search", "builtin", sim, seed=4), [0, 1]))
+    assert [s.tried for e in logged for s in e.steps] == [s.tried for e in fresh for s in e.steps]
+    assert all(s.tried and s.tried[-1].grasp == s.grasp for e in logged for s in e.steps if s.success)
+    attempts = sum(len(e.steps) for e in logged)
+    result, _ = run(VizConfig(logs=(str(tmp_path / "s.mcap"),), save=tmp_path / "s.rrd", png=tmp_path / "png"))
+    assert result["steps"] == attempts and len(result["png"]) == 2
+    assert rows_per_entity(tmp_path / "s.rrd")["/search/camera/tried|Points2D:positions"] == attempts
+

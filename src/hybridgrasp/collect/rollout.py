@@ -99,7 +99,7 @@ class Roller:
                 success=info["success"], failure=info["failure"], object_name=info["object"], objects=in_bin,
                 world=tuple(info["grasp_world"][k] for k in WORLD_KEYS), sim_time=env.world.sim_time,
                 depth=seen if keep else None, position_probability=plan.position_probability if keep else None,
-                angle=plan.angle if keep else None))
+                angle=plan.angle if keep else None, tried=plan.tried))
             done, t = terminated or truncated, t + 1
         return Episode(episode, scene, env.episode_objects, tuple(steps), planner=spec.policy,
                        object_set=env.object_set.source, checkpoint=self._checkpoint, env=self._env,

@@ -58,6 +58,12 @@ GRASP_SCHEMA = {
         "object": {"type": ["string", "null"], "description": "object lifted or touched"},
         "objects": {"type": "array", "items": {"type": "string"}, "description": "objects in the bin"},
         "sim_time": {"type": "number", "description": "episode clock after the grasp, seconds"},
+        "tried": {"type": "array", "description": "grasps a look-ahead planner probed on this image before it "
+                  "chose, in order (the chosen one among them)",
+                  "items": {"type": "object", "properties": {"u": {"type": "integer"}, "v": {"type": "integer"},
+                                                             "angle": {"type": "number"},
+                                                             "success": {"type": "boolean"}},
+                            "required": ["u", "v", "angle", "success"]}},
     },
     "required": ["episode", "step", "u", "v", "index", "angle", "source", "reward", "success"],
 }

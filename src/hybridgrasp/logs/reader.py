@@ -16,7 +16,7 @@ from mcap.stream_reader import StreamReader
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs import format as lf
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
-from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.grasp import Grasp, Tried
 from hybridgrasp.storage import expand, is_url, open_binary
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -57,7 +57,8 @@ def _step(payload: dict, log_time: int, images: dict[str, bytes], decode: frozen
         failure=payload.get("failure"), object_name=payload.get("object"), objects=tuple(payload.get("objects", ())),
         world=tuple(float(payload.get(k, float("nan"))) for k in WORLD_KEYS),
         sim_time=float(payload.get("sim_time", 0.0)), log_time=log_time,
-        depth=image(lf.DEPTH), position_probability=image(lf.POSITION_PROBABILITY), angle=image(lf.ANGLE))
+        depth=image(lf.DEPTH), position_probability=image(lf.POSITION_PROBABILITY), angle=image(lf.ANGLE),
+        tried=tuple(Tried(Grasp(t["u"], t["v"], t["angle"]), bool(t["success"])) for t in payload.get("tried", ())))
 
 
 def _location(path: str | Path) -> str | Path:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.grasp import Grasp, Tried
 
 WORLD_KEYS = ("x", "y", "z", "yaw")
 
@@ -40,6 +40,8 @@ class Step:
     """The planner's jaw angle at each pixel, radians."""
     log_time: int = 0
     """Nanoseconds on the log's clock (0 before it is written)."""
+    tried: tuple[Tried, ...] = ()
+    """The grasps a look-ahead planner (``search``) probed on this image before it chose, in order."""
 
 
 @dataclass(frozen=True)

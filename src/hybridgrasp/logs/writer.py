@@ -73,7 +73,9 @@ class LogWriter:
             "episode": record.episode, "step": step.step, "u": g.u, "v": g.v, "index": g.index(self.camera.shape[1]),
             "angle": g.angle, **dict(zip(WORLD_KEYS, step.world, strict=True)), "source": step.source,
             "reward": step.reward, "success": step.success, "failure": step.failure, "object": step.object_name,
-            "objects": list(step.objects), "sim_time": step.sim_time}))
+            "objects": list(step.objects), "sim_time": step.sim_time,
+            **({"tried": [{"u": t.grasp.u, "v": t.grasp.v, "angle": t.grasp.angle, "success": t.success}
+                          for t in step.tried]} if step.tried else {})}))
 
     def write(self, record: Episode) -> None:
         """Append one finished episode; flushes a chunk to disk once ``flush_seconds`` have passed."""

@@ -13,7 +13,7 @@ import numpy as np
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.config import GripperConfig
-from hybridgrasp.sim.grasp import Grasp, GraspOutcome
+from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried
 
 
 @dataclass(frozen=True)
@@ -27,6 +27,8 @@ class GraspPlan:
     """The jaw angle the planner would use at each pixel, in radians."""
     source: str = "policy"
     """Who chose the grasp: the policy, or the exploration planner during epsilon-greedy training."""
+    tried: tuple[Tried, ...] = ()
+    """A look-ahead planner's probes of this image, in the order it tried them (the chosen grasp among them)."""
 
 
 @dataclass(frozen=True)

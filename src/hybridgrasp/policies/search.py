@@ -15,7 +15,7 @@ import numpy as np
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, Probe, check_depth, normalise, register
 from hybridgrasp.policies.heuristic import HeuristicPlanner, heuristic_maps
 from hybridgrasp.policies.reference import occluded_fraction, principal_angle
-from hybridgrasp.sim.grasp import Grasp, wrap_angle
+from hybridgrasp.sim.grasp import Grasp, Tried, wrap_angle
 
 MAX_PROBES = 48
 """At most this many grasps are tried per image."""
@@ -83,11 +83,15 @@ class SearchPlanner(Planner):
         if self.probe is None:
             raise ValueError("the search planner tries grasps in the simulator: run it in collect or evaluate "
                              "(or bind an environment's probe first)")
-        candidates = self.candidates(depth, segmentation)
-        chosen = next((g for g in candidates if self.probe(g).success), candidates[0])
+        candidates, tried = self.candidates(depth, segmentation), []
+        for grasp in candidates:
+            tried.append(Tried(grasp, self.probe(grasp).success))
+            if tried[-1].success:
+                break
+        chosen = tried[-1].grasp if tried[-1].success else candidates[0]
         score = np.zeros(depth.shape, dtype=np.float32)
         score[chosen.v, chosen.u] = 1.0
-        return GraspPlan(chosen, normalise(score))
+        return GraspPlan(chosen, normalise(score), tried=tuple(tried))
 
 
 @register("search")

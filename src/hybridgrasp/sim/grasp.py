@@ -66,6 +66,15 @@ def wrap_angle(angle: float | np.ndarray) -> float | np.ndarray:
 
 
 @dataclass(frozen=True)
+class Tried:
+    """A grasp a look-ahead planner tried in the simulator (``GraspEnv.probe``) before it chose, and whether it
+    lifted an object."""
+
+    grasp: Grasp
+    success: bool
+
+
+@dataclass(frozen=True)
 class GraspOutcome:
     """What happened when a grasp was executed."""
 

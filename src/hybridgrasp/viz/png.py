@@ -18,16 +18,25 @@ def _matplotlib():
     return plt
 
 
-def draw_step(axes, label: str, episode, step) -> None:
-    """Three panels of one step: depth with the planned grasp, position probability, angle map."""
+def draw_grasp(ax, episode, step) -> None:
+    """The step's depth image, the grasps a look-ahead planner tried on it (a cross where the probe failed)
+    and the executed grasp's jaws, green or red by its outcome."""
     half_open, pad = jaw_sizes(episode.env)
-    color = "lime" if step.success else "red"
-    ax = axes[0]
     lo, hi = depth_range(step.depth, episode.env)
     ax.imshow(step.depth, cmap="viridis_r", vmin=lo, vmax=hi)
+    failed = [t.grasp for t in step.tried if not t.success]
+    if failed:
+        ax.plot([g.u for g in failed], [g.v for g in failed], "x", color="red", markersize=4, markeredgewidth=1)
+    color = "lime" if step.success else "red"
     for strip in jaw_strips(step.grasp, half_open, pad):
         ax.plot(strip[:, 0] - 0.5, strip[:, 1] - 0.5, color=color, linewidth=2)
     ax.plot([step.grasp.u], [step.grasp.v], "o", color=color, markersize=3)
+
+
+def draw_step(axes, label: str, episode, step) -> None:
+    """Three panels of one step: depth with the planned grasp, position probability, angle map."""
+    ax = axes[0]
+    draw_grasp(ax, episode, step)
     outcome = "success" if step.success else step.failure
     ax.set_title(f"{label}: {step.object_name or episode.objects[0]}, {outcome}", fontsize=8)
     panels = ((step.position_probability, "inferno", None, "position probability"),
@@ -57,7 +66,6 @@ def round_strip(labels: Iterable[str], row: tuple, path: Path) -> Path:
     width = max(len(e.steps) for e in row)
     fig, axes = plt.subplots(len(row), width, figsize=(2.3 * width, 2.7 * len(row)), squeeze=False)
     for ax_row, (label, episode) in zip(axes, zip(labels, row, strict=True), strict=True):
-        half_open, pad = jaw_sizes(episode.env)
         for k, ax in enumerate(ax_row):
             ax.set_xticks([])
             ax.set_yticks([])
@@ -65,11 +73,7 @@ def round_strip(labels: Iterable[str], row: tuple, path: Path) -> Path:
                 ax.axis("off")
                 continue
             step = episode.steps[k]
-            lo, hi = depth_range(step.depth, episode.env)
-            ax.imshow(step.depth, cmap="viridis_r", vmin=lo, vmax=hi)
-            color = "lime" if step.success else "red"
-            for strip in jaw_strips(step.grasp, half_open, pad):
-                ax.plot(strip[:, 0] - 0.5, strip[:, 1] - 0.5, color=color, linewidth=2)
+            draw_grasp(ax, episode, step)
             ax.set_title(f"{k + 1}: {_took(step)}", fontsize=7)
         ax_row[0].set_ylabel(f"{label}\ncleared {len(episode.cleared)}/{episode.placed}"
                              + (f", lost {len(episode.lost)}" if episode.lost else ""), fontsize=8)

@@ -46,6 +46,10 @@ def log_step(rec, label: str, episode, step) -> None:
                                                        show_labels=clutter))
     rec.log(f"/{label}/camera/grasp_centre", rr.Points2D([[step.grasp.u + 0.5, step.grasp.v + 0.5]], colors=color,
                                                           radii=1.2))
+    if any(s.tried for s in episode.steps):  # a look-ahead planner's probes, green where one lifted an object
+        rec.log(f"/{label}/camera/tried", rr.Points2D([[t.grasp.u + 0.5, t.grasp.v + 0.5] for t in step.tried],
+                                                       colors=[OK if t.success else FAIL for t in step.tried],
+                                                       radii=0.8))
     if step.position_probability is not None:
         rec.log(f"/{label}/policy/position_probability", rr.Image(colormap(step.position_probability, "inferno")))
     if step.angle is not None:
