@@ -12,13 +12,13 @@ from hybridgrasp._version import __version__
 
 _EXPORTS = {
     "GraspEnv": "hybridgrasp.sim.env", "SimConfig": "hybridgrasp.sim.config", "SceneConfig": "hybridgrasp.sim.config",
-    "Grasp": "hybridgrasp.sim.grasp", "load_object_set": "hybridgrasp.sim.objects",
+    "Grasp": "hybridgrasp.sim.grasp", "Tried": "hybridgrasp.sim.grasp", "load_object_set": "hybridgrasp.sim.objects",
     "Episode": "hybridgrasp.logs.records", "Step": "hybridgrasp.logs.records", "LogWriter": "hybridgrasp.logs.writer",
     "read_episodes": "hybridgrasp.logs.reader",
     "GraspPlan": "hybridgrasp.policies.base", "Planner": "hybridgrasp.policies.base",
     "PlannerContext": "hybridgrasp.policies.base", "PlannerSettings": "hybridgrasp.policies.base",
     "make_planner": "hybridgrasp.policies.base", "planner_names": "hybridgrasp.policies.base",
-    "register": "hybridgrasp.policies.base",
+    "register": "hybridgrasp.policies.base", "Probing": "hybridgrasp.policies.base",
     "RolloutSpec": "hybridgrasp.collect.rollout", "run_episodes": "hybridgrasp.collect.rollout",
     "CollectConfig": "hybridgrasp.collect.stage", "collect": "hybridgrasp.collect.stage",
     "GGCNNDatasetConfig": "hybridgrasp.datasets.ggcnn", "build_ggcnn_dataset": "hybridgrasp.datasets.ggcnn",
