@@ -65,10 +65,17 @@ class HeuristicPlanner(Planner):
         self.shift = max(1, round(half_open / context.camera.metres_per_pixel(table_depth)))
         self.blur = 2 * (self.shift // 2) + 1
 
+    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The score and angle maps of a depth image."""
+        return heuristic_maps(self.camera.position[2] - depth, self.shift, self.blur)
+
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         check_depth(depth, self.camera)
+        return self.choose(depth, *self.maps(depth))
+
+    def choose(self, depth: np.ndarray, score: np.ndarray, angles: np.ndarray) -> GraspPlan:
+        """The plan from the maps: the best ridge pixel, or where there is no ridge the highest point."""
         height = self.camera.position[2] - depth
-        score, angles = heuristic_maps(height, self.shift, self.blur)
         if score.max() > 0:
             v, u = np.unravel_index(int(score.argmax()), score.shape)
         else:  # no ridge at all: the highest point, jaws along u

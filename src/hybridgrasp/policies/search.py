@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, Probe, check_depth, normalise, register
-from hybridgrasp.policies.heuristic import HeuristicPlanner, heuristic_maps
+from hybridgrasp.policies.heuristic import HeuristicPlanner
 from hybridgrasp.policies.reference import occluded_fraction, principal_angle
 from hybridgrasp.sim.grasp import Grasp, Tried, wrap_angle
 
@@ -71,8 +71,8 @@ class SearchPlanner(Planner):
     def candidates(self, depth: np.ndarray, segmentation: np.ndarray) -> list[Grasp]:
         """The grasps to try, in order, without repeats; the heuristic's own first."""
         h = self.heuristic
-        first = h.plan(depth, None).grasp
-        score, angles = heuristic_maps(self.camera.position[2] - depth, h.shift, h.blur)
+        score, angles = h.maps(depth)
+        first = h.choose(depth, score, angles).grasp
         ridges = [Grasp(u, v, float(angles[v, u])) for v, u in ridge_peaks(score, h.shift, RIDGES)]
         return list(dict.fromkeys([first, *ridges, *object_grasps(depth, segmentation)]))[:MAX_PROBES]
 
