@@ -56,6 +56,16 @@ def occluded_fraction(segmentation: np.ndarray, depth: np.ndarray, index: int) -
     return float((edge & above).sum() / max(int(edge.sum()), 1))
 
 
+def least_occluded_first(segmentation: np.ndarray, depth: np.ndarray) -> list[int]:
+    """The visible objects' indices, the least occluded first (``occluded_fraction`` to 2 decimals), the
+    largest among equals."""
+    ids, counts = np.unique(segmentation[segmentation >= 0], return_counts=True)
+    if len(ids) == 1:
+        return [int(ids[0])]
+    occluded = [round(occluded_fraction(segmentation, depth, int(i)), 2) for i in ids]
+    return [int(ids[k]) for k in sorted(range(len(ids)), key=lambda k: (occluded[k], -counts[k]))]
+
+
 class OraclePlanner(Planner):
     """Privileged: reads the segmentation mask and picks the least occluded visible object (the one whose
     edge borders the fewest pixels of a higher neighbour; the largest among equals; with one object in the
@@ -71,15 +81,11 @@ class OraclePlanner(Planner):
         check_depth(depth, self.camera)
         if segmentation is None or segmentation.shape != depth.shape:
             raise ValueError("the oracle planner needs the segmentation mask of the depth image")
-        ids, counts = np.unique(segmentation[segmentation >= 0], return_counts=True)
-        if len(ids) == 0:
+        order = least_occluded_first(segmentation, depth)
+        if not order:
             h, w = depth.shape
             return GraspPlan(Grasp(w // 2, h // 2, 0.0))
-        if len(ids) == 1:
-            pick = ids[0]
-        else:
-            occluded = [occluded_fraction(segmentation, depth, int(i)) for i in ids]
-            pick = ids[min(range(len(ids)), key=lambda k: (round(occluded[k], 2), -counts[k]))]
+        pick = order[0]
         mask = segmentation == pick
         vs, us = np.nonzero(mask)
         cu, cv = us.mean(), vs.mean()

@@ -14,7 +14,7 @@ import numpy as np
 
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, Probe, check_depth, normalise, register
 from hybridgrasp.policies.heuristic import HeuristicPlanner
-from hybridgrasp.policies.reference import occluded_fraction, principal_angle
+from hybridgrasp.policies.reference import least_occluded_first, principal_angle
 from hybridgrasp.sim.grasp import Grasp, Tried, wrap_angle
 
 MAX_PROBES = 48
@@ -41,11 +41,9 @@ def ridge_peaks(score: np.ndarray, radius: int, count: int) -> list[tuple[int, i
 def object_grasps(depth: np.ndarray, segmentation: np.ndarray) -> list[Grasp]:
     """For each visible object, the least occluded first (the largest among equals), its mask pixel nearest
     the centroid and its highest pixel, each at the angles of ``TURNS``."""
-    ids, counts = np.unique(segmentation[segmentation >= 0], return_counts=True)
-    occluded = [round(occluded_fraction(segmentation, depth, int(i)), 2) for i in ids]
     grasps = []
-    for k in sorted(range(len(ids)), key=lambda k: (occluded[k], -counts[k])):
-        vs, us = np.nonzero(segmentation == ids[k])
+    for index in least_occluded_first(segmentation, depth):
+        vs, us = np.nonzero(segmentation == index)
         centre = int(np.argmin((us - us.mean()) ** 2 + (vs - vs.mean()) ** 2))
         top = int(np.argmin(depth[vs, us]))
         across = principal_angle(us, vs) + math.pi / 2 if len(us) > 1 else 0.0
