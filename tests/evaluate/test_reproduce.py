@@ -25,6 +25,10 @@ def test_each_scale_says_what_it_shows_and_quick_uses_the_recommended_recipe():
     assert rp.ReproduceConfig(scale="paper", sim=pile).recipe == "paper"
     with pytest.raises(UserError, match="--recipe clutter is for clutter rounds"):
         rp.ReproduceConfig(scale="quick", recipe="clutter")
+    with pytest.raises(UserError, match="--teacher search is for clutter rounds"):
+        rp.ReproduceConfig(scale="quick", teacher="search")
+    with pytest.raises(ValueError, match="teacher"):
+        rp.ReproduceConfig(scale="quick", teacher="oracle", sim=pile)
     assert all(scale.shows for scale in rp.SCALES.values())
     quick = rp.SCALES["quick"]
     assert quick.image_size == 128 and quick.trials == (100,)  # n = 100 per method, the paper's image size
@@ -100,6 +104,7 @@ def test_the_table_sets_the_papers_numbers_beside_ours_only_when_asked():
 
 def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_and_dr_on_the_other(
         tmp_path, monkeypatch):
+    """With the look-ahead as the teacher: every learner's data is its rounds, and it is a row of the table."""
     import json
     from dataclasses import replace
 
@@ -114,9 +119,16 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
                                                     "pg_batch": 1, "eval_episodes": 1, "trials": (2,), "seeds": 1})
     out = tmp_path / "r"
     pile = SimConfig(scene=SceneConfig(layout="pile", num_objects=3))
-    cfg = rp.ReproduceConfig(out=out, recipe="clutter", objects="random-train", workers=1, progress=False, sim=pile)
+    cfg = rp.ReproduceConfig(out=out, recipe="clutter", teacher="search", objects="random-train", workers=1,
+                             progress=False, sim=pile)
     assert cfg.test_objects == "random-test" and cfg.sizes().collect_episodes == 4
     result = rp.reproduce(cfg)
+    taught = list(read_episodes(out / "search.mcap", images=False))
+    assert len(taught) == 4 and not (out / "heuristic.mcap").exists()
+    assert any(s.tried for e in taught for s in e.steps)  # the look-ahead's rounds, with what it tried
+    for data in ("ggcnn-data", "pg-data"):
+        assert [src["path"] for src in json.loads((out / data / "dataset.json").read_text())["sources"]] == [
+            str(out / "search.mcap")]
     hpg = json.loads((out / "hpg" / "train_config.json").read_text())
     assert hpg["objects"] == "random-train" and hpg["sim"]["scene"]["layout"] == "pile"
     assert hpg["recipe"] == "clutter" and hpg["trust_kl"] == 10.0 and hpg["frozen_gamma"] == 0.0
@@ -133,10 +145,12 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert vpg["recipe"] == "clutter" and "trust_kl" not in vpg and vpg["branch_from"] == str(out / "hpg")
     evaluated = json.loads((out / "evaluate" / "evaluate_config.json").read_text())
     assert evaluated["objects"] == "random-test" and evaluated["allow_seen_objects"] is False
-    assert "highest" in evaluated["policy"]
+    assert "highest" in evaluated["policy"] and "search" in evaluated["policy"]
     report = (out / "REPORT.md").read_text()
     assert "evaluated on `random-test`: objects no method learnt from (held out)" in report
-    assert "| H-PG |" in report and "| highest point |" in report
+    assert "| H-PG |" in report and "| highest point |" in report and "| search (privileged look-ahead) |" in report
+    assert "--teacher search" in report and "learnt from the rounds of `search`" in report
+    assert "4 search rounds" in report and "offline on the search log" in report
     assert "first 2 iterations offline" in report and "--switch-fraction" not in report
     assert "the clutter recipe (docs/hpg.md)" in report and "--trust-kl 10.0, --frozen-gamma 0.0." in report
     assert "--batch" not in report  # the scale sets the batch

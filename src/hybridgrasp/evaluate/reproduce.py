@@ -70,7 +70,7 @@ class Pipeline:
     ``train.recipes.RECIPES``, the same objects ``train hpg|vpg --recipe`` uses)."""
 
     pretrain: bool = False
-    """H-PG's first phase runs offline on every grasp of the heuristic log (a `dataset pg` set)."""
+    """H-PG's first phase runs offline on every grasp of the collected log (a `dataset pg` set)."""
     branch: bool = False
     """Vanilla-PG starts from H-PG's first phase (--branch-from): the two differ only after the switch."""
     sizes: dict = field(default_factory=dict)
@@ -100,6 +100,9 @@ CLUTTER_SIZES = {
 collected, H-PG's iterations (and of them offline, where the recipe has an offline first phase) and rounds per
 online iteration, rounds per evaluation."""
 
+TEACHERS = ("heuristic", "search")
+"""Planners a reproduction may collect its training rounds with (``--teacher``)."""
+
 HELD_OUT = {"random-train": "random-test"}
 """The evaluation side of an object set that has one (``DIR:train``'s is ``DIR:test``)."""
 
@@ -114,8 +117,9 @@ def held_out(objects: str) -> str:
 
 @dataclass(frozen=True)
 class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
-    """Collect heuristic rollouts, build the GGCNN set, train GGCNN, Vanilla-PG and H-PG, evaluate all four
-    with random and oracle as references, and write REPORT.md; rerunning skips the finished stages."""
+    """Collect the teacher's rollouts (the heuristic's), build the GGCNN set, train GGCNN, Vanilla-PG and H-PG,
+    evaluate all four with random and oracle (and the teacher) as references, and write REPORT.md; rerunning skips
+    the finished stages."""
 
     scale: str = "smoke"
     """smoke (a minute, small images: the plumbing), quick (10-16 minutes: the methods learning) or paper
@@ -138,6 +142,10 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
     """Worker processes for collection, training rollouts and evaluation."""
     seed: int = 0
     """Base seed of the training stages (evaluation uses its own, disjoint seeds)."""
+    teacher: str = "heuristic"
+    """The planner whose rounds every method learns from: heuristic (the paper's) or search (the privileged
+    look-ahead, clutter layouts only: it reads the segmentation and tries grasps in the simulator before it
+    acts; the learners still see only depth). Its log is <out>/<teacher>.mcap."""
     progress: bool = True
     """Show progress bars on stderr."""
     json: bool = False
@@ -163,6 +171,10 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
         if self.recipe == "clutter" and not self.clutter:
             raise UserError("--recipe clutter is for clutter rounds: add --sim.scene.layout pile (or packed), or "
                             "use --recipe ours on single objects")
+        require_choice("teacher", self.teacher, TEACHERS)
+        if self.teacher != "heuristic" and not self.clutter:
+            raise UserError(f"--teacher {self.teacher} is for clutter rounds: add --sim.scene.layout pile (or "
+                            "packed)")
         self.validate_backend()
         self.validate_threads()
 
@@ -196,9 +208,9 @@ def _stages(cfg: ReproduceConfig) -> dict:
     from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig, TrainVPGConfig
 
     s, out, sim, recipe = cfg.sizes(), cfg.out, cfg.resolved_sim(), PIPELINES[cfg.recipe]
-    log = out / "heuristic.mcap"
+    log = out / f"{cfg.teacher}.mcap"
     results = {"collect": run_stage(out, "collect", lambda: collect(CollectConfig(
-        out=log, policy="heuristic", episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
+        out=log, policy=cfg.teacher, episodes=s.collect_episodes, objects=cfg.objects, seed=cfg.seed,
         workers=cfg.workers, resume=log.exists(), progress=cfg.progress, sim=sim, **backend_fields(cfg))))}
     results["dataset"] = run_stage(out, "dataset", lambda: build_ggcnn_dataset(GGCNNDatasetConfig(
         logs=(log,), out=out / "ggcnn-data", max_successes=s.max_successes, progress=cfg.progress)))
@@ -220,8 +232,9 @@ def _stages(cfg: ReproduceConfig) -> dict:
                     **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
-    methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", "heuristic", f"ggcnn={out / 'ggcnn'}",
-               f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
+    teacher = () if cfg.teacher == "heuristic" else (cfg.teacher,)  # the heuristic is a row in any case
+    methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", *teacher, "heuristic",
+               f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
     results["evaluate"] = run_stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.test_objects,
         allow_seen_objects=cfg.test_objects == cfg.objects,
@@ -257,7 +270,7 @@ def _figures(cfg: ReproduceConfig) -> dict:
 
 
 LABELS = {"heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg": "H-PG", "random": "random",
-          "oracle": "oracle", "highest": "highest point"}
+          "oracle": "oracle", "highest": "highest point", "search": "search (privileged look-ahead)"}
 
 
 def _clutter_lines(evaluated: dict) -> list[str]:
@@ -373,8 +386,8 @@ Trained on `{cfg.objects}`, evaluated on `{cfg.test_objects}`: {seen}. Rounds of
 {scene.max_steps} attempts. {s.image_size} x {s.image_size} depth; {cfg.workers} workers; machine:
 {_machine(cfg)}. Wall time {seconds / 60:.1f} min.
 
-Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --objects {cfg.objects} --test-objects
-{cfg.test_objects} --sim.scene.layout {scene.layout} --out {cfg.out}`
+Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --teacher {cfg.teacher} --objects
+{cfg.objects} --test-objects {cfg.test_objects} --sim.scene.layout {scene.layout} --out {cfg.out}`
 
 ## Clearing a bin: GSR and DR (%), mean ± std over {s.seeds} seeds of {s.trials[-1]} rounds
 
@@ -404,10 +417,20 @@ methods round by round).
 | --- | --- |
 {stage_times}
 
-Sizes: {s.collect_episodes} heuristic rounds ({results['dataset']['successes']} successful grasps for GGCNN),
-GGCNN {s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations ({s.pg_batch} rounds per online
-iteration), {_recipe_line(cfg, s)}
+{_teacher_line(cfg)}Sizes: {s.collect_episodes} {cfg.teacher} rounds ({results['dataset']['successes']} successful
+grasps for GGCNN), GGCNN {s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations ({s.pg_batch}
+rounds per online iteration), {_recipe_line(cfg, s)}
 """
+
+
+def _teacher_line(cfg: ReproduceConfig) -> str:
+    """What the report says of a teacher other than the heuristic."""
+    if cfg.teacher == "heuristic":
+        return ""
+    return ("Every learned method learnt from the rounds of `search`, the privileged look-ahead (docs/clutter.md): "
+            "it read the segmentation and tried grasps in the simulator before each attempt. The learners see "
+            "only depth, at training and here; learning from its rounds is imitation of a teacher that knows "
+            "outcomes, not learning from the heuristic.\n\n")
 
 
 def _switch(s: Scale) -> dict:
@@ -428,7 +451,7 @@ def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings
                          if k not in ("iterations", "batch", "eval_every", "eval_episodes", "pretrain_batch", *switch))
     name = "our recipe" if cfg.recipe == "ours" else f"the {cfg.recipe} recipe"
-    return (f"{name} (docs/hpg.md): H-PG's first {first} iterations offline on the heuristic log, "
+    return (f"{name} (docs/hpg.md): H-PG's first {first} iterations offline on the {cfg.teacher} log, "
             f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if pipeline.branch else ''}; "
             f"{settings}.")
 

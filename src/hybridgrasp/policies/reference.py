@@ -88,13 +88,17 @@ class OraclePlanner(Planner):
         pick = order[0]
         mask = segmentation == pick
         vs, us = np.nonzero(mask)
-        cu, cv = us.mean(), vs.mean()
-        k = int(np.argmin((us - cu) ** 2 + (vs - cv) ** 2))
+        k = nearest_centroid(us, vs)
         angle = float(wrap_angle(principal_angle(us, vs) + math.pi / 2))
         score = np.zeros(depth.shape, dtype=np.float32)
         score[vs[k], us[k]] = 1.0
         return GraspPlan(Grasp(int(us[k]), int(vs[k]), angle), normalise(score),
                          np.where(mask, angle, 0.0).astype(np.float32))
+
+
+def nearest_centroid(us: np.ndarray, vs: np.ndarray) -> int:
+    """The index of the mask pixel (``us[i]``, ``vs[i]``) nearest the mask's centroid."""
+    return int(np.argmin((us - us.mean()) ** 2 + (vs - vs.mean()) ** 2))
 
 
 TOP_BAND = 0.015

@@ -14,7 +14,7 @@ import numpy as np
 
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, Probe, check_depth, normalise, register
 from hybridgrasp.policies.heuristic import HeuristicPlanner
-from hybridgrasp.policies.reference import least_occluded_first, principal_angle
+from hybridgrasp.policies.reference import least_occluded_first, nearest_centroid, principal_angle
 from hybridgrasp.sim.grasp import Grasp, Tried, wrap_angle
 
 MAX_PROBES = 48
@@ -44,7 +44,7 @@ def object_grasps(depth: np.ndarray, segmentation: np.ndarray) -> list[Grasp]:
     grasps = []
     for index in least_occluded_first(segmentation, depth):
         vs, us = np.nonzero(segmentation == index)
-        centre = int(np.argmin((us - us.mean()) ** 2 + (vs - vs.mean()) ** 2))
+        centre = nearest_centroid(us, vs)
         top = int(np.argmin(depth[vs, us]))
         across = principal_angle(us, vs) + math.pi / 2 if len(us) > 1 else 0.0
         for i in dict.fromkeys((centre, top)):
