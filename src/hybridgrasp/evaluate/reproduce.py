@@ -221,15 +221,13 @@ def _stages(cfg: ReproduceConfig) -> dict:
     if recipe.pretrain:
         results["pg-data"] = run_stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
             logs=(log,), out=out / "pg-data", progress=cfg.progress)))
-        pretrain = {"pretrain_batches": str(out / "pg-data"), "pretrain_batch": s.pretrain_batch, **_switch(s)}
+        pretrain = {"pretrain_batches": str(out / "pg-data"), **_pretrain_sizes(s)}
     for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
         run = out / algo
         branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}
-        settings = {"out": run, "iterations": s.pg_iterations, "batch": s.pg_batch, "objects": cfg.objects,
-                    "workers": cfg.workers, **backend_fields(cfg), "seed": cfg.seed + 1, "eval_every": s.eval_every,
-                    "eval_episodes": s.eval_episodes, "resume": run.exists(), "progress": cfg.progress, "sim": sim,
-                    "threads": cfg.threads,
-                    **(pretrain if algo == "hpg" else {}), **branch}
+        settings = {"out": run, **_training_sizes(s), "objects": cfg.objects, "workers": cfg.workers,
+                    **backend_fields(cfg), "seed": cfg.seed + 1, "resume": run.exists(), "progress": cfg.progress,
+                    "sim": sim, "threads": cfg.threads, **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
     teacher = () if cfg.teacher == "heuristic" else (cfg.teacher,)  # the heuristic is a row in any case
@@ -433,9 +431,17 @@ def _teacher_line(cfg: ReproduceConfig) -> str:
             "outcomes, not learning from the heuristic.\n\n")
 
 
-def _switch(s: Scale) -> dict:
-    """H-PG's switch where the scale sets the length of its offline first phase (else the recipe's)."""
-    return {} if s.pretrain_iterations is None else {"switch_fraction": s.pretrain_iterations / s.pg_iterations}
+def _training_sizes(s: Scale) -> dict:
+    """The training settings of H-PG and Vanilla-PG that the scale sets in place of the recipe's."""
+    return {"iterations": s.pg_iterations, "batch": s.pg_batch, "eval_every": s.eval_every,
+            "eval_episodes": s.eval_episodes}
+
+
+def _pretrain_sizes(s: Scale) -> dict:
+    """H-PG's offline rows per iteration and, where the scale sets the length of its offline first phase, its
+    switch (else the recipe's)."""
+    switch = {} if s.pretrain_iterations is None else {"switch_fraction": s.pretrain_iterations / s.pg_iterations}
+    return {"pretrain_batch": s.pretrain_batch, **switch}
 
 
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
@@ -443,13 +449,11 @@ def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig
 
     recipe, pipeline = RECIPES[cfg.recipe], PIPELINES[cfg.recipe]
-    switch = _switch(s) if pipeline.pretrain else {}
-    first = switch_iteration(recipe.applied(TrainHPGConfig, iterations=s.pg_iterations, pretrain_batches=cfg.out,
-                                            **switch))
+    scaled = {**_training_sizes(s), **(_pretrain_sizes(s) if pipeline.pretrain else {})}
+    first = switch_iteration(recipe.applied(TrainHPGConfig, pretrain_batches=cfg.out, **scaled))
     if not recipe.settings and pipeline == Pipeline():  # no deviation from sections 3-4
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
-    settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings
-                         if k not in ("iterations", "batch", "eval_every", "eval_episodes", "pretrain_batch", *switch))
+    settings = ", ".join(f"--{k.replace('_', '-')} {v}" for k, v in recipe.settings if k not in scaled)
     name = "our recipe" if cfg.recipe == "ours" else f"the {cfg.recipe} recipe"
     return (f"{name} (docs/hpg.md): H-PG's first {first} iterations offline on the {cfg.teacher} log, "
             f"{s.pretrain_batch} rows each{', Vanilla-PG branched from them' if pipeline.branch else ''}; "
