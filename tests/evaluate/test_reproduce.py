@@ -155,6 +155,8 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert "the clutter recipe (docs/hpg.md)" in report and "--trust-kl 10.0, --frozen-gamma 0.0." in report
     assert "--batch" not in report  # the scale sets the batch
     assert (out / "figure5.png").stat().st_size > 5_000 and (out / "figure3.png").stat().st_size > 5_000
+    assert rp.strip_methods(cfg) == ("search", "heuristic", "ggcnn", "vpg", "hpg")  # the strip shows the teacher too
+    assert rp.strip_methods(replace(cfg, teacher="heuristic")) == ("heuristic", "ggcnn", "vpg", "hpg")
     # one cell, recomputed from its log
     from hybridgrasp.evaluate.stage import EvaluateConfig
 

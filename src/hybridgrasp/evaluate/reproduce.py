@@ -240,6 +240,12 @@ def _stages(cfg: ReproduceConfig) -> dict:
     return results
 
 
+def strip_methods(cfg: ReproduceConfig) -> tuple[str, ...]:
+    """The planners of a clutter report's one-round strip (figure 5): the teacher first where it is not the
+    heuristic, then the heuristic and the learners."""
+    return (*(() if cfg.teacher == "heuristic" else (cfg.teacher,)), "heuristic", "ggcnn", "vpg", "hpg")
+
+
 def _figures(cfg: ReproduceConfig) -> dict:
     from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.train.curves import plot_runs
@@ -258,7 +264,7 @@ def _figures(cfg: ReproduceConfig) -> dict:
     if cfg.clutter:  # one round (the first of the first seed) as every method played it, on the same scene
         from hybridgrasp.viz.png import round_strip
 
-        labels = ("heuristic", "ggcnn", "vpg", "hpg")
+        labels = strip_methods(cfg)
         row = tuple(next(iter(read_episodes(logs / f"{label}-n{n}-seed{seed}.mcap"))) for label in labels)
         round_strip([LABELS[label] for label in labels], row, out / "figure5.png")
         return {"figure3": "figure3.png", "figure4": "figure4.png", "figure5": "figure5.png"}
@@ -405,7 +411,7 @@ methods round by round).
 
 ![GGCNN losses](figure4.png)
 
-## One round, every learned method and the heuristic on the same scene
+## One round, every learned method, the heuristic (and the teacher, where it is not the heuristic) on the same scene
 
 ![one round](figure5.png)
 
