@@ -85,7 +85,7 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     online batches' gradients, as `train noise` measures them, are the steps a plain SGD update of lr 1 would
     take from the first phase (their cosine, which is the halves' cosine with two batches)."""
     from hybridgrasp.train import hpg
-    from hybridgrasp.train.hpg import FROZEN, UpdateTerms, freeze_encoder, pg_step, policy_loss
+    from hybridgrasp.train.hpg import FROZEN, AngleTerm, freeze_encoder, pg_step, policy_loss
 
     real = hpg.Batch.of
     monkeypatch.setattr(hpg.Batch, "of", lambda episodes: dataclasses.replace(
@@ -111,9 +111,9 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
             heads = [p for p in model.parameters() if p.requires_grad]
             optimizer, batch = torch.optim.SGD(heads, lr=1.0), hpg.Batch.of([e for e in rounds if e.iteration == it])
             if credit is None:
-                pg_step(model, optimizer, batch, FROZEN, cfg.sigma_end, UpdateTerms(), cfg.gamma, "batch")
+                pg_step(model, optimizer, batch, FROZEN, cfg.sigma_end, AngleTerm(), cfg.gamma, "batch")
             else:
-                policy_loss(model, batch, credit(batch), cfg.sigma_end, UpdateTerms())[0].backward()
+                policy_loss(model, batch, credit(batch), cfg.sigma_end, AngleTerm())[0].backward()
                 optimizer.step()
             position = [k for k in model.state_dict() if k.startswith("position_head")]
             steps.append(torch.cat([(before[k] - model.state_dict()[k]).reshape(-1) for k in position]).numpy())

@@ -8,20 +8,19 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from hybridgrasp.policies.hpg import HybridActor, angle_mean, hybrid_log_prob, position_log_prob, wrap
+from hybridgrasp.policies.hpg import HybridActor, angle_mean, hybrid_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.hpg import (
     FROZEN,
     PRETRAIN,
+    AngleTerm,
     Batch,
     JawFootprint,
-    UpdateTerms,
     advantages,
     discount,
     epsilon,
     footprint_log_prob,
-    footprint_position_log_prob,
     freeze_encoder,
     pg_step,
     run_hpg,
@@ -143,7 +142,7 @@ def test_the_natural_angle_step_scales_the_angle_heads_gradient_by_sigma_squared
     torch.manual_seed(0)
     start = HybridActor()
     steps = {}
-    terms = {"score": UpdateTerms("score"), "natural": UpdateTerms("natural")}
+    terms = {"score": AngleTerm("score"), "natural": AngleTerm("natural")}
     for kind, term in terms.items():
         model = HybridActor()
         model.load_state_dict(start.state_dict())
@@ -173,31 +172,6 @@ def test_the_footprint_angle_term_is_the_pixel_term_averaged_over_the_jaws():
     d = [-0.9 - 0.2, -0.9 + 0.5, -0.9 - 1.4 + math.pi, 0.0]
     expected = [w * x / sigma ** 2 for w, x in zip([0.5, 0.25, 0.25, 0.0], d, strict=True)]
     torch.testing.assert_close(mean.grad[0], torch.tensor(expected, dtype=torch.float32))
-
-
-def test_the_footprint_position_term_is_a_cross_entropy_against_the_jaws():
-    """--position-target footprint: sum_k w_k log pi(k|s); one-hot weights give log pi(p|s), and the gradient on
-    the logits is w - softmax(M_p): every footprint pixel pulled up by its weight, the whole map pushed down."""
-    logits = torch.tensor([[0.3, -1.0, 2.0, 0.5]], requires_grad=True)
-    one_hot = torch.tensor([[0.0, 0.0, 1.0, 0.0]])
-    at_pixel = position_log_prob(logits.detach(), torch.tensor([2]))
-    assert float(footprint_position_log_prob(logits.detach(), one_hot)) == pytest.approx(float(at_pixel))
-    weights = torch.tensor([[0.5, 0.0, 0.25, 0.25]])
-    footprint_position_log_prob(logits, weights).backward()
-    torch.testing.assert_close(logits.grad, weights - torch.softmax(logits.detach(), -1))
-
-
-def test_the_update_terms_a_run_names():
-    from hybridgrasp.sim.world import make_camera
-
-    jaws = JawFootprint(make_camera(TINY), TINY.gripper)
-    assert UpdateTerms.of(TrainHPGConfig(sim=TINY), TINY) == UpdateTerms()
-    assert UpdateTerms.of({"angle_step": "natural", "angle_target": "footprint"}, TINY) == UpdateTerms("natural", jaws)
-    both = UpdateTerms.of(TrainHPGConfig(angle_target="footprint", position_target="footprint", sim=TINY), TINY)
-    assert both == UpdateTerms("score", jaws, jaws)
-    assert UpdateTerms.of({"position_target": "footprint"}, TINY) == UpdateTerms("score", None, jaws)
-    with pytest.raises(ValueError, match="position_target"):
-        TrainHPGConfig(position_target="disk")
 
 
 def test_the_jaw_footprint_weights_cover_the_jaws_along_the_closing_line():
@@ -236,7 +210,7 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
     model, reference = HybridActor(), HybridActor()
     reference.load_state_dict(model.state_dict())
     sgd = torch.optim.SGD(model.parameters(), lr=0.1)
-    pg_step(model, sgd, batch, PRETRAIN, 0.3, UpdateTerms("natural", footprint))
+    pg_step(model, sgd, batch, PRETRAIN, 0.3, AngleTerm("natural", footprint))
     logits, mean = reference(preprocess(batch.depth))
     log_p, _ = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel), torch.tensor([1.0, -0.4, 0.2]), 0.3)
     log_phi = footprint_log_prob(mean, torch.from_numpy(w), torch.tensor([1.0, -0.4, 0.2]), 0.3)
@@ -247,22 +221,10 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
         assert torch.allclose(a, b, atol=1e-6), name
     torch.manual_seed(0)
     plain = HybridActor()
-    pg_step(plain, torch.optim.SGD(plain.parameters(), lr=0.1), batch, PRETRAIN, 0.3, UpdateTerms("natural"))
+    pg_step(plain, torch.optim.SGD(plain.parameters(), lr=0.1), batch, PRETRAIN, 0.3, AngleTerm("natural"))
     assert not torch.allclose(plain.angle_head[4].weight, model.angle_head[4].weight, atol=1e-6)
     with pytest.raises(ValueError, match="angle_target"):
         TrainHPGConfig(angle_target="disk")
-    torch.manual_seed(0)
-    dense, reference = HybridActor(), HybridActor()
-    reference.load_state_dict(dense.state_dict())
-    pg_step(dense, torch.optim.SGD(dense.parameters(), lr=0.1), batch, PRETRAIN, 0.3, UpdateTerms("natural", None,
-                                                                                                    footprint))
-    logits, mean = reference(preprocess(batch.depth))
-    log_p = footprint_position_log_prob(logits, torch.from_numpy(w))
-    _, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(batch.pixel), torch.tensor([1.0, -0.4, 0.2]), 0.3)
-    (-((log_p + 0.09 * log_phi) * torch.tensor([1.0, 0.0, 1.0])).mean()).backward()
-    torch.optim.SGD(reference.parameters(), lr=0.1).step()
-    for (name, a), b in zip(dense.state_dict().items(), reference.state_dict().values(), strict=True):
-        assert torch.allclose(a, b, atol=1e-6), name
 
 
 def tiny(out, algo="hpg", **kw):

@@ -4,8 +4,8 @@
    the angle's sigma with it, and H-PG's switch.
 2. A batch of grasps and its advantages: reward-to-go (Eq. 6), then, after the switch, centred on the batch
    mean (Eq. 7).
-3. The update (Eqs. 4-5): one REINFORCE step on log pi(p|s) + w log pi(phi|s, p), each term read at the
-   grasp's pixel (Eq. 4) or over its jaw footprint (our deviations, docs/hpg.md).
+3. The update (Eqs. 4-5): one REINFORCE step on log pi(p|s) + w log pi(phi|s, p), the angle term read at the
+   grasp's pixel (Eq. 4) or over its jaw footprint (our deviation, docs/hpg.md).
 4. The two phases (section 4.2): all weights learn, then the encoder freezes and only the heads learn.
 5. The loop: collect (or read the logged first phase), update, evaluate, checkpoint.
 
@@ -202,24 +202,15 @@ def footprint_log_prob(mean: torch.Tensor, weights: torch.Tensor, angle: torch.T
     return (weights * normal_log_density(wrap(angle[:, None] - mean), sigma)).sum(-1)
 
 
-def footprint_position_log_prob(logits: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """sum_k w_k log pi(k|s) over each grasp's footprint pixels k: the position term's cross-entropy against the
-    jaw footprint instead of the grasp's pixel alone (GGCNN's dense position target; with weights one-hot at the
-    pixel it is log pi(p|s) exactly)."""
-    return (weights * torch.log_softmax(logits, dim=-1)).sum(-1)
-
-
 @dataclass(frozen=True)
-class UpdateTerms:
-    """How the update reads Eq. 4's two terms and weighs the angle's; the default is Eq. 4 as written."""
+class AngleTerm:
+    """How the update weighs and reads Eq. 4's angle term; the default is Eq. 4 as written."""
 
     step: str = "score"
     """'score' (w = 1) or 'natural' (w = sigma^2: the natural gradient of the Normal mean, an angle error in
     radians; with w = 1 the angle term outweighs the position term by 1/sigma^2 in the encoder's gradient)."""
     footprint: JawFootprint | None = None
-    """Read M_phi over each grasp's jaw footprint (--angle-target footprint; None: at its pixel)."""
-    position: JawFootprint | None = None
-    """Read log pi(p|s) over each grasp's jaw footprint (--position-target footprint; None: at its pixel)."""
+    """Read M_phi over each grasp's jaw footprint (None: at its pixel)."""
 
     def factor(self, sigma: float) -> float:
         return sigma ** 2 if self.step == "natural" else 1.0
@@ -228,29 +219,13 @@ class UpdateTerms:
         """log pi(p|s) and the angle term of the kept grasps."""
         pixel = torch.as_tensor(batch.pixel[keep], dtype=torch.long)
         phi = torch.as_tensor(batch.angle[keep], dtype=torch.float32)
-        jaws = self.footprint or self.position
-        if jaws is None:
+        if self.footprint is None:
             return hybrid_log_prob(logits, mean, pixel, phi, sigma)
-        weights = torch.from_numpy(jaws.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep]))
-        log_p = position_log_prob(logits, pixel) if self.position is None else footprint_position_log_prob(logits,
-                                                                                                          weights)
-        log_phi = (hybrid_log_prob(logits, mean, pixel, phi, sigma)[1] if self.footprint is None
-                   else footprint_log_prob(mean, weights, phi, sigma))
-        return log_p, log_phi
-
-    @classmethod
-    def of(cls, config, sim) -> UpdateTerms:
-        """The terms a run's settings name (a PGConfig, or its train_config.json as a dict)."""
-        from hybridgrasp.sim.world import make_camera
-
-        get = config.get if isinstance(config, dict) else lambda k, d=None: getattr(config, k, d)
-        targets = (get("angle_target", "pixel"), get("position_target", "pixel"))
-        jaws = JawFootprint(make_camera(sim), sim.gripper) if "footprint" in targets else None
-        return cls(get("angle_step", "score"), jaws if targets[0] == "footprint" else None,
-                   jaws if targets[1] == "footprint" else None)
+        weights = torch.from_numpy(self.footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep]))
+        return position_log_prob(logits, pixel), footprint_log_prob(mean, weights, phi, sigma)
 
 
-def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: float, terms: UpdateTerms = UpdateTerms(),
+def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: float, angle: AngleTerm = AngleTerm(),
                 features: torch.Tensor | None = None):
     """Eq. 5's loss, -sum_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) A_i / N, over the grasps whose advantage
     is not zero (a zero adds nothing to the gradient: left out of the forward and backward passes, the mean
@@ -264,17 +239,17 @@ def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: fl
         logits, mean = model(preprocess(batch.depth[keep]))
     else:
         logits, mean = model.heads(features[torch.as_tensor(keep)], batch.depth.shape[1:])
-    log_p, log_phi = terms.log_probs(logits, mean, batch, keep, sigma)
-    loss = -((log_p + terms.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
+    log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
+    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     return loss, (logits, mean, batch, keep, adv, log_p)
 
 
 def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, phase: str,
-            sigma: float, terms: UpdateTerms = UpdateTerms(), gamma: float = 1.0, baseline: str = "batch") -> dict:
+            sigma: float, angle: AngleTerm = AngleTerm(), gamma: float = 1.0, baseline: str = "batch") -> dict:
     """Eqs. 4-5: loss = -mean_i (log pi(p_i|s_i) + w log pi(phi_i|s_i, p_i)) * A_i, one optimizer step."""
     adv_all = advantages(batch, phase, gamma, baseline)
     model.train()
-    loss, parts = policy_loss(model, batch, adv_all, sigma, terms)
+    loss, parts = policy_loss(model, batch, adv_all, sigma, angle)
     if loss is None:
         return _step_without_signal(model, optimizer, adv_all)
     optimizer.zero_grad(set_to_none=True)
@@ -352,7 +327,7 @@ class Trainer:
 
     def __init__(self, cfg: PGConfig, algo: str) -> None:
         from hybridgrasp.policies.hpg import ARCHITECTURE
-        from hybridgrasp.sim.world import check_robot
+        from hybridgrasp.sim.world import check_robot, make_camera
 
         check_robot(cfg.sim)
         self.cfg, self.algo, self.switch = cfg, algo, switch_iteration(cfg)
@@ -364,7 +339,8 @@ class Trainer:
         self.run = RunDir(cfg, algo, "iteration", RESUME_MAY_CHANGE)
         self.meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
                      "upsample": cfg.upsample, "angle": cfg.angle}
-        self.terms = UpdateTerms.of(cfg, cfg.sim)
+        footprint = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper) if cfg.angle_target == "footprint" else None
+        self.angle_term = AngleTerm(cfg.angle_step, footprint)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})
         self.stream = None
         self.pending: list[tuple[int, Batch]] = []
@@ -415,7 +391,7 @@ class Trainer:
             self.pending.append((it, batch))
             stats = self.trust_step(it) if it + 1 == cfg.iterations else {}
         else:
-            stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.terms,
+            stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term,
                             discount(cfg, phase), getattr(cfg, "baseline", "batch"))
         row = {"iteration": it, "phase": phase, "epsilon": epsilon(cfg, it), "sigma": sigma(cfg, it),
                "train_success": float(batch.reward.mean()), **stats, "eval_success": None}
@@ -436,7 +412,7 @@ class Trainer:
         batches = trust.logged_batches(cfg.out, self.algo, self.switch, first) + self.pending
         gamma, baseline = discount(cfg, FROZEN), cfg.baseline
         gradients = [trust.batch_gradients(self.model, b, {"a": advantages(b, FROZEN, gamma, baseline)},
-                                           sigma(cfg, i), self.terms)["a", trust.HEAD] for i, b in batches]
+                                           sigma(cfg, i), self.angle_term)["a", trust.HEAD] for i, b in batches]
         stats = trust.kl_step(self.model, trust.kl_states([b.depth for _, b in batches]),
                               np.mean(gradients, axis=0), cfg.trust_kl)
         return {f"trust_{k}": v for k, v in {**stats, "batches": len(batches),

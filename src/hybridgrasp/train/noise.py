@@ -181,7 +181,8 @@ def online_batches(run: Path, limit: int | None):
 def measure(cfg: NoiseConfig) -> dict:
     from hybridgrasp.policies.hpg import load_actor
     from hybridgrasp.sim.config import sim_config_from_dict
-    from hybridgrasp.train.hpg import FROZEN, UpdateTerms, advantages, freeze_encoder
+    from hybridgrasp.sim.world import make_camera
+    from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder
     from hybridgrasp.train.run import read_metrics
     from hybridgrasp.train.trust import batch_gradients, kl_states
 
@@ -189,7 +190,11 @@ def measure(cfg: NoiseConfig) -> dict:
     config, source, switch, batches = online_batches(cfg.run, cfg.limit)
     model, _ = load_actor(source)
     freeze_encoder(model)
-    angle = UpdateTerms.of(config, sim_config_from_dict(config["sim"]))
+    footprint = None
+    if config.get("angle_target") == "footprint":
+        sim = sim_config_from_dict(config["sim"])
+        footprint = JawFootprint(make_camera(sim), sim.gripper)
+    angle = AngleTerm(config.get("angle_step", "score"), footprint)
     recorded = {r["iteration"]: r["sigma"] for r in read_metrics(cfg.run, key="iteration")}
     variants = {v: (name, config.get("gamma", 1.0) if gamma is None else gamma, baseline)  # the run's gamma resolved
                 for v, (name, gamma, baseline) in VARIANTS.items()}

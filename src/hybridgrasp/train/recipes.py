@@ -18,7 +18,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.sim.config import SimConfig
 
 ANGLE_STEPS = ("score", "natural")
-ANGLE_TARGETS = POSITION_TARGETS = ("pixel", "footprint")
+ANGLE_TARGETS = ("pixel", "footprint")
 BASELINES = ("batch", "step")
 
 
@@ -109,10 +109,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     angle_target: str = "pixel"
     """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
     (averaged over the grasp's jaw footprint, GGCNN's dense angle target; our deviation, docs/hpg.md)."""
-    position_target: str = "pixel"
-    """Where the update's position term reads log pi(p|s): 'pixel' (Eq. 4: at the grasp's pixel alone) or
-    'footprint' (averaged over the grasp's jaw footprint, a cross-entropy against GGCNN's dense position target;
-    our deviation, docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps (one: in this process, the weights handed over in memory)."""
     seed: int = 0
@@ -147,7 +143,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
         require_choice("angle", self.angle, ANGLE_MEANS)
         require_choice("angle_step", self.angle_step, ANGLE_STEPS)
         require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
-        require_choice("position_target", self.position_target, POSITION_TARGETS)
         require_choice("upsample", self.upsample, UPSAMPLING)
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
