@@ -102,6 +102,8 @@ online iteration, rounds per evaluation."""
 
 TEACHERS = ("heuristic", "search")
 """Planners a reproduction may collect its training rounds with (``--teacher``)."""
+LEARNERS = ("ggcnn", "vpg", "hpg")
+"""The methods a reproduction trains, each evaluated from its run directory <out>/<name>."""
 
 HELD_OUT = {"random-train": "random-test"}
 """The evaluation side of an object set that has one (``DIR:train``'s is ``DIR:test``)."""
@@ -230,9 +232,8 @@ def _stages(cfg: ReproduceConfig) -> dict:
                     "sim": sim, "threads": cfg.threads, **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
-    teacher = () if cfg.teacher == "heuristic" else (cfg.teacher,)  # the heuristic is a row in any case
-    methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", *teacher, "heuristic",
-               f"ggcnn={out / 'ggcnn'}", f"vpg={out / 'vpg'}", f"hpg={out / 'hpg'}")
+    compared = (f"{m}={out / m}" if m in LEARNERS else m for m in strip_methods(cfg))
+    methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", *compared)
     results["evaluate"] = run_stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.test_objects,
         allow_seen_objects=cfg.test_objects == cfg.objects,
@@ -241,9 +242,9 @@ def _stages(cfg: ReproduceConfig) -> dict:
 
 
 def strip_methods(cfg: ReproduceConfig) -> tuple[str, ...]:
-    """The planners of a clutter report's one-round strip (figure 5): the teacher first where it is not the
-    heuristic, then the heuristic and the learners."""
-    return (*(() if cfg.teacher == "heuristic" else (cfg.teacher,)), "heuristic", "ggcnn", "vpg", "hpg")
+    """The planners the report compares, beside its references, and the rows of a clutter report's one-round strip
+    (figure 5): the teacher first where it is not the heuristic (a row in any case), then the learners."""
+    return (*(() if cfg.teacher == "heuristic" else (cfg.teacher,)), "heuristic", *LEARNERS)
 
 
 def _figures(cfg: ReproduceConfig) -> dict:
