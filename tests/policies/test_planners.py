@@ -177,3 +177,50 @@ def test_the_clutter_oracle_takes_the_object_on_top_not_the_largest():
     seg[50:70, 80:90], depth[50:70, 80:90] = 0, 0.58
     plan = oracle.plan(depth, np.random.default_rng(0), segmentation=seg)
     assert seg[plan.grasp.v, plan.grasp.u] == 0
+
+
+class _FixedMaps:
+    """A stand-in for HybridActor: the same logits and angle means for any image."""
+
+    def __init__(self, logits, mean):
+        import torch
+
+        self.logits, self.mean = torch.tensor(logits).reshape(1, -1), torch.tensor(mean).reshape(1, -1)
+
+    def __call__(self, depth):
+        return self.logits, self.mean
+
+
+def test_a_hybrid_planner_smooths_its_map_before_the_greedy_argmax_only_when_asked(scene):
+    """One sharp pixel against a broad bump of lower peak: the raw argmax takes the sharp pixel, a 1.5 px Gaussian
+    (`--smooth`) the bump's centre, with the angle there; the map it reports is the raw one either way."""
+    from hybridgrasp.policies.hpg import HybridPlanner
+
+    env, depth, _ = scene
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    logits = np.full((h, w), -10.0, np.float32)
+    logits = np.maximum(logits, 2.0 - ((v - 40) ** 2 + (u - 20) ** 2) / 8.0).astype(np.float32)  # the bump
+    logits[10, 50] = 3.0  # the spike
+    mean = np.linspace(-1.0, 1.0, h * w, dtype=np.float32).reshape(h, w)
+    plans = {}
+    for smooth in (0.0, 1.5):
+        context = PlannerContext(env.camera, env.config.gripper, None, smooth=smooth)
+        planner = HybridPlanner(context, "hpg", model=_FixedMaps(logits, mean))
+        plans[smooth] = planner.plan(depth, np.random.default_rng(0))
+    assert plans[0.0].grasp.index(w) == 10 * w + 50
+    assert plans[1.5].grasp.index(w) == 40 * w + 20
+    assert plans[1.5].grasp.angle == pytest.approx(float(mean[40, 20]))
+    np.testing.assert_array_equal(plans[0.0].position_probability, plans[1.5].position_probability)
+
+
+def test_smoothing_is_refused_where_it_would_change_nothing():
+    from hybridgrasp.evaluate.stage import EvaluateConfig
+
+    with pytest.raises(ValueError, match="only the hpg, vpg"):
+        EvaluateConfig(policy=("heuristic",), smooth=1.0)
+    with pytest.raises(ValueError, match="sample"):
+        EvaluateConfig(policy=("hpg=runs/x",), smooth=1.0, sample=True)
+    with pytest.raises(ValueError, match=">= 0"):
+        EvaluateConfig(policy=("hpg=runs/x",), smooth=-1.0)
+    assert EvaluateConfig(policy=("hpg=runs/x", "heuristic"), smooth=1.0).smooth == 1.0
