@@ -159,3 +159,52 @@ def test_a_ggcnn_set_from_clutter_rounds_takes_every_success_with_the_image_it_w
     assert table["step"].tolist() == [0, 2, 3] and table["object"].tolist() == ["cube", "duck", "mug"]
     for step, depth in zip(table["step"], table["depth"], strict=True):
         assert np.array_equal(np.asarray(depth, np.float32).reshape(48, 48), image(step))
+
+
+def test_pg_probes_are_rows_at_the_state_they_were_tried_in_with_returns_weights_and_links_by_hand(tmp_path):
+    """A 2-step round of a look-ahead planner: at step 0 it probed A and B (both failed) before the executed
+    success, at step 1 C (failed) before the executed success. `dataset pg --probes` adds A, B and C as reward-0
+    rows at their step's image; at gamma 0.5 the executed returns are 1.5 and 1, a probe's is 0.5 times its
+    step's, its first-phase weight that less its step's return, and the actor-critic's replay links a probe to
+    the executed row of its own step (the state it was tried in). Without --probes the rows are the steps alone."""
+    from hybridgrasp.datasets.pg import read_pg_rows
+    from hybridgrasp.sim.grasp import Tried
+    from hybridgrasp.train.hac import Replay
+    from hybridgrasp.train.hpg import PRETRAIN, Batch, advantages, episode_returns, executed_returns
+
+    depths = [np.full((48, 48), 0.7, np.float32), np.full((48, 48), 0.6, np.float32)]
+    a, b, c = Grasp(1, 2, 0.0), Grasp(3, 4, 0.5), Grasp(5, 6, -0.5)
+    executed = [Grasp(10, 20, 0.1), Grasp(11, 20, 0.2)]
+    tried = [(Tried(a, False), Tried(b, False), Tried(executed[0], True)), (Tried(c, False), Tried(executed[1], True))]
+    steps = tuple(Step(step=t, grasp=executed[t], source="policy", reward=1.0, success=True, failure=None,
+                       object_name="cube", objects=("cube", "duck"), world=(0.0, 0.0, 0.1, 0.0), sim_time=1.0 + t,
+                       depth=depths[t], tried=tried[t]) for t in range(2))
+    with LogWriter(tmp_path / "m.mcap", SMALL, {}) as writer:
+        writer.write(Episode(0, 100, ("cube", "duck"), steps, planner="search", object_set="builtin"))
+    card = build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "m.mcap",), out=tmp_path / "pg", probes=True,
+                                            progress=False))
+    assert (card["rows"], card["probes"]) == (5, 3)
+    rows = read_pg_rows(tmp_path / "pg", ("pixel", "reward", "episode", "source", "step", "probe", "reward_to_go"))
+    assert rows["probe"].tolist() == [False, True, True, False, True]
+    assert rows["pixel"].tolist() == [20 * 48 + 10, 2 * 48 + 1, 4 * 48 + 3, 20 * 48 + 11, 6 * 48 + 5]
+    assert rows["reward"].tolist() == [1, 0, 0, 1, 0] and rows["step"].tolist() == [0, 0, 0, 1, 1]
+    assert rows["reward_to_go"].tolist() == [2, 2, 2, 1, 1]  # gamma 1: a failed probe costs the round nothing
+    assert np.array_equal(rows["depth"][1], depths[0]) and np.array_equal(rows["depth"][4], depths[1])
+    args = (rows["source"], rows["episode"], rows["step"])
+    returns = episode_returns(*args, rows["reward"], 0.5, rows["probe"])
+    assert returns.tolist() == [1.5, 0.75, 0.75, 1.0, 0.5]
+    baseline = np.where(rows["probe"], executed_returns(*args, rows["probe"], returns), 0.0)
+    batch = Batch(rows["depth"], rows["pixel"], np.zeros(5), rows["reward"], rows["episode"], returns=returns,
+                  baseline=baseline)
+    assert advantages(batch, PRETRAIN).tolist() == [1.5, -0.75, -0.75, 1.0, -0.5]
+    replay = Replay()
+    replay.add(rows["depth"], rows["pixel"], np.zeros(5), rows["reward"], [("pg", 0)] * 5, rows["step"], rows["probe"])
+    assert replay.next.tolist() == [3, 0, 0, -1, 3]
+    with pytest.raises(UserError, match="without their executed step"):
+        executed_returns(*args, np.ones(5, bool), returns)
+    plain = build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "m.mcap",), out=tmp_path / "plain", progress=False))
+    assert (plain["rows"], plain["probes"]) == (2, 0)
+    assert read_pg_rows(tmp_path / "plain", ("probe",))["probe"].tolist() == [False, False]
+    for file in (tmp_path / "plain").glob("batch-*.parquet"):  # a dataset from before --probes: no such column
+        pq.write_table(pq.read_table(file).drop(["probe"]), file)
+    assert read_pg_rows(tmp_path / "plain", ("probe", "reward"))["probe"].tolist() == [False, False]
