@@ -38,8 +38,6 @@ class RolloutSpec:
     """Return depth and maps with each step (off for pure benchmarking)."""
     sample: bool = False
     """Learned planners sample from their probability map instead of taking its best pixel."""
-    smooth: float = 0.0
-    """Sigma (px) of the smoothing before a hybrid planner's greedy argmax (``PlannerContext.smooth``)."""
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -70,8 +68,7 @@ class Roller:
     def __init__(self, spec: RolloutSpec) -> None:
         self.spec = spec
         self.env = GraspEnv(spec.objects, spec.config)
-        context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint, sample=spec.sample,
-                                 smooth=spec.smooth)
+        context = PlannerContext(self.env.camera, spec.config.gripper, spec.checkpoint, sample=spec.sample)
         self.planner: Planner = make_planner(spec.policy, context)
         if isinstance(self.planner, Probing):
             self.planner.bind_probe(self.env.probe)

@@ -14,7 +14,7 @@ from hybridgrasp.collect.backends import BackendOptions, make_runner
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import clutter_metrics, per_object_lines, retry_text, summarize
-from hybridgrasp.policies.base import check_sampling, check_smoothing
+from hybridgrasp.policies.base import check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -30,9 +30,6 @@ class CollectConfig(Validated, BackendOptions):
     """Run directory of a learned planner."""
     sample: bool = False
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
-    smooth: float = 0.0
-    """Sigma in pixels of a Gaussian over a hybrid planner's (hpg, vpg) probability map before its greedy argmax
-    (0: the raw argmax, as trained; GGCNN always smooths its quality map by 1 px)."""
     episodes: int = 100
     """Episodes to record."""
     objects: str = "builtin"
@@ -60,7 +57,6 @@ class CollectConfig(Validated, BackendOptions):
         require_int("seed", self.seed, 0)
         if self.sample:
             check_sampling((self.policy,))
-        check_smoothing((self.policy,), self.smooth, self.sample)
         if not self.flush_seconds >= 0:
             raise ValueError(f"flush_seconds must be non-negative, got {self.flush_seconds}")
         if self.out.suffix != ".mcap":
@@ -99,8 +95,7 @@ def collect(cfg: CollectConfig) -> dict:
     if cfg.out.exists() and not cfg.resume:
         raise UserError(f"{cfg.out} exists: pass --resume to continue it, or choose another --out")
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
-    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample,
-                       smooth=cfg.smooth)
+    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample)
     # Environment and planner are built (and any bad input reported) before a byte of the log is written.
     runner = make_runner(spec, cfg.workers, cfg)
     try:

@@ -19,7 +19,7 @@ from hybridgrasp.evaluate.paired import episode_outcomes, write_outcomes
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
 from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
-from hybridgrasp.policies.base import SMOOTHING_PLANNERS, check_sampling, check_smoothing
+from hybridgrasp.policies.base import check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -68,9 +68,6 @@ class EvaluateConfig(Validated, BackendOptions):
     """The learned planners act with their stochastic policy (the pixel drawn from the probability map, H-PG's
     angle from its Normal) instead of the best pixel: the policy a policy gradient optimises. Greedy by default,
     as the paper evaluates."""
-    smooth: float = 0.0
-    """Sigma in pixels of a Gaussian over the hybrid planners' (hpg, vpg) probability maps before their greedy
-    argmax (0: the raw argmax, as trained); the others ignore it (GGCNN always smooths by 1 px)."""
     out: Path = Path("runs/evaluate")
     """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
     workers: int = 1
@@ -93,7 +90,6 @@ class EvaluateConfig(Validated, BackendOptions):
         methods = [parse_method(text) for text in self.policy]
         if self.sample:
             check_sampling(m.policy for m in methods)
-        check_smoothing([m.policy for m in methods], self.smooth, self.sample)
         for n in self.trials:
             require_int("trials", n, 1, 999)
         require_int("seeds", self.seeds, 1, 999)
@@ -180,7 +176,6 @@ def evaluate(cfg: EvaluateConfig) -> dict:
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
                     collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, sample=cfg.sample,
-                                          smooth=cfg.smooth if m.policy in SMOOTHING_PLANNERS else 0.0,
                                           episodes=n, objects=cfg.objects, seed=seed, workers=cfg.workers,
                                           resume=log.exists(), progress=cfg.progress, sim=cfg.sim,
                                           **backend_fields(cfg)))
@@ -348,9 +343,6 @@ def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
     if cfg.sample:
         head += ("\n\nThe learned planners acted with their stochastic policy (`--sample`: the pixel drawn from "
                  "their probability map), not greedily.")
-    if cfg.smooth > 0:
-        head += (f"\n\nThe hybrid planners (hpg, vpg) took the argmax of their probability map smoothed by a Gaussian "
-                 f"of sigma {cfg.smooth:g} px (`--smooth`).")
     text = (head + "\n\n## Seeds\n\n" + "\n".join(f"- n={n}: base seeds {v}" for n, v in seeds.items())
             + f"\n\n{unit.capitalize()} i of base seed b is the scene SeedSequence([b, i]); no base seed was used in "
               "training.\n")

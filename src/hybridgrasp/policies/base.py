@@ -96,9 +96,6 @@ class PlannerContext:
     checkpoint: Path | None = None
     sample: bool = False
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
-    smooth: float = 0.0
-    """Gaussian sigma in pixels by which a hybrid planner (hpg, vpg) smooths its probability map before its
-    greedy argmax (0: the raw argmax); GGCNN always smooths its quality map by 1 px."""
 
 
 SAMPLING_PLANNERS = ("hpg", "vpg", "ggcnn")
@@ -111,23 +108,6 @@ def check_sampling(policies) -> None:
     if other:
         raise ValueError(f"sample changes nothing for the {', '.join(other)} planner (it has no greedy choice to "
                          f"trade for a draw from its map; those that have: {', '.join(SAMPLING_PLANNERS)})")
-
-
-SMOOTHING_PLANNERS = ("hpg", "vpg")
-"""The planners that read ``PlannerContext.smooth``."""
-
-
-def check_smoothing(policies, smooth: float, sample: bool) -> None:
-    """Raise ValueError where a smoothing sigma is negative or would change nothing (no hybrid planner among
-    ``policies``, or sampling, which draws from the raw map)."""
-    if not smooth >= 0:
-        raise ValueError(f"smooth must be a sigma in pixels >= 0, got {smooth}")
-    if smooth == 0:
-        return
-    if sample:
-        raise ValueError("smooth changes only the greedy argmax: it does nothing with sample")
-    if not any(p in SMOOTHING_PLANNERS for p in policies):
-        raise ValueError(f"smooth changes nothing here: only the {', '.join(SMOOTHING_PLANNERS)} planners read it")
 
 
 PlannerFactory = Callable[[PlannerContext], Planner]

@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from torch import nn
@@ -177,7 +176,6 @@ class HybridPlanner(Planner):
         self.model = model
         self.sigma = 0.1 if sigma is None else sigma
         self.greedy = not context.sample
-        self.smooth = context.smooth
 
     @torch.inference_mode()
     def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -194,9 +192,7 @@ class HybridPlanner(Planner):
         probability, angles = self.maps(depth)
         flat = probability.reshape(-1).astype(np.float64)
         if self.greedy:
-            best = cv2.GaussianBlur(probability, (0, 0), self.smooth) if self.smooth > 0 else probability
-            index = int(best.reshape(-1).argmax())
-            angle = float(angles.reshape(-1)[index])
+            index, angle = int(flat.argmax()), float(angles.reshape(-1)[int(flat.argmax())])
         else:
             index = int(rng.choice(flat.size, p=flat / flat.sum()))
             angle = float(wrap(torch.tensor(angles.reshape(-1)[index] + self.sigma * rng.standard_normal())))
