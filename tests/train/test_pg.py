@@ -227,30 +227,6 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
         TrainHPGConfig(angle_target="disk")
 
 
-def test_a_failed_probe_takes_the_step_of_its_unlikelihood():
-    """pg_step on a batch with a probe row (weight -0.5, its return less its state's executed return): the
-    executed rows' terms as Eq. 5, the probe's -log(1 - pi(p|s)) without an angle term (bounded below by 0, where
-    log pi(p|s) under a negative weight is not), one SGD step against the loss written out."""
-    rng = np.random.default_rng(4)
-    depth = 0.3 + 0.01 * rng.random((3, 32, 32), dtype=np.float32)
-    pixel, angle = np.array([16 * 32 + 16, 8 * 32 + 20, 40]), np.array([1.0, -0.4, 0.2])
-    batch = Batch(depth, pixel, angle, np.array([1.0, 0.0, 1.0]), np.arange(3), returns=np.array([1.0, 0.5, 2.0]),
-                  baseline=np.array([0.0, 1.0, 0.0]), probe=np.array([False, True, False]))
-    assert advantages(batch, PRETRAIN).tolist() == [1.0, -0.5, 2.0]
-    torch.manual_seed(0)
-    model, reference = HybridActor(), HybridActor()
-    reference.load_state_dict(model.state_dict())
-    pg_step(model, torch.optim.SGD(model.parameters(), lr=0.1), batch, PRETRAIN, 0.3, AngleTerm("natural"))
-    logits, mean = reference(preprocess(depth))
-    phi = torch.as_tensor(angle, dtype=torch.float32)
-    log_p, log_phi = hybrid_log_prob(logits, mean, torch.as_tensor(pixel), phi, 0.3)
-    terms = torch.stack([log_p[0] + 0.09 * log_phi[0], -torch.log1p(-log_p[1].exp()), log_p[2] + 0.09 * log_phi[2]])
-    (-(terms * torch.tensor([1.0, -0.5, 2.0])).mean()).backward()
-    torch.optim.SGD(reference.parameters(), lr=0.1).step()
-    for (name, a), b in zip(model.state_dict().items(), reference.state_dict().values(), strict=True):
-        assert torch.allclose(a, b, atol=1e-6), name
-
-
 def tiny(out, algo="hpg", **kw):
     """A CI-sized run's config: 4 iterations of 2 grasps at 32 px (H-PG's switch at 2)."""
     base = dict(out=out, iterations=4, batch=2, explore_fraction=0.5, eval_every=2, eval_episodes=2,

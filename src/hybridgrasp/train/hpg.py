@@ -112,9 +112,6 @@ class Batch:
     """(N,) subtracted from each row's return in the first phase: for a look-ahead's failed probe (`dataset pg
     --probes`), the return of the grasp executed at the same state, so that the probe's weight is how much worse
     it did (< 0); 0 for executed grasps, whose weight stays their return (Eq. 6). None: 0 everywhere."""
-    probe: np.ndarray | None = None
-    """(N,) True for a look-ahead's failed probe: its position term is the unlikelihood -log(1 - pi(p|s)), and it
-    has no angle term (``policy_loss``). None: no probes."""
 
     @classmethod
     def of(cls, episodes) -> Batch:
@@ -266,16 +263,7 @@ def policy_loss(model: HybridActor, batch: Batch, adv_all: np.ndarray, sigma: fl
     else:
         logits, mean = model.heads(features[torch.as_tensor(keep)], batch.depth.shape[1:])
     log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
-    term = log_p + angle.factor(sigma) * log_phi
-    if batch.probe is not None and batch.probe[keep].any():
-        # A failed probe's weight is negative, and log pi(p|s) under a negative weight drives its logit down
-        # without end (the map collapses onto other pixels). Its term is the unlikelihood -log(1 - pi(p|s))
-        # instead (Welleck et al. 2019): increasing in pi as log pi is, so the weight's sign means the same, but
-        # it flattens as pi(p|s) -> 0. The angle is left alone: the probe's jaw angle is what failed there.
-        probe = torch.as_tensor(batch.probe[keep])
-        unlikely = -torch.log(-torch.expm1(log_p.clamp(max=-1e-6)))
-        term = torch.where(probe, unlikely, term)
-    loss = -(term * adv).sum() / len(adv_all)
+    loss = -((log_p + angle.factor(sigma) * log_phi) * adv).sum() / len(adv_all)
     return loss, (logits, mean, batch, keep, adv, log_p)
 
 
@@ -354,8 +342,7 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
         orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
         return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns")),
-                     baseline=None if rows["baseline"] is None else rows["baseline"][idx],
-                     probe=probe[idx] if probe.any() else None)
+                     baseline=None if rows["baseline"] is None else rows["baseline"][idx])
 
     return batch
 
