@@ -216,15 +216,13 @@ class Replay:
     reward = property(lambda self: self._store["reward"][:self._size])
     next = property(lambda self: self._store["next"][:self._size])
 
-    def add(self, depth, pixel, angle, reward, keys: list[tuple], steps, probe=None) -> None:
+    def add(self, depth, pixel, angle, reward, keys: list[tuple], steps) -> None:
         """Rows with their round keys (source, episode) and steps; links each to its round's next step among
-        the rows added together. A failed probe's row (``probe``, `dataset pg --probes`) links to the executed
-        row of its own step: the probe left the bin as it was, so its next state is the state it was tried in."""
+        the rows added together."""
         base, n = len(self), len(keys)
-        probe = np.zeros(n, bool) if probe is None else np.asarray(probe, bool)
-        index = {(k, int(s)): base + i for i, (k, s, p) in enumerate(zip(keys, steps, probe, strict=True)) if not p}
+        index = {(k, int(s)): base + i for i, (k, s) in enumerate(zip(keys, steps, strict=True))}
         rows = {"depth": np.asarray(depth, np.float32), "pixel": pixel, "angle": angle, "reward": reward,
-                "next": [index.get((k, int(s) + int(not p)), -1) for k, s, p in zip(keys, steps, probe, strict=True)]}
+                "next": [index.get((k, int(s) + 1), -1) for k, s in zip(keys, steps, strict=True)]}
         if self.successes_only:
             keep = np.asarray(reward) > 0
             rows = {k: np.asarray(v)[keep] for k, v in rows.items()}
@@ -260,12 +258,12 @@ def read_replay(cfg: TrainHACConfig) -> Replay:
     replay = Replay(cfg.successes_only)
     image = cfg.sim.scene.image_size
     for directory in cfg.batches:
-        rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step", "probe"))
+        rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
         if rows["depth"].shape[1:] != (image, image):
             h, w = rows["depth"].shape[1:]
             raise UserError(f"{directory} holds {h}x{w} depth images, but the simulator renders {image}x{image}")
         keys = [(directory, str(s), int(e)) for s, e in zip(rows["source"], rows["episode"], strict=True)]
-        replay.add(rows["depth"], rows["pixel"], rows["angle"], rows["reward"], keys, rows["step"], rows["probe"])
+        replay.add(rows["depth"], rows["pixel"], rows["angle"], rows["reward"], keys, rows["step"])
     if len(replay) == 0:
         raise UserError(f"{', '.join(cfg.batches)} hold no rows to learn from")
     return replay

@@ -108,10 +108,6 @@ class Batch:
     returns: np.ndarray | None = None
     """(N,) each grasp's return, where the batch does not hold its whole episode (logged rows drawn at random:
     computed over the whole episode when the rows were read); None: from ``reward`` within the batch."""
-    baseline: np.ndarray | None = None
-    """(N,) subtracted from each row's return in the first phase: for a look-ahead's failed probe (`dataset pg
-    --probes`), the return of the grasp executed at the same state, so that the probe's weight is how much worse
-    it did (< 0); 0 for executed grasps, whose weight stays their return (Eq. 6). None: 0 everywhere."""
 
     @classmethod
     def of(cls, episodes) -> Batch:
@@ -161,41 +157,22 @@ def advantages(batch: Batch, phase: str, gamma: float = 1.0, baseline: str = "ba
             idx = np.nonzero(batch.episode == episode)[0]
             out[idx] = reward_to_go(batch.reward[idx], gamma)
     if phase != FROZEN:
-        return out if batch.baseline is None else out - batch.baseline
+        return out
     return centred_by_step(out, batch.episode) if baseline == "step" else centred(out)
 
 
 def episode_returns(source: np.ndarray, episode: np.ndarray, step: np.ndarray, reward: np.ndarray,
-                    gamma: float, probe: np.ndarray | None = None) -> np.ndarray:
+                    gamma: float) -> np.ndarray:
     """Each logged row's return over its whole episode (rows of one episode share source and episode, ordered
-    by step). A failed probe's row (``probe``; `dataset pg --probes`) is not an attempt of its round: its return
-    is its reward plus gamma times the return of the grasp executed at its step (the probe left the bin as it
-    was, so the round would have gone on from the same state)."""
+    by step)."""
     out = np.zeros(len(reward))
-    probe = np.zeros(len(reward), bool) if probe is None else np.asarray(probe, bool)
-    executed = np.flatnonzero(~probe)
-    order = executed[np.lexsort((step[executed], episode[executed], source[executed]))]
+    order = np.lexsort((step, episode, source))
     keys = np.stack([np.unique(source, return_inverse=True)[1][order], episode[order]], axis=1)
     starts = np.flatnonzero(np.r_[True, np.any(keys[1:] != keys[:-1], axis=1)])
     for a, b in zip(starts, np.r_[starts[1:], len(order)], strict=True):
         rows = order[a:b]
         out[rows] = reward_to_go(reward[rows], gamma)
-    if probe.any():
-        out[probe] = reward[probe] + gamma * executed_returns(source, episode, step, probe, out)[probe]
     return out
-
-
-def executed_returns(source: np.ndarray, episode: np.ndarray, step: np.ndarray, probe: np.ndarray,
-                     returns: np.ndarray) -> np.ndarray:
-    """For each row, the return of the executed grasp at its state (source, episode, step): its own for an
-    executed row, the executed step's for a probe of that step."""
-    at = {(s, int(e), int(t)): r for s, e, t, p, r in zip(source, episode, step, probe, returns, strict=True) if not p}
-    missing = [(s, int(e), int(t)) for s, e, t, p in zip(source, episode, step, probe, strict=True)
-               if p and (s, int(e), int(t)) not in at]
-    if missing:
-        raise UserError(f"probe rows without their executed step, e.g. source {missing[0][0]} episode "
-                        f"{missing[0][1]} step {missing[0][2]}: build the dataset again with `dataset pg --probes`")
-    return np.array([at[(s, int(e), int(t))] for s, e, t in zip(source, episode, step, strict=True)], np.float64)
 
 
 # 3. The update ---------------------------------------------------------------------------------------------
@@ -325,11 +302,8 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
     seeded order, so that a batch is a function of the iteration alone (resumable)."""
     from hybridgrasp.datasets.pg import read_pg_rows
 
-    rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step", "probe"))
-    probe = rows["probe"].astype(bool)
-    rows["returns"] = episode_returns(rows["source"], rows["episode"], rows["step"], rows["reward"], cfg.gamma, probe)
-    rows["baseline"] = np.where(probe, executed_returns(rows["source"], rows["episode"], rows["step"], probe,
-                                                        rows["returns"]), 0.0) if probe.any() else None
+    rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
+    rows["returns"] = episode_returns(rows["source"], rows["episode"], rows["step"], rows["reward"], cfg.gamma)
     size = cfg.pretrain_batch or cfg.batch
     h, w = rows["depth"].shape[1:]
     image = cfg.sim.scene.image_size
@@ -341,8 +315,7 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
         pos = np.arange(size) + iteration * size
         orders = {p: np.random.default_rng([cfg.seed, int(p)]).permutation(n) for p in np.unique(pos // n)}
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
-        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns")),
-                     baseline=None if rows["baseline"] is None else rows["baseline"][idx])
+        return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns")))
 
     return batch
 
