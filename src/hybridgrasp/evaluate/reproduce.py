@@ -297,7 +297,7 @@ def _table_lines(evaluated: dict, s: Scale, beside_paper: bool = True) -> list[s
     papers = (50, 100) if beside_paper else ()
     head = "| method | " + " | ".join([f"ours n={n}" for n in s.trials] + [f"paper n={n}" for n in papers]) + " |"
     lines = [head, "|" + " --- |" * (len(s.trials) + len(papers) + 1)]
-    for method in ("heuristic", "ggcnn", "vpg", "hpg", "random", "oracle"):
+    for method in ("heuristic", *LEARNERS, "random", "oracle"):
         ours = [f"{100 * cells[(method, n)]['mean']:.2f} ± {100 * cells[(method, n)]['std']:.2f}" for n in s.trials]
         paper = PAPER_TABLE1.get(LABELS[method], {})
         theirs = [f"{paper[n][0]:.2f} ± {paper[n][1]:.2f}" if n in paper else "-" for n in papers]
