@@ -390,24 +390,23 @@ def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
 
 
 @pytest.mark.slow
-def test_hpg_on_ggcnns_trunk_trains_freezes_it_and_plans(tmp_path):
-    """--network ggcnn: GGCNN's trunk as the encoder under the paper's heads, frozen and planned with as the
-    paper's encoder is."""
+def test_hpg_on_ggcnns_network_trains_freezes_its_trunk_and_plans(tmp_path):
+    """--network ggcnn: GGCNN's trunk and a 1x1 output layer, frozen and planned with as the paper's network is."""
     from hybridgrasp.policies.base import PlannerContext, make_planner
     from hybridgrasp.policies.ggcnn import GGCNN
-    from hybridgrasp.policies.hpg import load_actor
+    from hybridgrasp.policies.hpg import GGCNNActor, load_actor
     from hybridgrasp.sim.world import make_camera
 
-    run_hpg(tiny(tmp_path / "g", network="ggcnn", stop_after=2))
+    run_hpg(tiny(tmp_path / "g", network="ggcnn", angle="vector", stop_after=2))
     at_switch = weights(tmp_path / "g")
-    run_hpg(tiny(tmp_path / "g", network="ggcnn", resume=True))
+    run_hpg(tiny(tmp_path / "g", network="ggcnn", angle="vector", resume=True))
     end = weights(tmp_path / "g")
     trunk = {k.removeprefix("features.") for k in GGCNN(16).state_dict() if k.startswith("features.")}
     assert {k.removeprefix("encoder.") for k in end if k.startswith("encoder.")} == trunk
     assert all(torch.equal(at_switch[k], end[k]) for k in end if k.startswith("encoder."))
-    assert any(not torch.equal(at_switch[k], end[k]) for k in end if k.startswith("position_head."))
+    assert not torch.equal(at_switch["head.weight"], end["head.weight"])
     model, config = load_actor(tmp_path / "g")
-    assert config["network"] == "ggcnn" and model.position_head[0].in_channels == 16
+    assert isinstance(model, GGCNNActor) and config["network"] == "ggcnn"
     with torch.no_grad():
         logits, mean = model(torch.randn(2, 1, 32, 32) * 0.01)
     assert logits.shape == mean.shape == (2, 32 * 32) and float(mean.abs().max()) <= math.pi / 2
@@ -417,8 +416,10 @@ def test_hpg_on_ggcnns_trunk_trains_freezes_it_and_plans(tmp_path):
     plan = planner.plan(depth, np.random.default_rng(0))
     probability = plan.position_probability.reshape(-1)
     assert probability.sum() == pytest.approx(1.0, abs=1e-4) and plan.grasp.index(32) == int(probability.argmax())
+    with pytest.raises(ValueError, match="--angle vector"):
+        TrainHPGConfig(network="ggcnn")
     with pytest.raises(ValueError, match="network"):
-        TrainHPGConfig(network="resnet")
+        TrainHPGConfig(network="resnet", angle="vector")
 
 
 @pytest.mark.slow

@@ -38,12 +38,6 @@ def _dilated(cin: int, cout: int, d: int) -> nn.Sequential:
 
 
 UPSAMPLING = ("transposed", "resize")
-NETWORKS = ("paper", "ggcnn")
-"""The actor's encoder (``--network``): the paper's (``Encoder``) or GGCNN's trunk at full resolution."""
-GGCNN_CHANNELS = 16
-HEAD_HIDDEN = {"paper": 64, "ggcnn": GGCNN_CHANNELS}
-"""The heads' hidden width on each encoder: GGCNN's trunk at full resolution keeps its own width (16), as 64
-there made an offline iteration three times as long."""
 ANGLE_CHANNELS = {"tanh": 1, "vector": 2}
 """The angle means (`--angle`) and how many channels the angle head gives each."""
 ANGLE_MEANS = tuple(ANGLE_CHANNELS)
@@ -87,26 +81,19 @@ class Encoder(nn.Module):
 
 
 class HybridActor(nn.Module):
-    """Encoder (the paper's, or with ``network="ggcnn"`` GGCNN's trunk) plus the two actor heads: position
-    logits M_p and angle mean M_phi, both H x W.
+    """Encoder plus the two actor heads: position logits M_p and angle mean M_phi, both H x W.
 
     Weights start He-normal with zero biases (PyTorch's default init lets the biases of this plain ten-layer
     ReLU stack drown the input: the maps come out independent of the image), and the zero-mean depth is
     scaled by INPUT_SCALE so that centimetre reliefs are of order one."""
 
-    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "tanh",
-                 network: str = "paper") -> None:
+    def __init__(self, hidden: int = 64, upsample: str = "transposed", angle: str = "tanh") -> None:
         super().__init__()
         require_choice("angle", angle, ANGLE_MEANS)
-        require_choice("network", network, NETWORKS)
         self.angle = angle
-        self.encoder, width = Encoder(upsample), 128
-        if network == "ggcnn":  # the layers of GGCNN's trunk (its features, before its 1x1 output layer)
-            from hybridgrasp.policies.ggcnn import GGCNN
-
-            self.encoder, width = GGCNN(GGCNN_CHANNELS).features, GGCNN_CHANNELS
-        self.position_head = _head(width, hidden)
-        self.angle_head = _head(width, hidden, ANGLE_CHANNELS[angle])
+        self.encoder = Encoder(upsample)
+        self.position_head = _head(128, hidden)
+        self.angle_head = _head(128, hidden, ANGLE_CHANNELS[angle])
         for module in self.modules():
             if isinstance(module, (nn.Conv2d, nn.ConvTranspose2d)):
                 nn.init.kaiming_normal_(module.weight, nonlinearity="relu")
@@ -126,8 +113,7 @@ class HybridActor(nn.Module):
         """The two heads on encoder features, at the image's size (H, W): logits and angle means, each (N, H*W)."""
         n, (h, w) = features.shape[0], size
         both = torch.cat([self.position_head(features), self.angle_head(features)], dim=1)
-        if both.shape[-2:] != (h, w):  # the paper's encoder works at H/4 x W/4, GGCNN's trunk at H x W
-            both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
+        both = nn.functional.interpolate(both, size=(h, w), mode="bilinear", align_corners=False)
         logits = both[:, 0].reshape(n, h * w)
         return logits, angle_mean(both[:, 1:].reshape(n, -1, h * w), self.angle)
 
@@ -168,13 +154,52 @@ def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tenso
     return position_log_prob(logits, pixel), normal_log_density(wrap(angle - mu), sigma)
 
 
-def build_actor(config: dict) -> HybridActor:
+class GGCNNActor(nn.Module):
+    """The hybrid policy on GGCNN's network (``--network ggcnn``): GGCNN's trunk (``policies.ggcnn.GGCNN``, its
+    layers, default initialisation and unscaled input) at the image's full resolution, and one 1x1 layer giving
+    the position logits M_p and the angle vector (cos 2phi, sin 2phi) where GGCNN's gives quality, the same
+    vector and width. The same interface as ``HybridActor``: ``encoder`` (frozen at the switch), ``features``
+    and ``heads``."""
+
+    angle = "vector"
+
+    def __init__(self, channels: int = 16) -> None:
+        super().__init__()
+        from hybridgrasp.policies.ggcnn import GGCNN
+
+        self.encoder = GGCNN(channels).features
+        self.head = nn.Conv2d(channels, 1 + ANGLE_CHANNELS["vector"], 1)
+        self.memory_format = torch.channels_last
+        self.to(memory_format=self.memory_format)
+
+    def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in [-pi/2, pi/2), (N, H*W)."""
+        return self.heads(self.features(depth), depth.shape[-2:])
+
+    def features(self, depth: torch.Tensor) -> torch.Tensor:
+        return self.encoder(depth.contiguous(memory_format=self.memory_format))
+
+    def heads(self, features: torch.Tensor, size) -> tuple[torch.Tensor, torch.Tensor]:
+        n, (h, w) = features.shape[0], size
+        out = self.head(features)
+        if out.shape[-2:] != (h, w):
+            out = nn.functional.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
+        return out[:, 0].reshape(n, h * w), angle_mean(out[:, 1:].reshape(n, -1, h * w), self.angle)
+
+
+NETWORKS = ("paper", "ggcnn")
+"""The hybrid actor's networks (``--network``): the paper's (``HybridActor``) or GGCNN's (``GGCNNActor``)."""
+
+
+def build_actor(config: dict) -> nn.Module:
     """The hybrid actor a run's settings (its ``config.json`` or ``train_config.json``) name, freshly built."""
+    if config.get("network", "paper") == "ggcnn":
+        return GGCNNActor(channels=int(config.get("channels", 16)))
     return HybridActor(hidden=int(config.get("hidden", 64)), upsample=str(config.get("upsample", "transposed")),
-                       angle=str(config.get("angle", "tanh")), network=str(config.get("network", "paper")))
+                       angle=str(config.get("angle", "tanh")))
 
 
-def load_actor(run: Path) -> tuple[HybridActor, dict]:
+def load_actor(run: Path) -> tuple[HybridActor | GGCNNActor, dict]:
     """The trained hybrid actor of a ``train hpg|vpg`` run directory, in eval mode."""
     return load_model(run, ARCHITECTURE, build_actor)
 

@@ -101,8 +101,9 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
     network: str = "paper"
-    """The actor's encoder: 'paper' (section 4.3's) or 'ggcnn' (the layers of GGCNN's trunk, at the image's full
-    resolution, under the same heads, initialisation and input; --upsample does not apply; docs/hpg.md)."""
+    """The actor's network: 'paper' (section 4.1's encoder and per-pixel heads) or 'ggcnn' (GGCNN's trunk at full
+    resolution and a 1x1 output layer: H-PG's loss on GGCNN's network; needs --angle vector, and --upsample does
+    not apply)."""
     angle: str = "tanh"
     """Angle mean M_phi: 'tanh' ((pi/2) tanh of one channel, the paper's bounded mean) or 'vector' (two
     channels (cos 2phi, sin 2phi), our deviation; docs/hpg.md)."""
@@ -148,6 +149,9 @@ class PGConfig(Validated, BackendOptions, RunOptions):
         require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
         require_choice("upsample", self.upsample, UPSAMPLING)
         require_choice("network", self.network, NETWORKS)
+        if self.network == "ggcnn" and self.angle != "vector":
+            raise ValueError(f"--network ggcnn gives the angle as GGCNN's (cos 2phi, sin 2phi): it needs --angle "
+                             f"vector, not {self.angle!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
