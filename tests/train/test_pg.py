@@ -390,39 +390,6 @@ def test_the_upsampling_and_angle_choices_travel_with_the_checkpoint(tmp_path):
 
 
 @pytest.mark.slow
-def test_hpg_on_ggcnns_network_trains_freezes_its_trunk_and_plans(tmp_path):
-    """--network ggcnn: GGCNN's trunk and a 1x1 output layer, frozen and planned with as the paper's network is."""
-    from hybridgrasp.policies.base import PlannerContext, make_planner
-    from hybridgrasp.policies.ggcnn import GGCNN
-    from hybridgrasp.policies.hpg import GGCNNActor, load_actor
-    from hybridgrasp.sim.world import make_camera
-
-    run_hpg(tiny(tmp_path / "g", network="ggcnn", angle="vector", stop_after=2))
-    at_switch = weights(tmp_path / "g")
-    run_hpg(tiny(tmp_path / "g", network="ggcnn", angle="vector", resume=True))
-    end = weights(tmp_path / "g")
-    trunk = {k.removeprefix("features.") for k in GGCNN(16).state_dict() if k.startswith("features.")}
-    assert {k.removeprefix("encoder.") for k in end if k.startswith("encoder.")} == trunk
-    assert all(torch.equal(at_switch[k], end[k]) for k in end if k.startswith("encoder."))
-    assert not torch.equal(at_switch["head.weight"], end["head.weight"])
-    model, config = load_actor(tmp_path / "g")
-    assert isinstance(model, GGCNNActor) and config["network"] == "ggcnn"
-    with torch.no_grad():
-        logits, mean = model(torch.randn(2, 1, 32, 32) * 0.01)
-    assert logits.shape == mean.shape == (2, 32 * 32) and float(mean.abs().max()) <= math.pi / 2
-    planner = make_planner("hpg", PlannerContext(make_camera(TINY), TINY.gripper, tmp_path / "g"))
-    depth = np.full((32, 32), 0.6, np.float32)
-    depth[12:20, 10:22] = 0.55
-    plan = planner.plan(depth, np.random.default_rng(0))
-    probability = plan.position_probability.reshape(-1)
-    assert probability.sum() == pytest.approx(1.0, abs=1e-4) and plan.grasp.index(32) == int(probability.argmax())
-    with pytest.raises(ValueError, match="--angle vector"):
-        TrainHPGConfig(network="ggcnn")
-    with pytest.raises(ValueError, match="network"):
-        TrainHPGConfig(network="resnet", angle="vector")
-
-
-@pytest.mark.slow
 def test_pretrain_batches_replace_the_first_phase_only(tmp_path, monkeypatch):
     """--pretrain-batches: the iterations before the switch read logged grasps, the later ones collect."""
     from hybridgrasp.collect.stage import CollectConfig, collect

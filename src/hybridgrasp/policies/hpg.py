@@ -154,54 +154,11 @@ def hybrid_log_prob(logits: torch.Tensor, mean: torch.Tensor, pixel: torch.Tenso
     return position_log_prob(logits, pixel), normal_log_density(wrap(angle - mu), sigma)
 
 
-class GGCNNActor(nn.Module):
-    """The hybrid policy on GGCNN's network (``--network ggcnn``): GGCNN's trunk (``policies.ggcnn.GGCNN``, its
-    layers, default initialisation and unscaled input) at the image's full resolution, and one 1x1 layer giving
-    the position logits M_p and the angle vector (cos 2phi, sin 2phi) where GGCNN's gives quality, the same
-    vector and width. The same interface as ``HybridActor``: ``encoder`` (frozen at the switch), ``features``
-    and ``heads``."""
-
-    angle = "vector"
-
-    def __init__(self, channels: int = 16) -> None:
-        super().__init__()
-        from hybridgrasp.policies.ggcnn import GGCNN
-
-        self.encoder = GGCNN(channels).features
-        self.head = nn.Conv2d(channels, 1 + ANGLE_CHANNELS["vector"], 1)
-        self.memory_format = torch.channels_last
-        self.to(memory_format=self.memory_format)
-
-    def forward(self, depth: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(N, 1, H, W) zero-mean depth -> logits (N, H*W) and angle means in [-pi/2, pi/2), (N, H*W)."""
-        return self.heads(self.features(depth), depth.shape[-2:])
-
-    def features(self, depth: torch.Tensor) -> torch.Tensor:
-        return self.encoder(depth.contiguous(memory_format=self.memory_format))
-
-    def heads(self, features: torch.Tensor, size) -> tuple[torch.Tensor, torch.Tensor]:
-        n, (h, w) = features.shape[0], size
-        out = self.head(features)
-        if out.shape[-2:] != (h, w):
-            out = nn.functional.interpolate(out, size=(h, w), mode="bilinear", align_corners=False)
-        return out[:, 0].reshape(n, h * w), angle_mean(out[:, 1:].reshape(n, -1, h * w), self.angle)
-
-
-NETWORKS = ("paper", "ggcnn")
-"""The hybrid actor's networks (``--network``): the paper's (``HybridActor``) or GGCNN's (``GGCNNActor``)."""
-
-
-def build_actor(config: dict) -> nn.Module:
-    """The hybrid actor a run's settings (its ``config.json`` or ``train_config.json``) name, freshly built."""
-    if config.get("network", "paper") == "ggcnn":
-        return GGCNNActor(channels=int(config.get("channels", 16)))
-    return HybridActor(hidden=int(config.get("hidden", 64)), upsample=str(config.get("upsample", "transposed")),
-                       angle=str(config.get("angle", "tanh")))
-
-
-def load_actor(run: Path) -> tuple[HybridActor | GGCNNActor, dict]:
+def load_actor(run: Path) -> tuple[HybridActor, dict]:
     """The trained hybrid actor of a ``train hpg|vpg`` run directory, in eval mode."""
-    return load_model(run, ARCHITECTURE, build_actor)
+    return load_model(run, ARCHITECTURE, lambda c: HybridActor(hidden=int(c.get("hidden", 64)),
+                                                                 upsample=str(c.get("upsample", "transposed")),
+                                                                 angle=str(c.get("angle", "tanh"))))
 
 
 class HybridPlanner(Planner):

@@ -326,7 +326,7 @@ class Trainer:
     """One ``train hpg|vpg`` run: the network, its optimizer, the run directory and the rollouts."""
 
     def __init__(self, cfg: PGConfig, algo: str) -> None:
-        from hybridgrasp.policies.hpg import ARCHITECTURE, build_actor
+        from hybridgrasp.policies.hpg import ARCHITECTURE
         from hybridgrasp.sim.world import check_robot, make_camera
 
         check_robot(cfg.sim)
@@ -334,11 +334,11 @@ class Trainer:
         source = getattr(cfg, "pretrain_batches", None)
         self.offline = None if source is None else offline_batches(cfg, source)
         torch.manual_seed(cfg.seed)
-        self.meta = {"architecture": ARCHITECTURE, "algo": algo, "network": cfg.network, "hidden": 64,
-                     "sigma": cfg.sigma_end, "upsample": cfg.upsample, "angle": cfg.angle}
-        self.model = build_actor(self.meta)
+        self.model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         self.run = RunDir(cfg, algo, "iteration", RESUME_MAY_CHANGE)
+        self.meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
+                     "upsample": cfg.upsample, "angle": cfg.angle}
         footprint = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper) if cfg.angle_target == "footprint" else None
         self.angle_term = AngleTerm(cfg.angle_step, footprint)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})

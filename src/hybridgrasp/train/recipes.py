@@ -100,10 +100,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     upsample: str = "transposed"
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
-    network: str = "paper"
-    """The actor's network: 'paper' (section 4.1's encoder and per-pixel heads) or 'ggcnn' (GGCNN's trunk at full
-    resolution and a 1x1 output layer: H-PG's loss on GGCNN's network; needs --angle vector, and --upsample does
-    not apply)."""
     angle: str = "tanh"
     """Angle mean M_phi: 'tanh' ((pi/2) tanh of one channel, the paper's bounded mean) or 'vector' (two
     channels (cos 2phi, sin 2phi), our deviation; docs/hpg.md)."""
@@ -141,17 +137,13 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     """Simulator parameters."""
 
     def validate(self) -> None:
-        from hybridgrasp.policies.hpg import ANGLE_MEANS, NETWORKS, UPSAMPLING
+        from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
 
         require_choice("recipe", self.recipe, tuple(RECIPES))
         require_choice("angle", self.angle, ANGLE_MEANS)
         require_choice("angle_step", self.angle_step, ANGLE_STEPS)
         require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
         require_choice("upsample", self.upsample, UPSAMPLING)
-        require_choice("network", self.network, NETWORKS)
-        if self.network == "ggcnn" and self.angle != "vector":
-            raise ValueError(f"--network ggcnn gives the angle as GGCNN's (cos 2phi, sin 2phi): it needs --angle "
-                             f"vector, not {self.angle!r}")
         if not 0.0 < self.gamma <= 1.0:
             raise ValueError(f"gamma must be in (0, 1], got {self.gamma}")
         for name in ("iterations", "batch", "eval_every", "eval_episodes", "checkpoint_every"):
