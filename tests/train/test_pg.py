@@ -23,7 +23,6 @@ from hybridgrasp.train.hpg import (
     footprint_log_prob,
     freeze_encoder,
     pg_step,
-    regression_step,
     run_hpg,
     sigma,
     switch_iteration,
@@ -228,47 +227,6 @@ def test_pg_step_with_a_footprint_takes_the_step_of_the_footprint_loss():
         TrainHPGConfig(angle_target="disk")
 
 
-def test_the_regression_first_phase_is_ggcnns_loss_on_the_actors_maps():
-    """--first-phase-loss regression: over the successes only, sum_k (1 + 50 t_k) BCE(M_p[k], t_k) / sum_k (1 + 50
-    t_k) with t the jaw footprint, plus the natural angle term averaged over them; one SGD step of it, by hand."""
-    from hybridgrasp.sim.jaws import Footprint
-    from hybridgrasp.sim.world import make_camera
-
-    rng = np.random.default_rng(5)
-    angle = np.array([0.7, -0.4, 0.2])
-    batch = Batch(0.3 + 0.01 * rng.random((3, 32, 32), dtype=np.float32), np.array([16 * 32 + 16, 8 * 32 + 20, 300]),
-                  angle, np.array([1.0, 0.0, 1.0]), np.arange(3))
-    footprint = JawFootprint(make_camera(TINY), TINY.gripper)
-    torch.manual_seed(0)
-    model, reference = HybridActor(), HybridActor()
-    reference.load_state_dict(model.state_dict())
-    regression_step(model, torch.optim.SGD(model.parameters(), lr=0.1), batch, 0.3, AngleTerm("natural"), footprint)
-    ok = [0, 2]  # the failure is left out
-    logits, mean = reference(preprocess(batch.depth[ok]))
-    target = torch.zeros(2, 32 * 32)
-    for row, i in enumerate(ok):
-        v, u = divmod(int(batch.pixel[i]), 32)
-        jaws = Footprint.of_jaws(make_camera(TINY), TINY.gripper, float(batch.depth[i, v, u]))
-        mask = jaws.mask((32, 32), u, v, angle[i])
-        target[row] = torch.from_numpy(mask.reshape(-1).astype(np.float32))
-    assert ((target > 0).sum(1) > 4).all() and (target[:, [16 * 32 + 16, 300]].diagonal() == 1).all()
-    p = torch.sigmoid(logits)
-    bce = -(target * torch.log(p) + (1 - target) * torch.log(1 - p))
-    weight = 1 + 50 * target
-    mu = mean.gather(1, torch.as_tensor(batch.pixel[ok])[:, None])[:, 0]
-    angle_term = 0.09 * (-0.5 * (wrap(torch.tensor(angle[ok], dtype=torch.float32) - mu) / 0.3) ** 2)
-    loss = (weight * bce).sum() / weight.sum() - angle_term.mean()
-    loss.backward()
-    torch.optim.SGD(reference.parameters(), lr=0.1).step()
-    for (name, a), b in zip(model.state_dict().items(), reference.state_dict().values(), strict=True):
-        assert torch.allclose(a, b, atol=1e-6), name
-    failures = Batch(batch.depth, batch.pixel, angle, np.zeros(3), np.arange(3))
-    stats = regression_step(model, torch.optim.SGD(model.parameters(), lr=0.1), failures, 0.3, AngleTerm(), footprint)
-    assert stats["active"] == 0  # no success, no signal
-    with pytest.raises(ValueError, match="first_phase_loss"):
-        TrainHPGConfig(first_phase_loss="mse")
-
-
 def tiny(out, algo="hpg", **kw):
     """A CI-sized run's config: 4 iterations of 2 grasps at 32 px (H-PG's switch at 2)."""
     base = dict(out=out, iterations=4, batch=2, explore_fraction=0.5, eval_every=2, eval_episodes=2,
@@ -462,15 +420,6 @@ def test_pretrain_batches_replace_the_first_phase_only(tmp_path, monkeypatch):
         == {4: pytest.approx(mean)}
     assert curves.first_collected({"branch_from": str(tmp_path / "p"), "iterations": 4}) == 2  # a branch of it
     assert curves.first_collected({"switch_fraction": 0.5, "iterations": 4}) == 0  # a first phase collected online
-    # --first-phase-loss regression: the same rows, GGCNN's loss before the switch, Eq. 7 after it
-    reg = tiny(tmp_path / "g", pretrain_batches=tmp_path / "pg", pretrain_batch=5, eval_every=4,
-               first_phase_loss="regression")
-    train_pg(reg, "hpg")
-    reg_rows = [json.loads(line) for line in (tmp_path / "g" / "metrics.jsonl").read_text().splitlines()]
-    assert [r["mean_advantage"] is None for r in reg_rows] == [True, True, False, False]
-    assert [r["train_success"] for r in reg_rows[:2]] == [r["train_success"] for r in rows[:2]]  # the same rows
-    first = "encoder.down.0.0.weight"
-    assert not torch.equal(weights(tmp_path / "g")[first], weights(tmp_path / "p")[first])
     with pytest.raises(UserError, match="32x32"):
         train_pg(tiny(tmp_path / "q", pretrain_batches=tmp_path / "pg",
                       sim=SimConfig(scene=SceneConfig(image_size=48))), "hpg")

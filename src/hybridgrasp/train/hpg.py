@@ -258,41 +258,6 @@ def pg_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, 
     return {"loss": loss.item(), "mean_advantage": float(adv_all.mean()), **_diagnostics(*parts)}
 
 
-POSITIVE_WEIGHT = 50.0
-"""--first-phase-loss regression: the extra weight of a footprint pixel, GGCNN's --positive-weight."""
-
-
-def regression_loss(model: HybridActor, batch: Batch, sigma: float, angle: AngleTerm, footprint: JawFootprint):
-    """--first-phase-loss regression, GGCNN's objective (``train.ggcnn.losses``) on the actor's maps: over the
-    batch's successes, the binary cross-entropy of sigmoid(M_p) against each grasp's jaw footprint (1 on it, 0
-    elsewhere), a footprint pixel weighing 1 + POSITIVE_WEIGHT, plus the angle term of Eq. 4 (w log pi(phi|s, p),
-    as --angle-step and --angle-target read it) averaged over them. Each pixel is pulled on its own, where the
-    policy gradient's softmax ranks the image's pixels against each other. None where the batch has no success."""
-    keep = np.flatnonzero(batch.reward > 0)
-    if keep.size == 0:
-        return None, None
-    logits, mean = model(preprocess(batch.depth[keep]))
-    target = torch.from_numpy(footprint.weights(batch.depth[keep], batch.pixel[keep], batch.angle[keep]) > 0).float()
-    weight = 1.0 + POSITIVE_WEIGHT * target
-    quality = torch.nn.functional.binary_cross_entropy_with_logits(logits, target, weight, reduction="sum")
-    log_p, log_phi = angle.log_probs(logits, mean, batch, keep, sigma)
-    loss = quality / weight.sum() - angle.factor(sigma) * log_phi.mean()
-    return loss, (logits, mean, batch, keep, torch.ones(keep.size), log_p)
-
-
-def regression_step(model: HybridActor, optimizer: torch.optim.Optimizer, batch: Batch, sigma: float,
-                    angle: AngleTerm, footprint: JawFootprint) -> dict:
-    """One optimizer step on ``regression_loss`` (a batch without a success: Adam steps on its momentum)."""
-    model.train()
-    loss, parts = regression_loss(model, batch, sigma, angle, footprint)
-    if loss is None:
-        return _step_without_signal(model, optimizer, np.zeros(len(batch.reward)))
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    optimizer.step()
-    return {"loss": loss.item(), "mean_advantage": None, **_diagnostics(*parts)}
-
-
 def _step_without_signal(model: HybridActor, optimizer: torch.optim.Optimizer, adv_all: np.ndarray) -> dict:
     """No grasp carries signal; Adam still steps on its momentum, as a zero loss would make it."""
     optimizer.zero_grad(set_to_none=True)
@@ -374,10 +339,8 @@ class Trainer:
         self.run = RunDir(cfg, algo, "iteration", RESUME_MAY_CHANGE)
         self.meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
                      "upsample": cfg.upsample, "angle": cfg.angle}
-        jaws = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper)
-        self.angle_term = AngleTerm(cfg.angle_step, jaws if cfg.angle_target == "footprint" else None)
-        self.regression = jaws if getattr(cfg, "first_phase_loss", None) == "regression" else None
-        """--first-phase-loss regression: the jaw footprints its targets cover (None: Eq. 6 throughout)."""
+        footprint = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper) if cfg.angle_target == "footprint" else None
+        self.angle_term = AngleTerm(cfg.angle_step, footprint)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(to_jsonable(cfg)), "command": f"train {algo}"})
         self.stream = None
         self.pending: list[tuple[int, Batch]] = []
@@ -427,9 +390,6 @@ class Trainer:
             # the heads held: the rounds kept for one step at the end
             self.pending.append((it, batch))
             stats = self.trust_step(it) if it + 1 == cfg.iterations else {}
-        elif phase == PRETRAIN and self.regression is not None:
-            stats = regression_step(self.model, self.optimizer, batch, sigma(cfg, it), self.angle_term,
-                                    self.regression)
         else:
             stats = pg_step(self.model, self.optimizer, batch, phase, sigma(cfg, it), self.angle_term,
                             discount(cfg, phase), getattr(cfg, "baseline", "batch"))

@@ -20,7 +20,6 @@ from hybridgrasp.sim.config import SimConfig
 ANGLE_STEPS = ("score", "natural")
 ANGLE_TARGETS = ("pixel", "footprint")
 BASELINES = ("batch", "step")
-FIRST_PHASE_LOSSES = ("policy-gradient", "regression")
 
 
 @dataclass(frozen=True)
@@ -197,14 +196,9 @@ class TrainHPGConfig(PGConfig):
     online."""
     pretrain_batch: int | None = None
     """Rows per offline iteration of --pretrain-batches (default: --batch)."""
-    first_phase_loss: str = "policy-gradient"
-    """The first phase's objective: 'policy-gradient' (Eq. 6) or 'regression' (GGCNN's, on the actor's maps:
-    each success's jaw footprint regressed towards 1 and every other pixel towards 0, pixel by pixel with a
-    sigmoid on M_p, failures left out; the angle term as the policy gradient's, each success weighed once)."""
 
     def validate(self) -> None:
         super().validate()
-        require_choice("first_phase_loss", self.first_phase_loss, FIRST_PHASE_LOSSES)
         if not 0.0 <= self.switch_fraction <= 1.0:
             raise ValueError(f"switch_fraction must be in [0, 1], got {self.switch_fraction}")
         require_choice("baseline", self.baseline, BASELINES)
