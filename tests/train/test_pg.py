@@ -18,7 +18,6 @@ from hybridgrasp.train.hpg import (
     Batch,
     JawFootprint,
     advantages,
-    augment,
     discount,
     epsilon,
     footprint_log_prob,
@@ -89,34 +88,6 @@ def test_schedules_follow_section_3():
     assert epsilon(cfg, 0) == 1.0 and epsilon(cfg, 450) == pytest.approx(0.05) and epsilon(cfg, 1400) == 0.05
     assert epsilon(cfg, 225) == pytest.approx(1 - 0.95 / 2)
     assert sigma(cfg, 0) == 0.4 and sigma(cfg, 1000) == pytest.approx(0.1)
-
-
-def test_augment_turns_and_mirrors_the_pixel_and_the_jaw_line_with_the_image():
-    """Draw each grasp's jaw footprint (the project's own angle convention) as the image; after augment the
-    footprint's centroid must be the new pixel and its long axis the new angle, for all eight symmetries."""
-    from hybridgrasp.datasets.ggcnn import footprint_maps
-    from hybridgrasp.sim.jaws import Footprint
-
-    size, n = 41, 96
-    rng = np.random.default_rng(0)
-    u, v = rng.integers(12, size - 12, n), rng.integers(12, size - 12, n)
-    angle = rng.uniform(-math.pi / 2, math.pi / 2, n).astype(np.float32)
-    depth = np.stack([footprint_maps((size, size), a, b, c, Footprint(21.0, 3.0))["quality"]
-                      for a, b, c in zip(u, v, angle, strict=True)])
-    batch = Batch(depth, v * size + u, angle, rng.random(n), np.arange(n), returns=rng.random(n))
-    out = augment(batch, np.random.default_rng(1))
-    assert np.array_equal(out.reward, batch.reward) and np.array_equal(out.returns, batch.returns)
-    assert np.mean(out.pixel != batch.pixel) > 0.8 and np.all(np.abs(out.angle) <= math.pi / 2)
-    rows, cols = np.mgrid[0:size, 0:size]
-    for i in range(n):
-        m = out.depth[i]
-        cu, cv = (m * cols).sum() / m.sum(), (m * rows).sum() / m.sum()
-        muu, mvv = (m * (cols - cu) ** 2).sum(), (m * (rows - cv) ** 2).sum()
-        muv = (m * (cols - cu) * (rows - cv)).sum()
-        axis = 0.5 * math.atan2(2 * muv, muu - mvv)  # the long axis, in the (u, v) convention of the angle
-        vi, ui = divmod(int(out.pixel[i]), size)
-        assert abs(cu - ui) < 1.5 and abs(cv - vi) < 1.5  # the footprint is rasterised about (u, v)
-        assert abs(float(wrap(torch.tensor(axis - float(out.angle[i]))))) < math.radians(4)
 
 
 def test_frozen_step_changes_heads_only():
@@ -285,17 +256,6 @@ def test_hpg_freezes_the_encoder_after_the_switch_and_resume_matches(tmp_path):
     assert result["final_eval_success"] is not None
     files = {p.name for p in (tmp_path / "a").iterdir()}
     assert {"curve.png", "eval.csv", "metrics.jsonl", "rollouts-00000.mcap"} <= files
-
-
-@pytest.mark.slow
-def test_augmented_training_resumes_exactly_and_differs_from_plain(tmp_path):
-    train_pg(tiny(tmp_path / "a", augment=True, stop_after=1), "hpg")
-    train_pg(tiny(tmp_path / "a", augment=True, resume=True), "hpg")
-    train_pg(tiny(tmp_path / "b", augment=True), "hpg")
-    train_pg(tiny(tmp_path / "c"), "hpg")
-    resumed, straight, plain = weights(tmp_path / "a"), weights(tmp_path / "b"), weights(tmp_path / "c")
-    assert all(torch.equal(resumed[k], straight[k]) for k in straight)
-    assert any(not torch.equal(plain[k], straight[k]) for k in straight)
 
 
 @pytest.mark.slow

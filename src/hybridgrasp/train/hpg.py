@@ -15,9 +15,8 @@ The network and the sampling policy are ``policies.hpg``; the run machinery is `
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -117,29 +116,6 @@ class Batch:
                    pixel=np.array([s.grasp.index(s.depth.shape[1]) for _, s in steps]),
                    angle=np.array([s.grasp.angle for _, s in steps]), reward=np.array([s.reward for _, s in steps]),
                    episode=np.array([e for e, _ in steps]))
-
-
-def augment(batch: Batch, rng: np.random.Generator) -> Batch:
-    """--augment: each grasp mirrored at random and turned by a random number of quarter turns, its pixel and
-    jaw angle with it. The bin is square and centred under a camera looking straight down, so each of these
-    eight symmetries maps a scene and grasp to one the simulator would score alike (GGCNN's training augments
-    the same way). phi is the jaw line's direction (cos phi, sin phi) in (u, v): a mirror in u sends it to -phi,
-    a quarter turn of np.rot90 to phi - pi/2."""
-    n, h, w = batch.depth.shape
-    if h != w:
-        raise ValueError(f"augment needs square images, got {h}x{w}")
-    depth, angle = batch.depth.copy(), batch.angle.astype(np.float64).copy()
-    v, u = np.divmod(batch.pixel.astype(np.int64), w)
-    turns, mirror = rng.integers(4, size=n), rng.random(n) < 0.5
-    for i in range(n):
-        image = depth[i]
-        if mirror[i]:
-            image, u[i], angle[i] = image[:, ::-1], w - 1 - u[i], -angle[i]
-        for _ in range(turns[i]):
-            image, (v[i], u[i]), angle[i] = np.rot90(image), (w - 1 - u[i], v[i]), angle[i] - math.pi / 2
-        depth[i] = image
-    angle = np.remainder(angle + math.pi / 2, math.pi) - math.pi / 2
-    return replace(batch, depth=depth, pixel=v * w + u, angle=angle.astype(batch.angle.dtype))
 
 
 def centred(advantages: np.ndarray | list[float]) -> np.ndarray:
@@ -410,8 +386,6 @@ class Trainer:
             second_phase(cfg, self.model, self.optimizer)
         phase = phase_of(cfg, it)
         batch = self.batch(runner, it)
-        if cfg.augment:  # seeded by the iteration alone, so a resumed run draws the same
-            batch = augment(batch, np.random.default_rng([cfg.seed, it, 5]))
         if phase == FROZEN and getattr(cfg, "trust_kl", None) is not None:
             # the heads held: the rounds kept for one step at the end
             self.pending.append((it, batch))

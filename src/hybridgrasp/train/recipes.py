@@ -109,9 +109,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     angle_target: str = "pixel"
     """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
     (averaged over the grasp's jaw footprint, GGCNN's dense angle target; our deviation, docs/hpg.md)."""
-    augment: bool = False
-    """Mirror and quarter-turn each grasp of a batch at random before the update (the square bin's eight
-    symmetries, as GGCNN's training does; our addition, the paper does not say)."""
     workers: int = 1
     """Worker processes collecting grasps (one: in this process, the weights handed over in memory)."""
     seed: int = 0
