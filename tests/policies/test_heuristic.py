@@ -66,3 +66,29 @@ def test_flat_bin_falls_back_to_the_highest_point():
     depth[10, 20] = 0.62
     plan = planner.plan(depth, np.random.default_rng(0))
     assert (plan.grasp.u, plan.grasp.v, plan.grasp.angle) == (20, 10, 0.0)
+
+
+OPENCV4_ROTATIONS = "d3b51cb73d9def9c7debcf987c3f14b8d895ccdf3a1d253448d781c4a01d4f24"
+"""sha256 of OpenCV 4.14.0's ``warpAffine(img, getRotationMatrix2D(centre, d, 1), INTER_NEAREST, zero border)``
+over the images and angles of the test below (computed with that release). OpenCV 5 gives another digest."""
+
+
+def test_rotation_is_opencv4s_nearest_neighbour_to_the_bit_whichever_opencv_is_installed():
+    """The heuristic's maps, and every log and number measured with them, are OpenCV 4's: its rotation is ours,
+    not the installed warpAffine's (OpenCV 5 rounds the source pixel differently)."""
+    import hashlib
+
+    from hybridgrasp.policies.heuristic import _rotate
+
+    rng = np.random.default_rng(7)
+    digest = hashlib.sha256()
+    for shape in ((128, 128), (97, 131)):
+        image = rng.random(shape).astype(np.float32)
+        for degrees in [k * 22.5 for k in range(16)] + [-k * 22.5 for k in range(1, 16)] + [10.0]:
+            turned = _rotate(image, degrees)
+            assert turned.dtype == np.float32 and turned.shape == shape
+            digest.update(turned.tobytes())
+    assert digest.hexdigest() == OPENCV4_ROTATIONS
+    square = rng.random((128, 128)).astype(np.float32)
+    assert np.array_equal(_rotate(square, 90.0), np.rot90(square))  # a quarter turn moves no pixel off the grid
+    assert np.array_equal(_rotate(square, 0.0), square)

@@ -8,6 +8,9 @@ over all rotations is the grasp; its rotation gives phi. See docs/heuristic.md f
 
 from __future__ import annotations
 
+import functools
+import math
+
 import cv2
 import numpy as np
 
@@ -18,10 +21,41 @@ NUM_ROTATIONS = 16
 RIDGE_HEIGHT = 0.02
 
 
+AB_BITS = 10
+"""OpenCV 4's fixed-point precision of warpAffine's source coordinates: 1/1024 px."""
+
+
+@functools.lru_cache(maxsize=64)
+def _rotation_source(h: int, w: int, degrees: float) -> tuple[np.ndarray, np.ndarray]:
+    """For each pixel of an ``h`` x ``w`` image turned by ``degrees`` about its centre, the flat index of the
+    source pixel it takes (nearest neighbour), and whether it has one (outside the source: zero fill).
+
+    This is OpenCV 4's ``warpAffine(..., INTER_NEAREST)`` of ``getRotationMatrix2D(centre, degrees, 1)`` to the
+    bit: the inverse map's per-row offsets and per-column steps each rounded to 1/1024 px, half a pixel added,
+    then floored. OpenCV 5 rounds differently (a different pixel on about 1 % of edges); our heuristic's maps,
+    and every log and number measured with them, stay those of OpenCV 4 whichever is installed."""
+    alpha, beta = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    cx, cy = (w - 1) / 2.0, (h - 1) / 2.0
+    m = [alpha, beta, (1 - alpha) * cx - beta * cy, -beta, alpha, beta * cx + (1 - alpha) * cy]
+    d = m[0] * m[4] - m[1] * m[3]
+    d = 1.0 / d if d != 0 else 0.0
+    a11, a12, a21, a22 = m[4] * d, -m[1] * d, -m[3] * d, m[0] * d  # inverted as warpAffine inverts it
+    b1, b2 = -a11 * m[2] - a12 * m[5], -a21 * m[2] - a22 * m[5]
+    scale, half = 1 << AB_BITS, 1 << (AB_BITS - 1)
+    rows, cols = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
+    x = (np.rint((a12 * rows + b1) * scale).astype(np.int64)[:, None] + half
+         + np.rint(a11 * cols * scale).astype(np.int64)[None, :]) >> AB_BITS
+    y = (np.rint((a22 * rows + b2) * scale).astype(np.int64)[:, None] + half
+         + np.rint(a21 * cols * scale).astype(np.int64)[None, :]) >> AB_BITS
+    inside = (x >= 0) & (x < w) & (y >= 0) & (y < h)
+    return np.where(inside, y * w + x, 0), inside
+
+
 def _rotate(image: np.ndarray, degrees: float) -> np.ndarray:
-    h, w = image.shape
-    m = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), degrees, 1.0)
-    return cv2.warpAffine(image, m, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    """``image`` turned by ``degrees`` (counter-clockwise as displayed) about its centre, nearest neighbour,
+    zero-filled (``_rotation_source``)."""
+    source, inside = _rotation_source(*image.shape, float(degrees))
+    return np.where(inside, image.reshape(-1)[source], 0).astype(image.dtype, copy=False)
 
 
 def _shift_u(image: np.ndarray, pixels: int) -> np.ndarray:
