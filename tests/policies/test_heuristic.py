@@ -92,3 +92,19 @@ def test_rotation_is_opencv4s_nearest_neighbour_to_the_bit_whichever_opencv_is_i
     square = rng.random((128, 128)).astype(np.float32)
     assert np.array_equal(_rotate(square, 90.0), np.rot90(square))  # a quarter turn moves no pixel off the grid
     assert np.array_equal(_rotate(square, 0.0), square)
+
+
+def test_maps_of_a_cluttered_height_map_are_those_measured_with_opencv4():
+    """The score and angle maps to the bit (rotation and box blur), as OpenCV 4.14.0 gave them before the rotation
+    was ours: what keeps the logs, and the numbers in docs/results.md, reproducible across OpenCV releases."""
+    import hashlib
+
+    rng = np.random.default_rng(11)
+    height = np.zeros((128, 128), np.float32)
+    for _ in range(12):  # boxes of random sizes and heights: ridges at every angle, edges and corners
+        u, v, a, b = rng.integers(5, 110, 2).tolist() + rng.integers(3, 25, 2).tolist()
+        height[v:v + b, u:u + a] = np.maximum(height[v:v + b, u:u + a], rng.uniform(0.01, 0.08))
+    score, angle = heuristic_maps(height, shift=11, blur=11)
+    assert score.max() > 0 and len(np.unique(angle[score > 0])) > 4
+    assert hashlib.sha256(score.tobytes() + angle.tobytes()).hexdigest() == (
+        "fd4330e9f71e9883f0fd30e9d089b089a1cd584b692b3b73152ae5367aa39e97")
