@@ -150,3 +150,19 @@ def test_a_dataset_loads_sparse_and_matches_its_parquet(data):
     n = len(dense)
     np.testing.assert_array_equal(targets[np.arange(n)], dense)
     assert len(depth) == len(targets) and targets.values.nbytes + targets.pixels.nbytes < dense.nbytes / 20
+
+
+def test_a_checkpoint_records_its_library_releases_and_a_resume_on_others_warns(data, tmp_path, capsys):
+    """Weights depend on the releases that computed them too: a resume on another says so, and goes on."""
+    train_ggcnn(config(data, tmp_path, 1))
+    state = json.loads((tmp_path / "state.json").read_text())
+    assert state["libraries"]["torch"] == torch.__version__ and state["libraries"]["numpy"] == np.__version__
+    capsys.readouterr()
+    train_ggcnn(replace(config(data, tmp_path, 2), resume=True))
+    assert "other library releases" not in capsys.readouterr().err  # the same releases: nothing to say
+    state = json.loads((tmp_path / "state.json").read_text())
+    state["libraries"]["numpy"] = "1.0.0"
+    (tmp_path / "state.json").write_text(json.dumps(state))
+    train_ggcnn(replace(config(data, tmp_path, 3), resume=True))
+    assert f"(numpy 1.0.0 -> {np.__version__})" in capsys.readouterr().err
+    assert json.loads((tmp_path / "state.json").read_text())["libraries"]["numpy"] == np.__version__

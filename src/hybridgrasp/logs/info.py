@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -56,6 +57,7 @@ def file_info(path: str | Path) -> tuple[dict, list[tuple[str, bool]]]:
     return {"path": str(path), "finished": scan.finished, "episodes": episodes, "planners": sorted(planners),
             "bytes": size, "bytes_per_episode": size / episodes if episodes else None,
             "lost_messages": scan.lost_messages, "version": scan.metadata.get("version"),
+            "libraries": json.loads(scan.metadata["libraries"]) if "libraries" in scan.metadata else None,
             "angle_histogram": angle_histogram(angles), "clutter": clutter_metrics(rounds), **summarize(outcomes)}, \
         outcomes
 
@@ -79,6 +81,8 @@ def format_info(result: dict) -> str:
         rate = f"{f['success_rate']:.1%}" if f["trials"] else "-"
         lines.append(f"{f['path']}: {f['episodes']} episodes, planner(s) {', '.join(f['planners']) or '-'}, "
                      f"success {rate}, {f['bytes'] / 1e6:.2f} MB ({per_ep}), {state}")
+        if f["libraries"]:
+            lines.append("  written with " + ", ".join(f"{k} {v}" for k, v in f["libraries"].items()))
         if f["clutter"]:
             c = f["clutter"]
             lines.append(f"  clutter: {c['rounds']} rounds, GSR {c['gsr']:.1%} ({c['attempts']} attempts), DR "

@@ -9,7 +9,7 @@ from pathlib import Path
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from hybridgrasp._version import __version__
+from hybridgrasp._version import __version__, library_versions
 from hybridgrasp.logs import format as lf
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
 from hybridgrasp.sim.config import SimConfig
@@ -50,7 +50,8 @@ class LogWriter:
             schema = self._writer.register_schema(spec["title"], "jsonschema", json.dumps(spec).encode())
             self._channels[topic] = self._writer.register_channel(topic, "json", schema)
         self._writer.add_metadata(lf.METADATA_NAME, {
-            "version": __version__, "format_version": lf.FORMAT_VERSION, **{k: str(v) for k, v in metadata.items()}})
+            "version": __version__, "format_version": lf.FORMAT_VERSION, "libraries": json.dumps(library_versions()),
+            **{k: str(v) for k, v in metadata.items()}})
         self.clock_ns = 0
         self._last_flush = time.monotonic()
         self.seconds = 0.0

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import torch
 
+from hybridgrasp._version import library_versions, version_differences
 from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS, load_weights, save_weights
@@ -194,6 +195,9 @@ class RunDir:
             print(f"warning: resuming {self.out} with {self.threads} training threads where it ran with "
                   f"{state['threads']}: the weights will not be bit for bit an uninterrupted run's (--threads "
                   f"{state['threads']} gives those)", file=sys.stderr)
+        if changed := version_differences(state.get("libraries")):
+            print(f"warning: resuming {self.out} on other library releases than it ran on ({', '.join(changed)}): "
+                  f"the weights may not be bit for bit an uninterrupted run's", file=sys.stderr)
         for first, seg in segments(self.out):
             if first >= start:
                 seg.unlink()
@@ -228,7 +232,7 @@ class RunDir:
         """Weights (with ``meta`` in their config.json) and the optimizer and training state, after ``step``."""
         save_weights(self.out, model.state_dict(), {**meta, self.key: step, "threads": self.threads})
         save_training_state(self.out, optimizer, {self.key: step, "algo": self.kind, "threads": self.threads,
-                                                  "config": to_jsonable(self.cfg)})
+                                                  "libraries": library_versions(), "config": to_jsonable(self.cfg)})
 
     def keep(self, name: str) -> None:
         """Copy the last checkpoint to ``out/name/`` (replaced whole, atomically), for a later ``branch``; with the
