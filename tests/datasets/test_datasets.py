@@ -35,7 +35,6 @@ def test_footprint_is_an_oriented_rectangle_with_the_angle_encoded():
     assert maps["quality"][20, 30] == 1.0 and maps["quality"][0, 0] == 0.0
 
 
-
 def test_footprint_masks_are_those_measured_with_opencv4():
     """200 jaw footprints at random pixels and angles to the bit, as OpenCV 4.14.0's fillPoly drew them (the
     GGCNN targets' and H-PG's angle footprint): a release that draws them otherwise fails here, not in a number."""
@@ -48,6 +47,7 @@ def test_footprint_masks_are_those_measured_with_opencv4():
         assert mask[v, u] == 1 and 40 <= mask.sum() <= 110
         digest.update(mask.tobytes())
     assert digest.hexdigest() == "5fcad7e59917524e08defc714d6c338121d195cfaa6762d04f6a6cbda8d1cc23"
+
 
 def test_split_is_fixed_and_near_the_fraction():
     picks = [in_validation(seed, 0.2) for seed in range(2000)]

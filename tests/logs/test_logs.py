@@ -118,7 +118,6 @@ def test_logs_info_counts_episodes_successes_and_jaw_angles(chunked_log):
     assert "jaw angles" in format_info(result)
 
 
-
 def test_a_log_records_the_library_releases_it_was_written_with(chunked_log):
     """The same seed on another numpy, pybullet or OpenCV release may give other bits: each log says which it had."""
     from importlib import metadata
@@ -130,6 +129,7 @@ def test_a_log_records_the_library_releases_it_was_written_with(chunked_log):
     assert libraries["numpy"] == np.__version__ and libraries["pybullet"] == metadata.version("pybullet")
     assert libraries["torch"] == metadata.version("torch") and "python" in libraries
     assert f"written with python {libraries['python']}, numpy {np.__version__}" in format_info(result)
+
 
 def test_digests_tell_equal_logs_from_different_ones(chunked_log, tmp_path):
     """`logs digest`: a log written again from the same episodes digests the same (whatever its metadata);
