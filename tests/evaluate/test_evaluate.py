@@ -137,6 +137,13 @@ def test_clutter_evaluation_reports_gsr_and_dr_recomputed_from_its_logs(tmp_path
     assert cell["clutter"]["dr"]["per_seed"] == [m["dr"] for m in by_seed]
     assert cell["clutter"]["rounds"] == 4 and cell["clutter"]["placed"] == sum(m["placed"] for m in by_seed)
     assert "| heuristic | 2 |" in result["table_markdown"] and "GSR" in result["table_markdown"]
+    c = cell["clutter"]
+    first, second = (m["by_attempt"] for m in by_seed)
+    assert c["by_attempt"] == [[a[0] + b[0], a[1] + b[1]] for a, b in zip(first, second, strict=True)]
+    assert sum(t for _, t in c["by_attempt"]) == c["attempts"]
+    assert c["after_failure"] + c["after_success"] == c["attempts"] - c["rounds"]
+    wins, tries = c["by_attempt"][0]
+    assert f"| heuristic | 2 | {100 * wins / tries:.1f} ({wins} / {tries}) |" in result["table_markdown"]
     objects = cell["clutter"]["per_object"]
     assert sum(r["placed"] for r in objects.values()) == cell["clutter"]["placed"]
     assert sum(r["attempts"] for r in objects.values()) == cell["clutter"]["attempts"]

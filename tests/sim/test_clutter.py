@@ -117,6 +117,12 @@ def test_gsr_and_dr_against_hand_counted_rounds():
     assert (m["rounds"], m["attempts"], m["placed"], m["cleared"], m["lost"]) == (2, 7, 9, 4, 1)
     assert m["gsr"] == pytest.approx(4 / 7) and m["dr"] == pytest.approx(4 / 9)
     assert m["attempts_per_cleared"] == pytest.approx(7 / 4)
+    # by place in the round, the rounds' outcomes: 1st (1, 0), 2nd (1, 1), 3rd (0, 0), 4th (1); after a failure:
+    # the first round's 4th and the second's 2nd, both succeeded; after a success: the first round's 2nd (1) and
+    # 3rd (0), the second's 3rd (0)
+    assert m["by_attempt"] == [[1, 2], [2, 2], [0, 2], [1, 1], [0, 0]]
+    assert (m["after_failure_successes"], m["after_failure"]) == (2, 2)
+    assert (m["after_success_successes"], m["after_success"]) == (1, 3)
     assert clutter_metrics(rounds[2:]) is None
     rows = clutter_per_object(rounds)
     assert rows["a"]["placed"] == 1 and rows["a"]["cleared"] == 1 and rows["e"]["dr"] == 0.0

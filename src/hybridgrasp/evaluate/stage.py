@@ -18,7 +18,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.evaluate.paired import episode_outcomes, write_outcomes
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
-from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
+from hybridgrasp.logs.records import BY_ATTEMPT, RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
 from hybridgrasp.policies.base import check_sampling
 from hybridgrasp.sim.config import SimConfig
 
@@ -202,6 +202,10 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     return _report(cfg, methods, cells)
 
 
+AFTER_COUNTS = ("after_failure", "after_failure_successes", "after_success", "after_success_successes", "retries",
+                "retry_successes")
+
+
 def clutter_cell(per_seed: list[dict]) -> dict:
     """GSR and DR over seeds (mean ± std, the per-seed values) with 95 % Wilson intervals on the pooled
     attempts and placed objects; attempts per cleared object."""
@@ -211,7 +215,8 @@ def clutter_cell(per_seed: list[dict]) -> dict:
     out = {"rounds": sum(r["rounds"] for r in per_seed), "attempts": attempts, "cleared": cleared, "placed": placed,
            "lost": sum(r["lost"] for r in per_seed), "outside": sum(r["outside"] for r in per_seed),
            "attempts_per_cleared": attempts / cleared if cleared else float("nan"),
-           **{k: sum(r[k] for r in per_seed) for k in ("after_failure", "retries", "retry_successes")}}
+           **{k: sum(r[k] for r in per_seed) for k in AFTER_COUNTS},
+           "by_attempt": [[sum(r["by_attempt"][t][i] for r in per_seed) for i in (0, 1)] for t in range(BY_ATTEMPT)]}
     for key, (wins, total) in (("gsr", (successes, attempts)), ("dr", (cleared, placed))):
         mean, std = mean_std([r[key] for r in per_seed])
         out[key] = {"mean": mean, "std": std, "per_seed": [r[key] for r in per_seed], "ci95": wilson(wins, total)}
@@ -255,7 +260,29 @@ def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> s
                     f"{100 * c[k]['ci95'][0]:.1f}-{100 * c[k]['ci95'][1]:.1f}" for k in ("gsr", "dr")]
             lines.append(f"| {m.label} | {n} | {cell[0]} | {cell[1]} | {c['attempts_per_cleared']:.2f} | "
                          f"{c['retries']} of {c['after_failure']} ({c['retry_successes']}) |")
+    places = " | ".join(_ordinal(t) for t in range(BY_ATTEMPT))
+    lines += ["", "GSR by the attempt's place in its round (successes / attempts, pooled over seeds): the first "
+              "attempt sees a starting scene, the later ones the scenes the method's own grasps left.", "",
+              f"| method | rounds per seed | {places} | after a failure | after a success |",
+              "|" + " --- |" * (BY_ATTEMPT + 4)]
+    for m in methods:
+        for n in cfg.trials:
+            c = cells[(m.label, n)]["clutter"]
+            counts = [*c["by_attempt"], (c["after_failure_successes"], c["after_failure"]),
+                      (c["after_success_successes"], c["after_success"])]
+            lines.append(f"| {m.label} | {n} | " + " | ".join(_rate(w, t) for w, t in counts) + " |")
     return "\n".join(lines)
+
+
+def _ordinal(t: int) -> str:
+    """Attempt ``t`` (0-based) as a column name: 1st, 2nd, 3rd, ..., and the last column '5th and later'."""
+    suffix = {1: "st", 2: "nd", 3: "rd"}.get(t + 1, "th")
+    name = f"{t + 1}{suffix}"
+    return f"{name} and later" if t == BY_ATTEMPT - 1 else name
+
+
+def _rate(successes: int, attempts: int) -> str:
+    return f"{100 * successes / attempts:.1f} ({successes} / {attempts})" if attempts else "-"
 
 
 def _clutter_objects(cells: dict) -> str:
@@ -291,8 +318,7 @@ def _single_objects(cells: dict) -> str:
     return "\n".join(lines)
 
 
-CLUTTER_COLUMNS = ("rounds", "attempts", "cleared", "placed", "lost", "outside", "attempts_per_cleared",
-                   "after_failure", "retries", "retry_successes")
+CLUTTER_COLUMNS = ("rounds", "attempts", "cleared", "placed", "lost", "outside", "attempts_per_cleared", *AFTER_COUNTS)
 
 
 def _write_csv(cfg: EvaluateConfig, cells: dict, clutter: bool) -> None:

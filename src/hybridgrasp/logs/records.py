@@ -132,12 +132,19 @@ def is_retry(step: Step, before: Step) -> bool:
     return not before.success and np.hypot(x - bx, y - by) < RETRY_DISTANCE and turn < RETRY_ANGLE
 
 
+BY_ATTEMPT = 5
+"""``clutter_metrics``' ``by_attempt`` counts the first attempts of a round one by one, the rest together."""
+
+
 def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     """Grasp success rate GSR (successful grasps / attempts), declutter rate DR (objects removed by successful
     grasps / objects placed) and attempts per cleared object over the pile and packed rounds among
-    ``episodes``; retries (``is_retry``: a failed grasp tried again in the same place, which a planner that
-    sees only the depth image makes whenever the failure left the scene as it was) and their successes; None
-    when there are no rounds."""
+    ``episodes``; the attempts after a failed and after a successful grasp and their successes; retries
+    (``is_retry``: a failed grasp tried again in the same place, which a planner that sees only the depth image
+    makes whenever the failure left the scene as it was) and their successes; ``by_attempt``, [successes,
+    attempts] of a round's 1st, 2nd, ... attempt (the last entry: the ``BY_ATTEMPT``-th and later), which
+    tells a planner that loses on the starting piles from one that loses on the scenes its own grasps leave;
+    None when there are no rounds."""
     rounds = [e for e in episodes if e.layout != "single"]
     if not rounds:
         return None
@@ -145,12 +152,20 @@ def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     successes = sum(e.successes for e in rounds)
     cleared, placed = sum(len(e.cleared) for e in rounds), sum(e.placed for e in rounds)
     retries = [s for e in rounds for before, s in pairwise(e.steps) if is_retry(s, before)]
+    after = {ok: [s.success for e in rounds for before, s in pairwise(e.steps) if before.success == ok]
+             for ok in (False, True)}
+    by_attempt = [[0, 0] for _ in range(BY_ATTEMPT)]
+    for e in rounds:
+        for t, s in enumerate(e.steps):
+            by_attempt[min(t, BY_ATTEMPT - 1)][0] += s.success
+            by_attempt[min(t, BY_ATTEMPT - 1)][1] += 1
     return {"rounds": len(rounds), "attempts": attempts, "gsr": successes / attempts if attempts else float("nan"),
             "dr": cleared / placed if placed else float("nan"), "cleared": cleared, "placed": placed,
             "lost": sum(len(e.lost) for e in rounds), "outside": sum(len(e.outside) for e in rounds),
             "attempts_per_cleared": attempts / cleared if cleared else float("nan"),
-            "after_failure": sum(not b.success for e in rounds for b in e.steps[:-1]),
-            "retries": len(retries), "retry_successes": sum(s.success for s in retries)}
+            "after_failure": len(after[False]), "after_failure_successes": sum(after[False]),
+            "after_success": len(after[True]), "after_success_successes": sum(after[True]),
+            "retries": len(retries), "retry_successes": sum(s.success for s in retries), "by_attempt": by_attempt}
 
 
 def retry_text(c: dict) -> str:
