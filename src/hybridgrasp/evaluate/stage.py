@@ -261,8 +261,9 @@ def _clutter_table(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> s
             lines.append(f"| {m.label} | {n} | {cell[0]} | {cell[1]} | {c['attempts_per_cleared']:.2f} | "
                          f"{c['retries']} of {c['after_failure']} ({c['retry_successes']}) |")
     places = " | ".join(_ordinal(t) for t in range(BY_ATTEMPT))
-    lines += ["", "GSR by the attempt's place in its round (successes / attempts, pooled over seeds): the first "
-              "attempt sees a starting scene, the later ones the scenes the method's own grasps left.", "",
+    lines += ["", "GSR by the attempt's place in its round (successes / attempts, pooled over seeds): the 1st "
+              "attempts see the same starting scenes for every method, the later ones the scenes each method's "
+              "own grasps left, in the rounds it had not yet ended.", "",
               f"| method | rounds per seed | {places} | after a failure | after a success |",
               "|" + " --- |" * (BY_ATTEMPT + 4)]
     for m in methods:

@@ -142,9 +142,9 @@ def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     ``episodes``; the attempts after a failed and after a successful grasp and their successes; retries
     (``is_retry``: a failed grasp tried again in the same place, which a planner that sees only the depth image
     makes whenever the failure left the scene as it was) and their successes; ``by_attempt``, [successes,
-    attempts] of a round's 1st, 2nd, ... attempt (the last entry: the ``BY_ATTEMPT``-th and later), which
-    tells a planner that loses on the starting piles from one that loses on the scenes its own grasps leave;
-    None when there are no rounds."""
+    attempts] of a round's 1st, 2nd, ... attempt (the last entry: the ``BY_ATTEMPT``-th and later; only the
+    1st sees the same scenes whatever the planner, the later ones those its own grasps left); None when there
+    are no rounds."""
     rounds = [e for e in episodes if e.layout != "single"]
     if not rounds:
         return None
