@@ -8,7 +8,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from hybridgrasp.collect.stage import CollectConfig, collect
-from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset, footprint_maps, in_validation
+from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset, footprint_maps, in_validation, run
 from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs import Episode, LogWriter, Step, reward_to_go
@@ -96,6 +96,9 @@ def test_max_successes_takes_the_first_ones_and_stops_reading(logs, tmp_path):
     assert full["successes"] >= 3
     card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "two", max_successes=2))
     assert card["successes"] == 2 and card["episodes_read"] < full["episodes_read"]
+    assert card["stopped_at_max_successes"] and not full["stopped_at_max_successes"]
+    _, text = run(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "two-again", max_successes=2))
+    assert "stopped at --max-successes 2" in text
     first = pq.read_table(sorted((tmp_path / "all").glob("*.parquet"))).to_pandas()
     taken = pq.read_table(sorted((tmp_path / "two").glob("*.parquet"))).to_pandas()
     key = ["episode", "step"]

@@ -47,7 +47,8 @@ class GGCNNDatasetConfig(FromLogs):
     val_fraction: float = 0.2
     """Fraction of episodes held out for validation (paper: 80/20)."""
     max_successes: int = 7000
-    """Use at most this many successful grasps, in log order (paper: 7000)."""
+    """Use at most this many successful grasps, in log order (paper: 7000); the command says when it stopped
+    there, and the card records it (``stopped_at_max_successes``)."""
     footprint_fraction: float = 1 / 3
     """Length of the positive quality footprint along the closing line, as a fraction of the jaw span
     (Morrison et al.: the centre third); across it, the pad width."""
@@ -76,15 +77,19 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     sources, seen = sources_of(cfg.logs), {}
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
-    shape, episodes, taken = None, 0, 0
+    shape, episodes, taken, capped = None, 0, 0, False
     for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen, cfg.max_episodes):
         if taken >= cfg.max_successes:
+            capped = True
             break  # the rest of the logs would be read for nothing
         episodes += 1
         split = "val" if in_validation(episode.seed, cfg.val_fraction) else "train"
         camera, gripper = _camera_for(episode.env)
         for step in episode.steps:
-            if not step.success or taken >= cfg.max_successes:
+            if not step.success:
+                continue
+            if taken >= cfg.max_successes:
+                capped = True
                 continue
             if step.depth is None:
                 raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
@@ -107,7 +112,8 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     for shard in shards.values():
         shard.close()
     card = {"kind": "ggcnn", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
-            "successes": taken, "image_size": list(shape), "split": {k: sum(v.values()) for k, v in counts.items()},
+            "successes": taken, "stopped_at_max_successes": capped, "image_size": list(shape),
+            "split": {k: sum(v.values()) for k, v in counts.items()},
             "files": {k: s.files for k, s in shards.items()},
             "per_object": {k: dict(sorted(v.items())) for k, v in counts.items()},
             "columns": COLUMNS,
@@ -190,4 +196,7 @@ def run(cfg: GGCNNDatasetConfig) -> tuple[dict, str]:
     text = (f"dataset ggcnn: {card['successes']} successes from {card['episodes_read']} episodes -> {cfg.out} "
             f"(train {card['split']['train']}, val {card['split']['val']}); "
             f"{card['episodes_per_second']:.0f} episodes/s")
+    if card["stopped_at_max_successes"]:
+        text += (f"\n  stopped at --max-successes {cfg.max_successes}: the rest of the logs was not used "
+                 "(raise it to use them)")
     return card, text
