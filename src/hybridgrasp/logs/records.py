@@ -157,8 +157,9 @@ def clutter_metrics(episodes: Iterable[Episode]) -> dict | None:
     by_attempt = [[0, 0] for _ in range(BY_ATTEMPT)]
     for e in rounds:
         for t, s in enumerate(e.steps):
-            by_attempt[min(t, BY_ATTEMPT - 1)][0] += s.success
-            by_attempt[min(t, BY_ATTEMPT - 1)][1] += 1
+            place = by_attempt[min(t, BY_ATTEMPT - 1)]
+            place[0] += s.success
+            place[1] += 1
     return {"rounds": len(rounds), "attempts": attempts, "gsr": successes / attempts if attempts else float("nan"),
             "dr": cleared / placed if placed else float("nan"), "cleared": cleared, "placed": placed,
             "lost": sum(len(e.lost) for e in rounds), "outside": sum(len(e.outside) for e in rounds),
