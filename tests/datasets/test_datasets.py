@@ -176,3 +176,47 @@ def test_a_ggcnn_set_from_clutter_rounds_takes_every_success_with_the_image_it_w
     assert table["step"].tolist() == [0, 2, 3] and table["object"].tolist() == ["cube", "duck", "mug"]
     for step, depth in zip(table["step"], table["depth"], strict=True):
         assert np.array_equal(np.asarray(depth, np.float32).reshape(48, 48), image(step))
+
+
+def test_probe_labels_relabel_failed_grasps_with_the_first_other_probe_that_lifted(tmp_path):
+    """A dagger round of 4 attempts, the learner's outcomes success, failure, failure, failure: step 1's probes
+    (a miss, then a lift at (30, 31)) relabel it; step 2's only lifting probe is its own failed grasp (a probe
+    and its execution disagreed), step 3's probes all missed, so both are kept. With --probe-labels the rewards
+    are 1, 1, 0, 0 and the returns 2, 1, 0, 0; without it 1, 0, 0, 0 and 1, 0, 0, 0."""
+    from hybridgrasp.sim.grasp import Tried
+
+    depth = np.full((48, 48), 0.7, np.float32)
+    lift = Grasp(30, 31, 0.5)
+    probes = [(Tried(lift, True),), (Tried(Grasp(5, 5, 0.0), False), Tried(lift, True)),
+              (Tried(Grasp(12, 20, 0.2), True),), (Tried(Grasp(5, 5, 0.0), False),)]
+    steps = tuple(Step(step=t, grasp=Grasp(10 + t, 20, 0.1 * t), source="policy", reward=float(t == 0), success=t == 0,
+                       failure=None if t == 0 else "missed", object_name="cube", objects=("cube", "duck"),
+                       world=(0.0, 0.0, 0.1, 0.0), sim_time=1.0 + t, depth=depth, tried=probes[t])
+                  for t in range(4))
+    pile = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=2))
+    record = Episode(0, 7, ("cube", "duck"), steps, planner="dagger", object_set="builtin",
+                     env={"scene": {"layout": "pile", "image_size": 48}}, cleared=("cube",))
+    with LogWriter(tmp_path / "d.mcap", pile, {}) as writer:
+        writer.write(record)
+    rows = {}
+    for labels in (False, True):
+        out = tmp_path / f"pg-{labels}"
+        card = build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "d.mcap",), out=out, probe_labels=labels,
+                                                progress=False))
+        assert card["probe_labelled"] == (1 if labels else None)
+        rows[labels] = pq.read_table(sorted(out.glob("batch-*.parquet"))).to_pandas()
+    assert rows[False]["reward"].tolist() == [1, 0, 0, 0] and rows[False]["reward_to_go"].tolist() == [1, 0, 0, 0]
+    assert rows[True]["reward"].tolist() == [1, 1, 0, 0] and rows[True]["reward_to_go"].tolist() == [2, 1, 0, 0]
+    assert rows[True]["pixel"].tolist() == [20 * 48 + 10, 31 * 48 + 30, 20 * 48 + 12, 20 * 48 + 13]
+    assert rows[True]["angle"].tolist()[1] == pytest.approx(0.5)
+    card, text = run(GGCNNDatasetConfig(logs=(tmp_path / "d.mcap",), out=tmp_path / "g", val_fraction=0.0,
+                                        probe_labels=True, progress=False))
+    assert card["successes"] == 2 and card["probe_labelled"] == 1 and "1 failed grasps relabelled" in text
+    table = pq.read_table(sorted((tmp_path / "g").glob("train-*.parquet"))).to_pandas()
+    assert table["step"].tolist() == [0, 1] and (table["u"].tolist(), table["v"].tolist()) == ([10, 30], [20, 31])
+
+
+def test_probe_labels_on_logs_without_probes_say_they_changed_nothing(logs, tmp_path):
+    card, text = run(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "g", probe_labels=True,
+                                        progress=False))
+    assert card["probe_labelled"] == 0 and "relabelled nothing" in text

@@ -30,7 +30,7 @@ def checkpoints(tmp_path_factory):
     save_weights(root / "hpg", hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.1})
     save_weights(root / "hac", hac.HybridCritic().state_dict(), {"architecture": hac.ARCHITECTURE})
     return {"ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg", "hpg-explore": root / "hpg",
-            "hac": root / "hac"}
+            "hac": root / "hac", "dagger": root / "hpg"}
 
 
 def make(name, scene, checkpoints, sample=False):

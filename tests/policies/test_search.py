@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerContext, make_planner
 from hybridgrasp.policies.search import MAX_PROBES, ridge_peaks
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
@@ -78,6 +79,38 @@ def test_search_executes_its_first_try_that_lifted_an_object_and_reports_its_tri
             assert plan.grasp == plan.tried[-1].grasp
         else:  # none lifted anything: the heuristic's grasp, every candidate tried
             assert plan.grasp == candidates[0] and len(plan.tried) == len(candidates)
+
+
+def test_dagger_executes_the_learners_grasp_and_records_searchs_probes_of_that_scene(pile, tmp_path):
+    """The learner (an untrained H-PG actor) chooses the grasp; the probes are those ``search`` makes of the same
+    image, the bin put back after each; the learner's maps come through as they were."""
+    from hybridgrasp.policies import ggcnn, hpg
+    from hybridgrasp.policies.checkpoint import save_weights
+
+    env = pile
+    save_weights(tmp_path / "hpg", hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.1})
+    context = PlannerContext(env.camera, env.config.gripper, tmp_path / "hpg")
+    dagger, learner = make_planner("dagger", context), make_planner("hpg", context)
+    search = make_planner("search", PlannerContext(env.camera, env.config.gripper))
+    for planner in (dagger, search):
+        planner.bind_probe(env.probe)
+    for seed in (11, 12):
+        env.reset(seed=seed)
+        depth, seg = env.frame.depth, env.frame.segmentation
+        before = bodies(env)
+        plan = dagger.plan(depth, np.random.default_rng(0), segmentation=seg)
+        own = learner.plan(depth, np.random.default_rng(0), segmentation=seg)
+        assert bodies(env) == before
+        assert plan.grasp == own.grasp and np.array_equal(plan.position_probability, own.position_probability)
+        assert plan.tried and plan.tried == search.plan(depth, np.random.default_rng(0), segmentation=seg).tried
+    save_weights(tmp_path / "gg", ggcnn.GGCNN(4).state_dict(), {"architecture": ggcnn.ARCHITECTURE, "channels": 4})
+    on_ggcnn = make_planner("dagger", PlannerContext(env.camera, env.config.gripper, tmp_path / "gg"))
+    assert on_ggcnn.learner.name == "ggcnn"
+    with pytest.raises(UserError, match="--checkpoint"):
+        make_planner("dagger", PlannerContext(env.camera, env.config.gripper))
+    save_weights(tmp_path / "odd", {}, {"architecture": "mlp"})
+    with pytest.raises(UserError, match="architecture 'mlp'"):
+        make_planner("dagger", PlannerContext(env.camera, env.config.gripper, tmp_path / "odd"))
 
 
 def rounds(policy, **kw):

@@ -25,7 +25,8 @@ class CollectConfig(Validated, BackendOptions):
     out: Path = Path("runs/collect.mcap")
     """Output MCAP file; the resolved config is written beside it as <out>.config.json."""
     policy: str = "heuristic"
-    """Planner name (random, oracle, highest, heuristic, ggcnn, hpg, vpg, hac)."""
+    """Planner name (random, oracle, highest, heuristic, search, ggcnn, hpg, vpg, hac, or dagger: the --checkpoint's
+    learner acts while search probes each scene it reaches, for `dataset --probe-labels`)."""
     checkpoint: Path | None = None
     """Run directory of a learned planner."""
     sample: bool = False

@@ -13,7 +13,14 @@ import numpy as np
 
 from hybridgrasp import storage
 from hybridgrasp.config import require_int, to_jsonable
-from hybridgrasp.datasets.parquet import FromLogs, ShardWriter, logged_episodes, sources_of, write_card
+from hybridgrasp.datasets.parquet import (
+    FromLogs,
+    ShardWriter,
+    logged_episodes,
+    probe_label_text,
+    sources_of,
+    write_card,
+)
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.jaws import Footprint
 
@@ -75,10 +82,12 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
+    relabelled = [0] if cfg.probe_labels else None
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken, capped = None, 0, 0, False
-    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen, cfg.max_episodes):
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen, cfg.max_episodes,
+                                              relabelled):
         if taken >= cfg.max_successes:
             capped = True
             break  # the rest of the logs would be read for nothing
@@ -112,6 +121,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     for shard in shards.values():
         shard.close()
     card = {"kind": "ggcnn", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
+            "probe_labelled": relabelled and relabelled[0],
             "successes": taken, "stopped_at_max_successes": capped, "image_size": list(shape),
             "split": {k: sum(v.values()) for k, v in counts.items()},
             "files": {k: s.files for k, s in shards.items()},
@@ -199,4 +209,4 @@ def run(cfg: GGCNNDatasetConfig) -> tuple[dict, str]:
     if card["stopped_at_max_successes"]:
         text += (f"\n  stopped at --max-successes {cfg.max_successes}: the rest of the logs was not used "
                  "(raise it to use them)")
-    return card, text
+    return card, text + probe_label_text(card)

@@ -23,6 +23,9 @@ class FromLogs(Validated):
     for measuring success against data."""
     rows_per_file: int = 512
     """Rows per Parquet file; each file is written and closed on its own."""
+    probe_labels: bool = False
+    """Relabel each failed grasp that a look-ahead planner probed with the first of its probes that lifted an
+    object (a success; `collect --policy dagger`'s logs: the teacher's label at the learner's state)."""
     progress: bool = True
     """Show a progress bar on stderr."""
     json: bool = False
@@ -97,14 +100,17 @@ def _write(rows: dict[str, list], out: Path, name: str) -> None:
 
 
 def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[str, set[str]] | None = None,
-                    limit: int | None = None):
+                    limit: int | None = None, relabelled: list[int] | None = None):
     """(source, episode) for every episode of the source logs in order (the first ``limit`` of them), depth
     images read; a progress bar (episodes read and per second) on stderr. ``seen`` gathers each object set's
-    objects the episodes held (the card's ``object_sets``: what a model trained on the dataset has seen)."""
+    objects the episodes held (the card's ``object_sets``: what a model trained on the dataset has seen).
+    With ``relabelled`` (a one-element counter) the episodes come probe-labelled (``--probe-labels``), and it
+    counts the steps relabelled."""
     from tqdm import tqdm
 
     from hybridgrasp.logs.format import DEPTH
     from hybridgrasp.logs.reader import read_episodes
+    from hybridgrasp.logs.records import probe_labelled
 
     read = 0
     with tqdm(desc=desc, unit="episode", disable=not progress, mininterval=1.0) as bar:
@@ -116,6 +122,9 @@ def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[s
                 bar.update()
                 if seen is not None:
                     seen.setdefault(episode.object_set, set()).update(episode.objects)
+                if relabelled is not None:
+                    episode, n = probe_labelled(episode)
+                    relabelled[0] += n
                 yield source, episode
 
 
@@ -149,3 +158,13 @@ def write_card(out: Path, card: dict, start: float, seen: dict[str, set[str]]) -
     elapsed = time.perf_counter() - start
     episodes = card["episodes_read"]
     return {**card, "seconds": elapsed, "episodes_per_second": episodes / elapsed if elapsed else float("nan")}
+
+
+def probe_label_text(card: dict) -> str:
+    """The summary's line on ``--probe-labels`` (nothing without it)."""
+    n = card.get("probe_labelled")
+    if n is None:
+        return ""
+    if n == 0:
+        return "\n  --probe-labels relabelled nothing: no failed grasp in the logs had a probe that lifted an object"
+    return f"\n  --probe-labels: {n} failed grasps relabelled with the first of their probes that lifted an object"

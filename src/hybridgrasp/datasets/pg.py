@@ -8,7 +8,14 @@ from pathlib import Path
 
 from hybridgrasp import storage
 from hybridgrasp.config import to_jsonable
-from hybridgrasp.datasets.parquet import FromLogs, ShardWriter, logged_episodes, sources_of, write_card
+from hybridgrasp.datasets.parquet import (
+    FromLogs,
+    ShardWriter,
+    logged_episodes,
+    probe_label_text,
+    sources_of,
+    write_card,
+)
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import reward_to_go
 
@@ -29,8 +36,10 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
+    relabelled = [0] if cfg.probe_labels else None
     shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
-    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen, cfg.max_episodes):
+    for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen, cfg.max_episodes,
+                                              relabelled):
         episodes += 1
         togo = reward_to_go([s.reward for s in episode.steps])
         for step, ret in zip(episode.steps, togo, strict=True):
@@ -50,6 +59,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
         raise UserError(f"the logs hold no grasp steps ({episodes} episodes read)")
     shard.close()
     card = {"kind": "pg", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
+            "probe_labelled": relabelled and relabelled[0],
             "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
             "config": to_jsonable(cfg)}
     return write_card(cfg.out, card, start, seen)
@@ -79,5 +89,6 @@ def read_pg_rows(directory: str | Path, columns: tuple[str, ...] = ("pixel", "an
 
 def run(cfg: PGDatasetConfig) -> tuple[dict, str]:
     card = build_pg_dataset(cfg)
-    return card, (f"dataset pg: {card['rows']} steps from {card['episodes_read']} episodes -> {cfg.out}; "
-                  f"{card['episodes_per_second']:.0f} episodes/s")
+    text = (f"dataset pg: {card['rows']} steps from {card['episodes_read']} episodes -> {cfg.out}; "
+            f"{card['episodes_per_second']:.0f} episodes/s")
+    return card, text + probe_label_text(card)

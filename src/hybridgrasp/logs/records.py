@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import pairwise
 from pathlib import Path
 
@@ -41,7 +41,8 @@ class Step:
     log_time: int = 0
     """Nanoseconds on the log's clock (0 before it is written)."""
     tried: tuple[Tried, ...] = ()
-    """The grasps a look-ahead planner (``search``) probed on this image before it chose, in order."""
+    """The grasps a look-ahead planner probed on this image before the grasp, in order (``search``, or ``dagger``:
+    ``search``'s probes of the scene its learner then grasped in)."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,26 @@ class Episode:
         object when they touched nothing, ``(none)`` in a clutter round."""
         missed = self.objects[0] if self.layout == "single" else "(none)"
         return [(s.object_name or missed, s.success) for s in self.steps]
+
+
+def probe_labelled(episode: Episode) -> tuple[Episode, int]:
+    """The episode with each failed step that a look-ahead planner probed relabelled by its probes: the first
+    probe other than the failed grasp itself that lifted an object becomes the step's grasp, a success with
+    reward 1 (the object it would have lifted is not recorded). Successful steps and steps no other probe
+    lifted from are kept. For ``dagger``'s rounds (the learner acted, ``search`` probed) these are the
+    teacher's labels at the learner's states; ``search``'s own rounds are left as they are (it executes its
+    first lifting probe, and a probe that lifted before its execution failed is not taken). Also the number
+    relabelled."""
+    steps, relabelled = [], 0
+    for step in episode.steps:
+        lift = None if step.success else next((t.grasp for t in step.tried if t.success and t.grasp != step.grasp),
+                                              None)
+        if lift is not None:
+            step = replace(step, grasp=lift, source="probe", reward=1.0, success=True, failure=None,
+                           object_name=None, position_probability=None, angle=None)
+            relabelled += 1
+        steps.append(step)
+    return replace(episode, steps=tuple(steps)), relabelled
 
 
 def reward_to_go(rewards: np.ndarray | list[float], gamma: float = 1.0) -> np.ndarray:

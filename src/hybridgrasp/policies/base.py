@@ -28,7 +28,8 @@ class GraspPlan:
     source: str = "policy"
     """Who chose the grasp: the policy, or the exploration planner during epsilon-greedy training."""
     tried: tuple[Tried, ...] = ()
-    """A look-ahead planner's probes of this image, in the order it tried them (the chosen grasp among them)."""
+    """A look-ahead planner's probes of this image, in the order it tried them (``search``: the chosen grasp among
+    them; ``dagger``: the learner's grasp, then the teacher's candidates up to the first that lifts)."""
 
 
 @dataclass(frozen=True)
@@ -98,8 +99,9 @@ class PlannerContext:
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
 
 
-SAMPLING_PLANNERS = ("hpg", "vpg", "ggcnn")
-"""The planners that read ``PlannerContext.sample`` (the others plan as they always do)."""
+SAMPLING_PLANNERS = ("hpg", "vpg", "ggcnn", "dagger")
+"""The planners that read ``PlannerContext.sample`` (the others plan as they always do; dagger through its
+learner)."""
 
 
 def check_sampling(policies) -> None:
@@ -118,6 +120,7 @@ _BUILTIN: dict[str, str] = {
     "oracle": "hybridgrasp.policies.reference",
     "highest": "hybridgrasp.policies.reference",
     "search": "hybridgrasp.policies.search",
+    "dagger": "hybridgrasp.policies.search",
     "heuristic": "hybridgrasp.policies.heuristic",
     "ggcnn": "hybridgrasp.policies.ggcnn",
     "hpg": "hybridgrasp.policies.hpg",

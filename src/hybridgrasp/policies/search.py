@@ -4,15 +4,32 @@ It proposes grasps (the heuristic's best ridges, then, object by object from the
 pixel nearest the centroid and the highest one at four jaw angles), tries each in the simulator itself (the
 environment's probe puts the bin back after each) and executes the first that lifted an object. Where none
 did, it executes the heuristic's own grasp. What it cannot clear, no planner choosing among those grasps can.
+
+``dagger`` turns it into a teacher (Ross et al. 2011, DAgger): a learned planner's grasp is executed, and
+``search`` probes the scene the learner reached for the grasp it would have taken; `dataset --probe-labels`
+then trains on those labels at the learner's own states, the states a teacher's rounds never visit.
 """
 
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, Probe, check_depth, normalise, register
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.base import (
+    SAMPLING_PLANNERS,
+    GraspPlan,
+    Planner,
+    PlannerContext,
+    Probe,
+    check_depth,
+    make_planner,
+    normalise,
+    register,
+)
+from hybridgrasp.policies.checkpoint import read_config
 from hybridgrasp.policies.heuristic import HeuristicPlanner
 from hybridgrasp.policies.reference import least_occluded_first, nearest_centroid, principal_angle
 from hybridgrasp.sim.grasp import Grasp, Tried, wrap_angle
@@ -74,18 +91,27 @@ class SearchPlanner(Planner):
         ridges = [Grasp(u, v, float(angles[v, u])) for v, u in ridge_peaks(score, h.shift, RIDGES)]
         return list(dict.fromkeys([first, *ridges, *object_grasps(depth, segmentation)]))[:MAX_PROBES]
 
-    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+    def check(self, depth: np.ndarray, segmentation: np.ndarray | None) -> None:
         check_depth(depth, self.camera)
         if segmentation is None or segmentation.shape != depth.shape:
-            raise ValueError("the search planner needs the segmentation mask of the depth image")
+            raise ValueError(f"the {self.name} planner needs the segmentation mask of the depth image")
         if self.probe is None:
-            raise ValueError("the search planner tries grasps in the simulator: run it in collect or evaluate "
+            raise ValueError(f"the {self.name} planner tries grasps in the simulator: run it in collect or evaluate "
                              "(or bind an environment's probe first)")
-        candidates, tried = self.candidates(depth, segmentation), []
-        for grasp in candidates:
+
+    def until_lift(self, grasps: list[Grasp]) -> list[Tried]:
+        """Probe ``grasps`` in order up to the first that lifts an object; each probe and its outcome."""
+        tried = []
+        for grasp in grasps:
             tried.append(Tried(grasp, self.probe(grasp).success))
             if tried[-1].success:
                 break
+        return tried
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        self.check(depth, segmentation)
+        candidates = self.candidates(depth, segmentation)
+        tried = self.until_lift(candidates)
         chosen = tried[-1].grasp if tried[-1].success else candidates[0]
         score = np.zeros(depth.shape, dtype=np.float32)
         score[chosen.v, chosen.u] = 1.0
@@ -95,3 +121,50 @@ class SearchPlanner(Planner):
 @register("search")
 def _search(context: PlannerContext) -> SearchPlanner:
     return SearchPlanner(context)
+
+
+LEARNERS = {"hybrid-actor": None, "ggcnn": "ggcnn", "hybrid-actor-critic": "hac"}
+"""A checkpoint's architecture and the planner that runs it (None: the run's own ``algo``, hpg or vpg)."""
+
+
+def learner_name(run: Path) -> str:
+    """The planner that runs the checkpoint ``run`` (read from its config.json)."""
+    config = read_config(run)
+    architecture = config.get("architecture")
+    if architecture not in LEARNERS:
+        raise UserError(f"checkpoint {run} is of architecture {architecture!r}; dagger's learner must be one of "
+                        f"{', '.join(LEARNERS)}")
+    return LEARNERS[architecture] or config.get("algo", "hpg")
+
+
+class DaggerPlanner(SearchPlanner):
+    """Executes a learned planner's grasp (``--checkpoint``) and records, as its ``tried``, ``search``'s probes of
+    the same scene up to the first that lifts an object: the teacher's label at the learner's state (`dataset
+    --probe-labels`). The learner's own grasp is not probed: its execution is the outcome (a probe and the
+    execution after it disagree on about 1 % of ``search``'s grasps)."""
+
+    name = "dagger"
+
+    def __init__(self, context: PlannerContext) -> None:
+        super().__init__(context)
+        if context.checkpoint is None:
+            raise UserError("the dagger planner executes a learned planner's grasps: pass its run directory as "
+                            "--checkpoint")
+        learner = learner_name(Path(context.checkpoint))
+        if context.sample and learner not in SAMPLING_PLANNERS:
+            raise UserError(f"sample changes nothing for dagger's {learner} learner")
+        self.learner = make_planner(learner, context)
+
+    def configure(self, settings) -> None:
+        self.learner.configure(settings)
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        self.check(depth, segmentation)
+        own = self.learner.plan(depth, rng, segmentation=segmentation)
+        tried = self.until_lift(self.candidates(depth, segmentation))
+        return GraspPlan(own.grasp, own.position_probability, own.angle, source=own.source, tried=tuple(tried))
+
+
+@register("dagger")
+def _dagger(context: PlannerContext) -> DaggerPlanner:
+    return DaggerPlanner(context)
