@@ -160,3 +160,37 @@ def test_a_search_round_logs_its_tries_and_draws_them(tmp_path):
     assert result["steps"] == attempts and len(result["png"]) == 2
     assert rows_per_entity(tmp_path / "s.rrd")["/search/camera/tried|Points2D:positions"] == attempts
 
+
+
+def test_a_grasp_panel_marks_failed_probes_and_a_teacher_label_elsewhere():
+    """A dagger step: the learner's failed grasp at (10, 12), the teacher's probes a miss at (30, 5) and a lift at
+    (20, 40). The panel draws the miss as a cross and the lift as a ring; a probe at the grasp itself is not a
+    label, so a search step (its lifting probe is its grasp) has no ring."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hybridgrasp.logs import Episode, Step
+    from hybridgrasp.sim import Grasp
+    from hybridgrasp.sim.grasp import Tried
+    from hybridgrasp.viz.png import draw_grasp
+
+    def marks(grasp, tried, success):
+        step = Step(step=0, grasp=grasp, source="policy", reward=float(success), success=success,
+                    failure=None if success else "missed", object_name=None, objects=("cube",),
+                    world=(0.0, 0.0, 0.1, 0.0), sim_time=1.0, depth=np.full((48, 48), 0.7, np.float32), tried=tried)
+        episode = Episode(0, 1, ("cube",), (step,), planner="dagger", object_set="builtin",
+                          env={"scene": {"layout": "pile", "image_size": 48}})
+        fig, ax = plt.subplots()
+        draw_grasp(ax, episode, step)
+        out = {(line.get_marker(), line.get_markerfacecolor() == "none"): list(zip(line.get_xdata(), line.get_ydata(),
+                                                                              strict=True))
+               for line in ax.lines if line.get_marker() in ("x", "o") and line.get_markersize() > 3}
+        plt.close(fig)
+        return out
+
+    learner, miss, lift = Grasp(10, 12, 0.0), Grasp(30, 5, 0.3), Grasp(20, 40, 1.0)
+    assert marks(learner, (Tried(miss, False), Tried(lift, True)), False) == {("x", False): [(30, 5)],
+                                                                              ("o", True): [(20, 40)]}
+    assert marks(lift, (Tried(miss, False), Tried(lift, True)), True) == {("x", False): [(30, 5)]}

@@ -19,14 +19,19 @@ def _matplotlib():
 
 
 def draw_grasp(ax, episode, step) -> None:
-    """The step's depth image, the grasps a look-ahead planner tried on it (a cross where the probe failed)
-    and the executed grasp's jaws, green or red by its outcome."""
+    """The step's depth image, the grasps a look-ahead planner tried on it (a cross where the probe failed, a
+    ring where one lifted an object elsewhere than the executed grasp: ``dagger``'s teacher label) and the
+    executed grasp's jaws, green or red by its outcome."""
     half_open, pad = jaw_sizes(episode.env)
     lo, hi = depth_range(step.depth, episode.env)
     ax.imshow(step.depth, cmap="viridis_r", vmin=lo, vmax=hi)
     failed = [t.grasp for t in step.tried if not t.success]
     if failed:
         ax.plot([g.u for g in failed], [g.v for g in failed], "x", color="red", markersize=4, markeredgewidth=1)
+    label = [t.grasp for t in step.tried if t.success and t.grasp != step.grasp]
+    if label:
+        ax.plot([g.u for g in label], [g.v for g in label], "o", markerfacecolor="none", markeredgecolor="lime",
+                markersize=7, markeredgewidth=1.5)
     color = "lime" if step.success else "red"
     for strip in jaw_strips(step.grasp, half_open, pad):
         ax.plot(strip[:, 0] - 0.5, strip[:, 1] - 0.5, color=color, linewidth=2)
