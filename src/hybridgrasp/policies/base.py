@@ -29,7 +29,7 @@ class GraspPlan:
     """Who chose the grasp: the policy, or the exploration planner during epsilon-greedy training."""
     tried: tuple[Tried, ...] = ()
     """A look-ahead planner's probes of this image, in the order it tried them (``search``: the chosen grasp among
-    them; ``dagger``: the learner's grasp, then the teacher's candidates up to the first that lifts)."""
+    them; ``dagger``: ``search``'s, up to the first that lifts, of the image its learner then grasped in)."""
 
 
 @dataclass(frozen=True)
