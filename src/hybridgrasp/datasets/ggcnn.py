@@ -82,12 +82,11 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
-    relabelled = [0] if cfg.probe_labels else None
     shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
-    shape, episodes, taken, capped = None, 0, 0, False
+    shape, episodes, taken, capped, relabelled = None, 0, 0, False, 0
     for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen, cfg.max_episodes,
-                                              relabelled):
+                                              cfg.probe_labels):
         if taken >= cfg.max_successes:
             capped = True
             break  # the rest of the logs would be read for nothing
@@ -116,12 +115,13 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
                                     "depth": step.depth.reshape(-1), **{k: maps[k].reshape(-1) for k in MAPS}})
             counts[split][step.object_name or ""] += 1
             taken += 1
+            relabelled += step.source == "probe"
     if taken == 0:
         raise UserError(f"the logs hold no successful grasps ({episodes} episodes read): nothing to learn from")
     for shard in shards.values():
         shard.close()
     card = {"kind": "ggcnn", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
-            "probe_labelled": relabelled and relabelled[0],
+            "probe_labelled": relabelled if cfg.probe_labels else None,
             "successes": taken, "stopped_at_max_successes": capped, "image_size": list(shape),
             "split": {k: sum(v.values()) for k, v in counts.items()},
             "files": {k: s.files for k, s in shards.items()},

@@ -100,12 +100,12 @@ def _write(rows: dict[str, list], out: Path, name: str) -> None:
 
 
 def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[str, set[str]] | None = None,
-                    limit: int | None = None, relabelled: list[int] | None = None):
+                    limit: int | None = None, probe_labels: bool = False):
     """(source, episode) for every episode of the source logs in order (the first ``limit`` of them), depth
     images read; a progress bar (episodes read and per second) on stderr. ``seen`` gathers each object set's
     objects the episodes held (the card's ``object_sets``: what a model trained on the dataset has seen).
-    With ``relabelled`` (a one-element counter) the episodes come probe-labelled (``--probe-labels``), and it
-    counts the steps relabelled."""
+    With ``probe_labels`` the episodes come probe-labelled (``--probe-labels``): a relabelled step's source is
+    "probe"."""
     from tqdm import tqdm
 
     from hybridgrasp.logs.format import DEPTH
@@ -122,9 +122,8 @@ def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[s
                 bar.update()
                 if seen is not None:
                     seen.setdefault(episode.object_set, set()).update(episode.objects)
-                if relabelled is not None:
-                    episode, n = probe_labelled(episode)
-                    relabelled[0] += n
+                if probe_labels:
+                    episode = probe_labelled(episode)
                 yield source, episode
 
 

@@ -36,16 +36,16 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
     start = time.perf_counter()
     cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
-    relabelled = [0] if cfg.probe_labels else None
-    shard, shape, episodes = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0
+    shard, shape, episodes, relabelled = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0, 0
     for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen, cfg.max_episodes,
-                                              relabelled):
+                                              cfg.probe_labels):
         episodes += 1
         togo = reward_to_go([s.reward for s in episode.steps])
         for step, ret in zip(episode.steps, togo, strict=True):
             if step.depth is None:
                 raise UserError(f"{source['path']} episode {episode.episode} has no depth image")
             shape = shape or step.depth.shape
+            relabelled += step.source == "probe"
             if step.depth.shape != shape:
                 raise UserError(f"{source['path']} episode {episode.episode}: depth image is {step.depth.shape}, "
                                 f"but earlier ones are {shape}; build one dataset per image size")
@@ -59,7 +59,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
         raise UserError(f"the logs hold no grasp steps ({episodes} episodes read)")
     shard.close()
     card = {"kind": "pg", "schema_version": SCHEMA_VERSION, "sources": sources, "episodes_read": episodes,
-            "probe_labelled": relabelled and relabelled[0],
+            "probe_labelled": relabelled if cfg.probe_labels else None,
             "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
             "config": to_jsonable(cfg)}
     return write_card(cfg.out, card, start, seen)

@@ -92,24 +92,22 @@ class Episode:
         return [(s.object_name or missed, s.success) for s in self.steps]
 
 
-def probe_labelled(episode: Episode) -> tuple[Episode, int]:
+def probe_labelled(episode: Episode) -> Episode:
     """The episode with each failed step that a look-ahead planner probed relabelled by its probes: the first
     probe other than the failed grasp itself that lifted an object becomes the step's grasp, a success with
-    reward 1 (the object it would have lifted is not recorded). Successful steps and steps no other probe
-    lifted from are kept. For ``dagger``'s rounds (the learner acted, ``search`` probed) these are the
+    reward 1 and source "probe" (the object it would have lifted is not recorded). Successful steps and steps
+    no other probe lifted from are kept. For ``dagger``'s rounds (the learner acted, ``search`` probed) these are the
     teacher's labels at the learner's states; ``search``'s own rounds are left as they are (it executes its
-    first lifting probe, and a probe that lifted before its execution failed is not taken). Also the number
-    relabelled."""
-    steps, relabelled = [], 0
+    first lifting probe, and a probe that lifted before its execution failed is not taken)."""
+    steps = []
     for step in episode.steps:
         lift = None if step.success else next((t.grasp for t in step.tried if t.success and t.grasp != step.grasp),
                                               None)
         if lift is not None:
             step = replace(step, grasp=lift, source="probe", reward=1.0, success=True, failure=None,
                            object_name=None, position_probability=None, angle=None)
-            relabelled += 1
         steps.append(step)
-    return replace(episode, steps=tuple(steps)), relabelled
+    return replace(episode, steps=tuple(steps))
 
 
 def reward_to_go(rewards: np.ndarray | list[float], gamma: float = 1.0) -> np.ndarray:
