@@ -318,6 +318,45 @@ def test_a_run_branched_from_a_first_phase_equals_one_that_trained_it(tmp_path):
 
 
 @pytest.mark.slow
+def test_a_logged_first_phase_lengthened_on_resume_is_the_longer_run(tmp_path):
+    """--resume with --iterations and --switch-fraction moving the switch later, before the run has left its logged
+    first phase: the weights and metrics of a run started with the later switch; the first phase kept at the old
+    switch is renamed, not lost. A changed exploration schedule, or a run past its switch, is refused."""
+    from hybridgrasp.collect.stage import CollectConfig, collect
+    from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
+    from hybridgrasp.errors import UserError
+
+    collect(CollectConfig(out=tmp_path / "h.mcap", policy="heuristic", episodes=6, seed=3, progress=False, sim=TINY))
+    build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "h.mcap",), out=tmp_path / "pg"))
+    logged = dict(pretrain_batches=tmp_path / "pg", pretrain_batch=5, eval_every=2)
+    longer = dict(iterations=6, switch_fraction=4 / 6, explore_fraction=2 / 6)  # the switch at 4, exploring over 2
+    train_pg(tiny(tmp_path / "a", **logged), "hpg")  # the switch at 2, and 2 online iterations after it
+    train_pg(tiny(tmp_path / "l", **logged, stop_after=2), "hpg")
+    before = weights(tmp_path / "l")
+    with pytest.raises(UserError, match=r"--explore-fraction 0\.333"):
+        train_pg(tiny(tmp_path / "l", **logged, **{**longer, "explore_fraction": 0.5}, resume=True), "hpg")
+    assert all(torch.equal(before[k], v) for k, v in weights(tmp_path / "l").items())
+    train_pg(tiny(tmp_path / "l", **logged, **longer, resume=True), "hpg")
+    train_pg(tiny(tmp_path / "s", **logged, **longer), "hpg")
+    lengthened, straight = weights(tmp_path / "l"), weights(tmp_path / "s")
+    assert all(torch.equal(lengthened[k], straight[k]) for k in straight)
+    assert not torch.equal(lengthened["encoder.down.0.0.weight"], weights(tmp_path / "a")["encoder.down.0.0.weight"])
+
+    def rows(run):
+        return [(r["iteration"], r["phase"], r["loss"], r["eval_success"])
+                for r in map(json.loads, (run / "metrics.jsonl").read_text().splitlines())]
+
+    assert rows(tmp_path / "l") == rows(tmp_path / "s")
+    assert [r[1] for r in rows(tmp_path / "l")] == [PRETRAIN] * 4 + [FROZEN] * 2
+    for name, at in (("first-phase", 4), ("first-phase-2", 2)):
+        assert json.loads((tmp_path / "l" / name / "state.json").read_text())["iteration"] == at
+    assert torch.equal(load_file(str(tmp_path / "l" / "first-phase" / "model.safetensors"))["encoder.down.0.0.weight"],
+                       load_file(str(tmp_path / "s" / "first-phase" / "model.safetensors"))["encoder.down.0.0.weight"])
+    with pytest.raises(UserError, match="--iterations"):  # past its switch, the online phase has begun
+        train_pg(tiny(tmp_path / "a", **logged, iterations=8, resume=True), "hpg")
+
+
+@pytest.mark.slow
 def test_vpg_keeps_training_the_encoder(tmp_path):
     train_pg(tiny(tmp_path / "v", "vpg", stop_after=2), "vpg")
     mid = weights(tmp_path / "v")

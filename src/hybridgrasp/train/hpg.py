@@ -14,6 +14,7 @@ The network and the sampling policy are ``policies.hpg``; the run machinery is `
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -47,6 +48,37 @@ RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", 
 BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline", "trust_kl")
 """A branch may also set --frozen-lr, --frozen-gamma, --baseline and --trust-kl: they act only after the switch,
 which the first phase never saw."""
+
+
+FIRST_PHASE_MAY_CHANGE = ("iterations", "switch_fraction", "explore_fraction")
+"""And while a logged first phase (--pretrain-batches) has not been left, in the run as started and as resumed:
+a logged batch depends on its iteration alone, so a run whose switch moves from N to M is the run with its switch
+at M, provided every iteration already run keeps its exploration schedule (resume checks it and says which
+--explore-fraction keeps it)."""
+
+
+def resume_may_change(cfg: PGConfig):
+    """What a resume of ``cfg`` may set anew, from the saved run's settings and its checkpoint's iteration."""
+
+    def may_change(saved: dict, step: int) -> tuple[str, ...]:
+        if not isinstance(cfg, TrainHPGConfig) or cfg.pretrain_batches is None:
+            return RESUME_MAY_CHANGE
+        keys = ("iterations", "switch_fraction", "explore_fraction")
+        before = dataclasses.replace(cfg, **{k: saved.get(k, getattr(cfg, k)) for k in keys})
+        if before == cfg or not step <= switch_iteration(before) or not step <= switch_iteration(cfg):
+            return RESUME_MAY_CHANGE
+        past = range(step)
+        if not (np.allclose([sigma(before, i) for i in past], [sigma(cfg, i) for i in past], rtol=1e-12, atol=0)
+                and np.allclose([epsilon(before, i) for i in past], [epsilon(cfg, i) for i in past],
+                                rtol=1e-12, atol=0)):
+            keep = before.explore_fraction * before.iterations / cfg.iterations
+            raise UserError(f"cannot resume {cfg.out} with its first phase lengthened: the {step} iterations it ran "
+                            f"explored over {before.explore_fraction * before.iterations:g} iterations, which "
+                            f"--iterations {cfg.iterations} with --explore-fraction {cfg.explore_fraction!r} changes "
+                            f"(--explore-fraction {keep!r} keeps it)")
+        return (*RESUME_MAY_CHANGE, *FIRST_PHASE_MAY_CHANGE)
+
+    return may_change
 
 
 def branch_may_change(cfg: PGConfig) -> tuple[str, ...]:
@@ -336,7 +368,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
-        self.run = RunDir(cfg, algo, "iteration", RESUME_MAY_CHANGE)
+        self.run = RunDir(cfg, algo, "iteration", resume_may_change(cfg))
         self.meta = {"architecture": ARCHITECTURE, "algo": algo, "hidden": 64, "sigma": cfg.sigma_end,
                      "upsample": cfg.upsample, "angle": cfg.angle}
         footprint = JawFootprint(make_camera(cfg.sim), cfg.sim.gripper) if cfg.angle_target == "footprint" else None
@@ -356,6 +388,10 @@ class Trainer:
                                 "(a run keeps one when it reaches its switch)")
             start = self.run.branch(source, self.model, self.optimizer, branch_may_change(self.cfg))
         start = start or 0
+        kept = self.cfg.out / FIRST_PHASE / STATE
+        at = json.loads(kept.read_text())["iteration"] if kept.is_file() else self.switch
+        if self.switch is not None and at != self.switch:  # a lengthened first phase: the one kept at the old switch
+            kept.parent.rename(kept.parent.with_name(f"{FIRST_PHASE}-{at}"))
         self.run.prepare()
         if not self.run.checkpointed:  # a new or branched run: resumable before its first interval
             self.run.checkpoint(self.model, self.optimizer, start, self.meta)
