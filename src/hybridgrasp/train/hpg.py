@@ -63,14 +63,14 @@ def resume_may_change(cfg: PGConfig):
     def may_change(saved: dict, step: int) -> tuple[str, ...]:
         if not isinstance(cfg, TrainHPGConfig) or cfg.pretrain_batches is None:
             return RESUME_MAY_CHANGE
-        keys = ("iterations", "switch_fraction", "explore_fraction")
-        before = dataclasses.replace(cfg, **{k: saved.get(k, getattr(cfg, k)) for k in keys})
+        before = dataclasses.replace(cfg, **{k: saved.get(k, getattr(cfg, k)) for k in FIRST_PHASE_MAY_CHANGE})
         if before == cfg or not step <= switch_iteration(before) or not step <= switch_iteration(cfg):
             return RESUME_MAY_CHANGE
-        past = range(step)
-        if not (np.allclose([sigma(before, i) for i in past], [sigma(cfg, i) for i in past], rtol=1e-12, atol=0)
-                and np.allclose([epsilon(before, i) for i in past], [epsilon(cfg, i) for i in past],
-                                rtol=1e-12, atol=0)):
+
+        def schedule(c: PGConfig) -> list[tuple[float, float]]:
+            return [(sigma(c, i), epsilon(c, i)) for i in range(step)]
+
+        if not np.allclose(schedule(before), schedule(cfg), rtol=1e-12, atol=0):
             keep = before.explore_fraction * before.iterations / cfg.iterations
             raise UserError(f"cannot resume {cfg.out} with its first phase lengthened: the {step} iterations it ran "
                             f"explored over {before.explore_fraction * before.iterations:g} iterations, which "
