@@ -357,6 +357,34 @@ def test_a_logged_first_phase_lengthened_on_resume_is_the_longer_run(tmp_path):
 
 
 @pytest.mark.slow
+def test_first_phase_passes_size_the_logged_first_phase_to_its_rows(tmp_path, capsys):
+    """--first-phase-passes P: a run whose switch comes before P passes over its rows runs as the run with its
+    switch there (as many online iterations after it, exploring over as many), records that schedule, and resumes
+    under the same option; where the switch comes later, or without logged rows, nothing changes."""
+    from hybridgrasp.collect.stage import CollectConfig, collect
+    from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
+    from hybridgrasp.train.hpg import sized_first_phase
+
+    collect(CollectConfig(out=tmp_path / "h.mcap", policy="heuristic", episodes=6, seed=3, progress=False, sim=TINY))
+    rows = build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "h.mcap",), out=tmp_path / "pg"))["rows"]
+    logged = dict(pretrain_batches=tmp_path / "pg", pretrain_batch=5, eval_every=2)
+    passes = 20 / rows  # 4 iterations of 5 rows: the switch moves from 2 to 4
+    train_pg(tiny(tmp_path / "s", **logged, iterations=6, switch_fraction=4 / 6, explore_fraction=2 / 6), "hpg")
+    train_pg(tiny(tmp_path / "p", **logged, first_phase_passes=passes, stop_after=3), "hpg")
+    assert "the first phase runs 4 iterations" in capsys.readouterr().err
+    train_pg(tiny(tmp_path / "p", **logged, first_phase_passes=passes, resume=True), "hpg")
+    sized, straight = weights(tmp_path / "p"), weights(tmp_path / "s")
+    assert all(torch.equal(sized[k], straight[k]) for k in straight)
+    recorded = json.loads((tmp_path / "p" / "train_config.json").read_text())
+    assert (recorded["iterations"], recorded["switch_fraction"], recorded["explore_fraction"]) == (6, 4 / 6, 2 / 6)
+    assert json.loads((tmp_path / "p" / "first-phase" / "state.json").read_text())["iteration"] == 4
+    short = tiny(tmp_path / "n", **logged, first_phase_passes=passes / 4)  # 1 pass: before the switch at 2
+    assert sized_first_phase(short, rows) == short
+    online = tiny(tmp_path / "o", first_phase_passes=passes)
+    assert sized_first_phase(online, rows) == online
+
+
+@pytest.mark.slow
 def test_vpg_keeps_training_the_encoder(tmp_path):
     train_pg(tiny(tmp_path / "v", "vpg", stop_after=2), "vpg")
     mid = weights(tmp_path / "v")
@@ -581,8 +609,9 @@ def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
 
 def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_step(tmp_path):
     """--recipe clutter differs from ours only in what the clutter final set's runs set beside it: 650
-    iterations switching at 500, 8 rounds an online iteration, the curve every 50 on 16, and the online phase
-    as one KL 10 step on each grasp's own reward; vpg takes the schedule and none of H-PG's own settings."""
+    iterations switching at 500 (or after 4 passes over the rows, if later), 8 rounds an online iteration, the
+    curve every 50 on 16, and the online phase as one KL 10 step on each grasp's own reward; vpg takes the schedule
+    and none of H-PG's own settings."""
     from hybridgrasp.cli import _config, _match
     from hybridgrasp.config import deferred_validation
     from hybridgrasp.train.hpg import switch_iteration
@@ -596,7 +625,8 @@ def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_s
     clutter, ours = resolved("hpg", "clutter"), resolved("hpg", "ours")
     changed = {k: v for k, v in vars(clutter).items() if v != getattr(ours, k)}
     assert changed == {"recipe": "clutter", "iterations": 650, "switch_fraction": 500 / 650, "batch": 8,
-                       "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0}
+                       "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0,
+                       "first_phase_passes": 4.0}
     assert switch_iteration(clutter) == 500
     vpg = resolved("vpg", "clutter")
     assert (vpg.iterations, vpg.batch, vpg.angle) == (650, 8, "vector") and not hasattr(vpg, "trust_kl")

@@ -446,9 +446,9 @@ def _training_sizes(s: Scale) -> dict:
 
 def _pretrain_sizes(s: Scale) -> dict:
     """H-PG's offline rows per iteration and, where the scale sets the length of its offline first phase, its
-    switch (else the recipe's)."""
+    switch (else the recipe's): the scale's schedule, not one sized by its rows (--first-phase-passes)."""
     switch = {} if s.pretrain_iterations is None else {"switch_fraction": s.pretrain_iterations / s.pg_iterations}
-    return {"pretrain_batch": s.pretrain_batch, **switch}
+    return {"pretrain_batch": s.pretrain_batch, "first_phase_passes": None, **switch}
 
 
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,8 +44,10 @@ from hybridgrasp.train.run import (
 
 PRETRAIN, FROZEN = "reward-to-go", "frozen-centred"
 FIRST_PHASE = "first-phase"
-RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", *RUN_OPTIONS)
-"""Settings a resumed (or branched) run may give anew: none of them changes what the run computes."""
+RESUME_MAY_CHANGE = ("out", "branch_from", "workers", "backend", "ray_address", "recipe", "first_phase_passes",
+                     *RUN_OPTIONS)
+"""Settings a resumed (or branched) run may give anew: none of them changes what the run computes (the schedule
+--first-phase-passes sizes is compared as --iterations, --switch-fraction and --explore-fraction)."""
 BRANCH_MAY_CHANGE = (*RESUME_MAY_CHANGE, "frozen_lr", "frozen_gamma", "baseline", "trust_kl")
 """A branch may also set --frozen-lr, --frozen-gamma, --baseline and --trust-kl: they act only after the switch,
 which the first phase never saw."""
@@ -93,6 +96,22 @@ def branch_may_change(cfg: PGConfig) -> tuple[str, ...]:
 def switch_iteration(cfg: PGConfig) -> int | None:
     """First iteration of H-PG's second phase (frozen encoder, Eq. 7); None for Vanilla-PG, which has none."""
     return round(cfg.switch_fraction * cfg.iterations) if isinstance(cfg, TrainHPGConfig) else None
+
+
+def sized_first_phase(cfg: PGConfig, rows: int) -> PGConfig:
+    """``cfg`` with its logged first phase lengthened to --first-phase-passes over ``rows`` rows (the nearest
+    multiple of --eval-every), where its switch comes sooner: as many online iterations after it, and the
+    exploration's decay over as many iterations."""
+    passes = getattr(cfg, "first_phase_passes", None)
+    if passes is None or cfg.pretrain_batches is None:
+        return cfg
+    every, switch = cfg.eval_every, switch_iteration(cfg)
+    first = every * round(passes * rows / (cfg.pretrain_batch or cfg.batch) / every)
+    if first <= switch:
+        return cfg
+    iterations = first + cfg.iterations - switch
+    return dataclasses.replace(cfg, iterations=iterations, switch_fraction=first / iterations,
+                               explore_fraction=cfg.explore_fraction * cfg.iterations / iterations)
 
 
 def discount(cfg: PGConfig, phase: str) -> float:
@@ -331,7 +350,7 @@ def second_phase(cfg: TrainHPGConfig, model: HybridActor, optimizer: torch.optim
 
 def offline_batches(cfg: TrainHPGConfig, directory: Path):
     """The logged first phase: `dataset pg` rows, --pretrain-batch at a time, each pass over them in its own
-    seeded order, so that a batch is a function of the iteration alone (resumable)."""
+    seeded order, so that a batch is a function of the iteration alone (resumable); and how many rows."""
     from hybridgrasp.datasets.pg import read_pg_rows
 
     rows = read_pg_rows(directory, ("pixel", "angle", "reward", "episode", "source", "step"))
@@ -349,7 +368,7 @@ def offline_batches(cfg: TrainHPGConfig, directory: Path):
         idx = np.array([orders[q][r] for q, r in zip(pos // n, pos % n, strict=True)])
         return Batch(*(rows[k][idx] for k in ("depth", "pixel", "angle", "reward", "episode", "returns")))
 
-    return batch
+    return batch, n
 
 
 # 5. The loop -----------------------------------------------------------------------------------------------
@@ -362,9 +381,14 @@ class Trainer:
         from hybridgrasp.sim.world import check_robot, make_camera
 
         check_robot(cfg.sim)
-        self.cfg, self.algo, self.switch = cfg, algo, switch_iteration(cfg)
         source = getattr(cfg, "pretrain_batches", None)
-        self.offline = None if source is None else offline_batches(cfg, source)
+        self.offline, rows = (None, 0) if source is None else offline_batches(cfg, source)
+        if (sized := sized_first_phase(cfg, rows)) != cfg:
+            print(f"train {algo}: the first phase runs {switch_iteration(sized)} iterations, about "
+                  f"{cfg.first_phase_passes:g} passes over {rows} rows (--first-phase-passes), then "
+                  f"{sized.iterations - switch_iteration(sized)} online", file=sys.stderr)
+            cfg = sized
+        self.cfg, self.algo, self.switch = cfg, algo, switch_iteration(cfg)
         torch.manual_seed(cfg.seed)
         self.model = HybridActor(upsample=cfg.upsample, angle=cfg.angle)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
@@ -474,6 +498,7 @@ def train_pg(cfg: PGConfig, algo: str) -> dict:
 
     load_object_set(cfg.objects)
     trainer, t0 = Trainer(cfg, algo), time.perf_counter()
+    cfg = trainer.cfg  # its first phase sized to its rows (--first-phase-passes)
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
     run_loop(trainer, spec, cfg, cfg.iterations, f"train {algo}")
     rows = trainer.run.metrics()

@@ -50,11 +50,13 @@ RECIPES = {
 }
 RECIPES["clutter"] = Recipe(
     "clutter", "docs/hpg.md's recipe for clutter rounds (--sim.scene.layout pile|packed): ours, 500 offline "
-               "iterations then 150 online ones of 8 rounds collected with the heads held, and at the end one step "
-               "of the position head on each grasp's own reward to KL 10 (--trust-kl 10 --frozen-gamma 0; KL 10 "
-               "chosen over 3, 5, 20 and 40 on development seeds)",
+               "iterations or 4 passes over the rows if longer (1500 on 24 k rows), then 150 online ones of 8 "
+               "rounds collected with the heads held, and at the end one step of the position head on each grasp's "
+               "own reward to KL 10 (--trust-kl 10 --frozen-gamma 0; KL 10 chosen over 3, 5, 20 and 40 on "
+               "development seeds)",
     tuple({**dict(RECIPES["ours"].settings), "iterations": 650, "switch_fraction": 500 / 650, "batch": 8,
-           "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0}.items()))
+           "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0,
+           "first_phase_passes": 4.0}.items()))
 
 
 def recipe(name: str, registry: dict[str, Recipe] | None = None) -> Recipe:
@@ -196,6 +198,11 @@ class TrainHPGConfig(PGConfig):
     online."""
     pretrain_batch: int | None = None
     """Rows per offline iteration of --pretrain-batches (default: --batch)."""
+    first_phase_passes: float | None = None
+    """With --pretrain-batches: the logged first phase lasts at least this many passes over the batches' rows (to
+    the nearest multiple of --eval-every), where the switch would come sooner; the online iterations after it and
+    the span of the exploration's decay, in iterations, stay as they were. The run records the lengthened
+    --iterations, --switch-fraction and --explore-fraction (the clutter recipe: 4 passes; docs/hpg.md)."""
 
     def validate(self) -> None:
         super().validate()
@@ -210,6 +217,8 @@ class TrainHPGConfig(PGConfig):
             require_positive("trust_kl", self.trust_kl)
         if self.pretrain_batch is not None:
             require_int("pretrain_batch", self.pretrain_batch, 1)
+        if self.first_phase_passes is not None:
+            require_positive("first_phase_passes", self.first_phase_passes)
         if self.recipe == "ours" and self.pretrain_batches is None and self.branch_from is None:
             raise ValueError("the ours recipe runs its first phase offline: give --pretrain-batches DIR (a "
                              "`dataset pg` directory of heuristic grasps)")
