@@ -360,7 +360,8 @@ def test_a_logged_first_phase_lengthened_on_resume_is_the_longer_run(tmp_path):
 def test_first_phase_passes_size_the_logged_first_phase_to_its_rows(tmp_path, capsys):
     """--first-phase-passes P: a run whose switch comes before P passes over its rows runs as the run with its
     switch there (as many online iterations after it, exploring over as many), records that schedule, and resumes
-    under the same option; where the switch comes later, or without logged rows, nothing changes."""
+    under the same option, and a Vanilla-PG branch of it goes on to the same length; where the switch comes later,
+    or without logged rows, nothing changes."""
     from hybridgrasp.collect.stage import CollectConfig, collect
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
     from hybridgrasp.train.hpg import sized_first_phase
@@ -378,6 +379,14 @@ def test_first_phase_passes_size_the_logged_first_phase_to_its_rows(tmp_path, ca
     recorded = json.loads((tmp_path / "p" / "train_config.json").read_text())
     assert (recorded["iterations"], recorded["switch_fraction"], recorded["explore_fraction"]) == (6, 4 / 6, 2 / 6)
     assert json.loads((tmp_path / "p" / "first-phase" / "state.json").read_text())["iteration"] == 4
+    # Vanilla-PG branched from it with the schedule it was sized from: as many online iterations after its switch
+    train_pg(tiny(tmp_path / "v", "vpg", branch_from=tmp_path / "p", stop_after=5), "vpg")
+    assert "going on with its schedule, --iterations 6" in capsys.readouterr().err
+    train_pg(tiny(tmp_path / "v", "vpg", branch_from=tmp_path / "p", resume=True), "vpg")
+    vpg = json.loads((tmp_path / "v" / "train_config.json").read_text())
+    assert (vpg["iterations"], vpg["explore_fraction"]) == (6, 2 / 6)
+    assert [r["iteration"] for r in map(json.loads, (tmp_path / "v" / "metrics.jsonl").read_text().splitlines())] \
+        == list(range(6))
     short = tiny(tmp_path / "n", **logged, first_phase_passes=passes / 4)  # 1 pass: before the switch at 2
     assert sized_first_phase(short, rows) == short
     online = tiny(tmp_path / "o", first_phase_passes=passes)

@@ -114,6 +114,24 @@ def sized_first_phase(cfg: PGConfig, rows: int) -> PGConfig:
                                explore_fraction=cfg.explore_fraction * cfg.iterations / iterations)
 
 
+def branched_schedule(cfg: PGConfig) -> PGConfig:
+    """A branch (--branch-from) of a lengthened first phase (by --first-phase-passes, or on resume), given the
+    schedule it was lengthened from (fewer --iterations, exploring over as many), goes on with the lengthened one:
+    Vanilla-PG from a sized first phase gets as many online iterations as the H-PG run it branches from. (With
+    fewer --iterations the branch would be refused.)"""
+    kept = None if cfg.branch_from is None else Path(cfg.branch_from) / FIRST_PHASE / STATE
+    if kept is None or not kept.is_file():
+        return cfg  # start() names a missing first phase
+    saved = json.loads(kept.read_text()).get("config", {})
+    if not cfg.iterations < saved.get("iterations", 0):
+        return cfg
+    span = saved["explore_fraction"] * saved["iterations"]
+    if not np.isclose(cfg.explore_fraction * cfg.iterations, span, rtol=1e-12, atol=0):
+        return cfg
+    lengthened = {k: saved[k] for k in ("iterations", "explore_fraction", "switch_fraction") if hasattr(cfg, k)}
+    return dataclasses.replace(cfg, **lengthened)
+
+
 def discount(cfg: PGConfig, phase: str) -> float:
     """The return's discount in ``phase``: --frozen-gamma after H-PG's switch where given, else --gamma."""
     frozen = getattr(cfg, "frozen_gamma", None)
@@ -381,6 +399,11 @@ class Trainer:
         from hybridgrasp.sim.world import check_robot, make_camera
 
         check_robot(cfg.sim)
+        if (branched := branched_schedule(cfg)) != cfg:
+            print(f"train {algo}: {cfg.branch_from}'s first phase was lengthened: going on with its schedule, "
+                  f"--iterations {branched.iterations} --explore-fraction {branched.explore_fraction!r}",
+                  file=sys.stderr)
+            cfg = branched
         source = getattr(cfg, "pretrain_batches", None)
         self.offline, rows = (None, 0) if source is None else offline_batches(cfg, source)
         if (sized := sized_first_phase(cfg, rows)) != cfg:
@@ -498,7 +521,7 @@ def train_pg(cfg: PGConfig, algo: str) -> dict:
 
     load_object_set(cfg.objects)
     trainer, t0 = Trainer(cfg, algo), time.perf_counter()
-    cfg = trainer.cfg  # its first phase sized to its rows (--first-phase-passes)
+    cfg = trainer.cfg  # its first phase sized to its rows, or a sized one branched from (--first-phase-passes)
     spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
     run_loop(trainer, spec, cfg, cfg.iterations, f"train {algo}")
     rows = trainer.run.metrics()
