@@ -123,7 +123,7 @@ def branched_schedule(cfg: PGConfig) -> PGConfig:
     if kept is None or not kept.is_file():
         return cfg  # start() names a missing first phase
     saved = json.loads(kept.read_text()).get("config", {})
-    if not cfg.iterations < saved.get("iterations", 0):
+    if not cfg.iterations < saved.get("iterations", 0) or "explore_fraction" not in saved:
         return cfg
     span = saved["explore_fraction"] * saved["iterations"]
     if not np.isclose(cfg.explore_fraction * cfg.iterations, span, rtol=1e-12, atol=0):
