@@ -128,7 +128,7 @@ def branched_schedule(cfg: PGConfig) -> PGConfig:
     span = saved["explore_fraction"] * saved["iterations"]
     if not np.isclose(cfg.explore_fraction * cfg.iterations, span, rtol=1e-12, atol=0):
         return cfg
-    lengthened = {k: saved[k] for k in ("iterations", "explore_fraction", "switch_fraction") if hasattr(cfg, k)}
+    lengthened = {k: saved[k] for k in FIRST_PHASE_MAY_CHANGE if hasattr(cfg, k)}
     return dataclasses.replace(cfg, **lengthened)
 
 
