@@ -20,7 +20,15 @@ import numpy as np
 
 from hybridgrasp.config import to_jsonable
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
-from hybridgrasp.policies.base import Planner, PlannerContext, PlannerSettings, Probing, Weights, make_planner
+from hybridgrasp.policies.base import (
+    Planner,
+    PlannerContext,
+    PlannerSettings,
+    Probing,
+    Weights,
+    avoid_retry,
+    make_planner,
+)
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.env import GraspEnv
 
@@ -38,6 +46,8 @@ class RolloutSpec:
     """Return depth and maps with each step (off for pure benchmarking)."""
     sample: bool = False
     """Learned planners sample from their probability map instead of taking its best pixel."""
+    avoid_retries: bool = False
+    """After a failed grasp, a plan that would try it again takes its map's best other grasp (``avoid_retry``)."""
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -86,9 +96,11 @@ class Roller:
         scene = episode_seed(base, episode)
         depth, info = env.reset(seed=scene)
         rng = np.random.default_rng([base, episode, 1])
-        steps, done, t = [], False, 0
+        steps, done, t, failed = [], False, 0, None
         while not done:
             plan = self.planner.plan(depth, rng, segmentation=info["segmentation"])
+            if failed is not None:
+                plan = avoid_retry(plan, failed, depth, env.camera)
             action = {"position": plan.grasp.index(depth.shape[1]),
                       "angle": np.array([plan.grasp.angle], dtype=np.float32)}
             keep = spec.keep_images
@@ -101,6 +113,7 @@ class Roller:
                 depth=seen if keep else None, position_probability=plan.position_probability if keep else None,
                 angle=plan.angle if keep else None, tried=plan.tried))
             done, t = terminated or truncated, t + 1
+            failed = plan.grasp if spec.avoid_retries and not info["success"] else None
         return Episode(episode, scene, env.episode_objects, tuple(steps), planner=spec.policy,
                        object_set=env.object_set.source, checkpoint=self._checkpoint, env=self._env,
                        cleared=info["cleared"], lost=info["lost"], left_out=info["left_out"],

@@ -14,7 +14,7 @@ from hybridgrasp.collect.backends import BackendOptions, make_runner
 from hybridgrasp.config import Validated, require_int, to_jsonable, write_config
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import clutter_metrics, per_object_lines, retry_text, summarize
-from hybridgrasp.policies.base import check_sampling
+from hybridgrasp.policies.base import check_avoid_retries, check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -31,6 +31,11 @@ class CollectConfig(Validated, BackendOptions):
     """Run directory of a learned planner."""
     sample: bool = False
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
+    avoid_retries: bool = False
+    """In a pile or packed round, after a failed grasp: a planner whose plan tries it again (the same place and jaw
+    line, within 1 cm and 0.2 rad) takes its map's best other grasp instead. Greedy planners with maps (heuristic,
+    ggcnn, hpg, vpg, hac); the others plan as they do. A round ends on two failures in a row, and a failed grasp
+    tried again on the scene it left is the commonest second (docs/clutter.md)."""
     episodes: int = 100
     """Episodes to record."""
     objects: str = "builtin"
@@ -58,6 +63,7 @@ class CollectConfig(Validated, BackendOptions):
         require_int("seed", self.seed, 0)
         if self.sample:
             check_sampling((self.policy,))
+        check_avoid_retries(self.avoid_retries, self.sample, self.sim.scene.layout)
         if not self.flush_seconds >= 0:
             raise ValueError(f"flush_seconds must be non-negative, got {self.flush_seconds}")
         if self.out.suffix != ".mcap":
@@ -76,8 +82,9 @@ def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
         for episode in scan_log(path, images=False, scan=scan, raw=raw):
             done.add(episode.episode)
     previous = json.loads(scan.metadata.get("config", "{}"))
-    for key in ("policy", "objects", "seed"):
-        if previous.get(key) != to_jsonable(getattr(cfg, key)):
+    for key, default in (("policy", None), ("objects", None), ("seed", None), ("sample", False),
+                         ("avoid_retries", False)):
+        if previous.get(key, default) != to_jsonable(getattr(cfg, key)):
             raise UserError(f"cannot resume {path}: it was collected with {key}={previous.get(key)!r}, "
                             f"not {getattr(cfg, key)!r}")
     for topic, log_time, data in raw:
@@ -96,7 +103,8 @@ def collect(cfg: CollectConfig) -> dict:
     if cfg.out.exists() and not cfg.resume:
         raise UserError(f"{cfg.out} exists: pass --resume to continue it, or choose another --out")
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
-    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample)
+    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample,
+                       avoid_retries=cfg.avoid_retries)
     # Environment and planner are built (and any bad input reported) before a byte of the log is written.
     runner = make_runner(spec, cfg.workers, cfg)
     try:

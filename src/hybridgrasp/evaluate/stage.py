@@ -19,7 +19,7 @@ from hybridgrasp.evaluate.paired import episode_outcomes, write_outcomes
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
 from hybridgrasp.logs.records import BY_ATTEMPT, RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
-from hybridgrasp.policies.base import check_sampling
+from hybridgrasp.policies.base import check_avoid_retries, check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -68,6 +68,10 @@ class EvaluateConfig(Validated, BackendOptions):
     """The learned planners act with their stochastic policy (the pixel drawn from the probability map, H-PG's
     angle from its Normal) instead of the best pixel: the policy a policy gradient optimises. Greedy by default,
     as the paper evaluates."""
+    avoid_retries: bool = False
+    """Clutter rounds: after a failed grasp, a planner whose plan tries it again (the same place and jaw line)
+    takes its map's best other grasp instead, every method alike (`collect --avoid-retries`). Off by default: the
+    protocol as VGN and GIGA run it."""
     out: Path = Path("runs/evaluate")
     """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
     workers: int = 1
@@ -90,6 +94,7 @@ class EvaluateConfig(Validated, BackendOptions):
         methods = [parse_method(text) for text in self.policy]
         if self.sample:
             check_sampling(m.policy for m in methods)
+        check_avoid_retries(self.avoid_retries, self.sample, self.sim.scene.layout)
         for n in self.trials:
             require_int("trials", n, 1, 999)
         require_int("seeds", self.seeds, 1, 999)
@@ -174,8 +179,10 @@ def evaluate(cfg: EvaluateConfig) -> dict:
             per_seed, per_object, rounds, column = [], defaultdict(lambda: [0, 0]), [], []
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
+                _same_protocol(log, cfg)
                 if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
                     collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, sample=cfg.sample,
+                                          avoid_retries=cfg.avoid_retries,
                                           episodes=n, objects=cfg.objects, seed=seed, workers=cfg.workers,
                                           resume=log.exists(), progress=cfg.progress, sim=cfg.sim,
                                           **backend_fields(cfg)))
@@ -226,6 +233,21 @@ def clutter_cell(per_seed: list[dict]) -> dict:
 def log_outcomes(log: Path) -> list[tuple[str, bool]]:
     """(object, success) of every grasp in an evaluation log: the numbers the report is made of."""
     return [o for e in read_episodes(log, images=False) for o in e.outcomes()]
+
+
+def _same_protocol(log: Path, cfg: EvaluateConfig) -> None:
+    """Refuse to count a log kept from an earlier run of this --out that acted under other settings."""
+    from hybridgrasp.logs.reader import command_config
+
+    if not log.is_file():
+        return
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a truncated log is collect --resume's to report
+        config = command_config(log)
+    for key in ("sample", "avoid_retries"):
+        if config.get(key, False) != getattr(cfg, key):
+            raise UserError(f"{log} was collected with {key}={config.get(key, False)}, not {getattr(cfg, key)}: "
+                            "evaluate into another --out")
 
 
 def _finished(log: Path, episodes: int) -> bool:
@@ -367,6 +389,9 @@ def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
                 f"over {cfg.seeds} seeds of n single-object grasps.\n\n{table}\n\n## Per object (pooled over "
                 f"seeds)\n\n" + _single_objects(cells))
         unit = "episode"
+    if cfg.avoid_retries:
+        head += ("\n\nAfter a failed grasp, a plan that tried it again (the same place and jaw line) took its map's "
+                 "best other grasp instead (`--avoid-retries`), for every method.")
     if cfg.sample:
         head += ("\n\nThe learned planners acted with their stochastic policy (`--sample`: the pixel drawn from "
                  "their probability map), not greedily.")

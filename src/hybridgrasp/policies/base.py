@@ -11,9 +11,10 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from hybridgrasp.errors import UserError
+from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.config import GripperConfig
-from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried
+from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -112,6 +113,17 @@ def check_sampling(policies) -> None:
                          f"trade for a draw from its map; those that have: {', '.join(SAMPLING_PLANNERS)})")
 
 
+def check_avoid_retries(avoid_retries: bool, sample: bool, layout: str) -> None:
+    """Raise ValueError where ``avoid_retries`` would silently change nothing: one grasp a scene, or sampled plans
+    (``avoid_retry`` moves greedy plans only)."""
+    if not avoid_retries:
+        return
+    if layout == "single":
+        raise ValueError("avoid_retries acts in pile and packed rounds; a single-object episode has one grasp")
+    if sample:
+        raise ValueError("avoid_retries moves greedy plans, not sampled ones: drop --sample or --avoid-retries")
+
+
 PlannerFactory = Callable[[PlannerContext], Planner]
 _REGISTRY: dict[str, PlannerFactory] = {}
 # Built-in planners, imported only when asked for (the learned ones pull in torch).
@@ -166,3 +178,33 @@ def normalise(score: np.ndarray) -> np.ndarray:
     score = np.clip(score.astype(np.float64), 0.0, None)
     total = score.sum()
     return (score / total if total > 0 else np.full(score.shape, 1.0 / score.size)).astype(np.float32)
+
+
+def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camera) -> GraspPlan:
+    """``plan``, unless it tries again the grasp that just failed: a place within ``RETRY_DISTANCE`` of the failed
+    grasp's (pixels scaled at the depth seen there) with a jaw line within ``RETRY_ANGLE`` of its, the test
+    ``logs.records.is_retry`` applies to the grasps executed. Then the plan's own map chooses again without those
+    grasps: its best pixel where the map's angle is not such a retry, at that angle (``--avoid-retries``).
+
+    Only a plan its maps explain is moved, a greedy one whose grasp is its map's best pixel; a plan without maps,
+    a fallback (the heuristic's highest point where it finds no ridge) or one whose map holds nothing elsewhere
+    is kept as it is."""
+    probability, angles = plan.position_probability, plan.angle
+    if probability is None or angles is None:
+        return plan
+    width = depth.shape[1]
+    flat = probability.reshape(-1)
+    if int(flat.argmax()) != plan.grasp.index(width):
+        return plan
+    radius = RETRY_DISTANCE / camera.metres_per_pixel(float(depth[failed.v, failed.u]))
+    v, u = np.indices(depth.shape)
+    turn = np.abs(wrap_angle(angles - failed.angle))
+    again = (np.hypot(u - failed.u, v - failed.v) < radius) & (turn < RETRY_ANGLE)
+    if not again[plan.grasp.v, plan.grasp.u]:
+        return plan
+    left = np.where(again.reshape(-1), -np.inf, flat)
+    index = int(left.argmax())
+    if not left[index] > 0:
+        return plan
+    grasp = Grasp.from_index(index, float(angles.reshape(-1)[index]), width)
+    return GraspPlan(grasp, probability, angles, plan.source, plan.tried)

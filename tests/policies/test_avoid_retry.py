@@ -1,0 +1,135 @@
+"""--avoid-retries: after a failed grasp, a greedy plan that would try it again takes its map's best other grasp."""
+
+import math
+from itertools import pairwise
+
+import numpy as np
+import pytest
+
+from hybridgrasp.cli import main
+from hybridgrasp.collect.stage import CollectConfig, collect
+from hybridgrasp.errors import UserError
+from hybridgrasp.logs.reader import read_episodes
+from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, is_retry
+from hybridgrasp.policies.base import GraspPlan, avoid_retry
+from hybridgrasp.sim import SceneConfig, SimConfig
+from hybridgrasp.sim.grasp import Grasp
+from hybridgrasp.sim.world import make_camera
+
+CAMERA = make_camera(SimConfig())
+DEPTH = np.full(CAMERA.shape, 0.6, dtype=np.float32)
+RADIUS = RETRY_DISTANCE / CAMERA.metres_per_pixel(0.6)  # about 2.5 px at the default 128 px image
+
+
+def plan_of(cells: dict[tuple[int, int], tuple[float, float]]) -> GraspPlan:
+    """A greedy plan from maps holding a (probability, angle) at each given (u, v), a little elsewhere."""
+    probability = np.full(CAMERA.shape, 1e-6, dtype=np.float32)
+    angles = np.zeros(CAMERA.shape, dtype=np.float32)
+    for (u, v), (p, a) in cells.items():
+        probability[v, u], angles[v, u] = p, a
+    v, u = np.unravel_index(int(probability.argmax()), probability.shape)
+    return GraspPlan(Grasp(int(u), int(v), float(angles[v, u])), probability, angles)
+
+
+def test_a_retry_moves_to_the_best_grasp_that_is_not_one():
+    assert 2 < RADIUS < 3
+    failed = Grasp(60, 60, 0.3)
+    plan = plan_of({(60, 60): (0.5, 0.3), (61, 61): (0.3, 0.35), (62, 60): (0.2, 0.3 - RETRY_ANGLE / 2),
+                    (66, 60): (0.1, 0.3), (20, 90): (0.05, -1.0)})
+    moved = avoid_retry(plan, failed, DEPTH, CAMERA)
+    assert (moved.grasp.u, moved.grasp.v, moved.grasp.angle) == (66, 60, pytest.approx(0.3))
+    assert moved.position_probability is plan.position_probability and moved.angle is plan.angle
+    assert moved.source == plan.source
+
+
+def test_the_same_place_at_another_jaw_line_is_not_a_retry():
+    failed = Grasp(60, 60, 0.3)
+    plan = plan_of({(60, 60): (0.5, 0.3), (61, 60): (0.3, 0.3 + 2 * RETRY_ANGLE), (66, 60): (0.1, 0.3)})
+    moved = avoid_retry(plan, failed, DEPTH, CAMERA)
+    assert (moved.grasp.u, moved.grasp.v) == (61, 60)
+    assert moved.grasp.angle == pytest.approx(0.3 + 2 * RETRY_ANGLE)
+
+
+def test_jaw_lines_a_half_turn_apart_are_the_same():
+    failed = Grasp(60, 60, -math.pi / 2 + 0.05)
+    plan = plan_of({(60, 60): (0.5, math.pi / 2 - 0.05), (70, 60): (0.1, 0.0)})
+    assert (avoid_retry(plan, failed, DEPTH, CAMERA).grasp.u, plan.grasp.u) == (70, 60)
+
+
+@pytest.mark.parametrize("case", ["elsewhere", "no maps", "not its best pixel", "nothing else"])
+def test_plans_that_are_no_retry_or_that_their_maps_do_not_explain_are_kept(case):
+    failed = Grasp(60, 60, 0.3)
+    plan = plan_of({(60, 60): (0.5, 0.3), (66, 60): (0.1, 0.3)})
+    if case == "elsewhere":
+        plan = plan_of({(90, 30): (0.5, 0.3)})
+    elif case == "no maps":
+        plan = GraspPlan(plan.grasp)
+    elif case == "not its best pixel":  # the heuristic's highest point where it finds no ridge
+        plan = GraspPlan(Grasp(66, 60, 0.3), plan.position_probability, plan.angle)
+    else:
+        plan = GraspPlan(plan.grasp, np.where(plan.position_probability > 0.4, 1.0, 0.0), plan.angle)
+    assert avoid_retry(plan, failed, DEPTH, CAMERA) is plan
+
+
+def image_retry(step, failed) -> bool:
+    """Whether ``step``'s grasp is one avoid_retry moves, on the depth it was planned on."""
+    radius = RETRY_DISTANCE / CAMERA.metres_per_pixel(float(step.depth[failed.v, failed.u]))
+    turn = abs((step.grasp.angle - failed.angle + math.pi / 2) % math.pi - math.pi / 2)
+    return math.hypot(step.grasp.u - failed.u, step.grasp.v - failed.v) < radius and turn < RETRY_ANGLE
+
+
+@pytest.mark.slow
+def test_rounds_go_on_as_before_up_to_the_retry_they_avoid(tmp_path):
+    """The heuristic's pile rounds with and without --avoid-retries: the same attempts until the first failed
+    grasp its plain round tried again, which the other round does not; the rounds without one bit for bit."""
+    sim = SimConfig(scene=SceneConfig(layout="pile"))
+    runs = {}
+    for avoid in (False, True):
+        out = tmp_path / f"{avoid}.mcap"
+        collect(CollectConfig(out=out, policy="heuristic", objects="random-train", episodes=4, seed=60000,
+                              avoid_retries=avoid, progress=False, sim=sim))
+        runs[avoid] = list(read_episodes(out))
+    moved = 0
+    for plain, avoided in zip(runs[False], runs[True], strict=True):
+        t = next((t for t, (b, s) in enumerate(pairwise(plain.steps), 1) if not b.success and image_retry(s, b.grasp)),
+                 None)
+        same = len(plain.steps) if t is None else t
+        for a, b in zip(plain.steps[:same], avoided.steps[:same], strict=True):
+            assert (a.grasp, a.success) == (b.grasp, b.success)
+            assert np.array_equal(a.depth, b.depth)
+        if t is None:
+            assert len(avoided.steps) == len(plain.steps)
+            continue
+        moved += 1
+        assert avoided.steps[t].grasp != plain.steps[t].grasp
+        assert not image_retry(avoided.steps[t], avoided.steps[t - 1].grasp)
+        assert np.array_equal(avoided.steps[t].depth, plain.steps[t].depth)
+    assert moved >= 1  # these four rounds hold a retry to avoid
+    retries = {k: sum(is_retry(s, b) for e in v for b, s in pairwise(e.steps)) for k, v in runs.items()}
+    assert retries[True] < retries[False]
+
+
+def test_avoid_retries_where_it_would_change_nothing_is_a_one_line_error(tmp_path, capsys):
+    base = ["evaluate", "--trials", "1", "--seeds", "1", "--avoid-retries", "--out", str(tmp_path / "e")]
+    assert main([*base, "--policy", "heuristic"]) == 2  # single objects: one grasp an episode
+    assert "pile and packed rounds" in capsys.readouterr().err
+    assert main([*base, "--sim.scene.layout", "pile", "--policy", "hpg=x", "--sample"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "greedy plans" in err and "\n" not in err
+
+
+@pytest.mark.slow
+def test_logs_of_another_protocol_are_not_reused_or_resumed(tmp_path):
+    sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=2))
+    log = tmp_path / "h.mcap"
+    collect(CollectConfig(out=log, policy="heuristic", episodes=1, progress=False, sim=sim))
+    with pytest.raises(UserError, match="avoid_retries"):
+        collect(CollectConfig(out=log, policy="heuristic", episodes=2, progress=False, sim=sim, avoid_retries=True,
+                              resume=True))
+    from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
+
+    cfg = EvaluateConfig(policy=("heuristic",), trials=(1,), seeds=1, out=tmp_path / "e", progress=False, sim=sim)
+    evaluate(cfg)
+    with pytest.raises(UserError, match="avoid_retries=False, not True"):
+        evaluate(EvaluateConfig(policy=("heuristic",), trials=(1,), seeds=1, out=tmp_path / "e", progress=False,
+                                sim=sim, avoid_retries=True))
