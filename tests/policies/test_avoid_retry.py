@@ -1,4 +1,5 @@
-"""--avoid-retries: after a failed grasp, a greedy plan that would try it again takes its map's best other grasp."""
+"""--avoid-retries: after a failed grasp, a greedy plan that would grasp there again takes its map's best grasp
+elsewhere."""
 
 import math
 from itertools import pairwise
@@ -10,15 +11,15 @@ from hybridgrasp.cli import main
 from hybridgrasp.collect.stage import CollectConfig, collect
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.reader import read_episodes
-from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE, is_retry
-from hybridgrasp.policies.base import GraspPlan, avoid_retry
+from hybridgrasp.logs.records import is_retry
+from hybridgrasp.policies.base import AVOID_RADIUS, GraspPlan, avoid_retry
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.sim.grasp import Grasp
 from hybridgrasp.sim.world import make_camera
 
 CAMERA = make_camera(SimConfig())
 DEPTH = np.full(CAMERA.shape, 0.6, dtype=np.float32)
-RADIUS = RETRY_DISTANCE / CAMERA.metres_per_pixel(0.6)  # about 2.5 px at the default 128 px image
+RADIUS = AVOID_RADIUS / CAMERA.metres_per_pixel(0.6)  # about 6.5 px at the default 128 px image
 
 
 def plan_of(cells: dict[tuple[int, int], tuple[float, float]]) -> GraspPlan:
@@ -31,29 +32,23 @@ def plan_of(cells: dict[tuple[int, int], tuple[float, float]]) -> GraspPlan:
     return GraspPlan(Grasp(int(u), int(v), float(angles[v, u])), probability, angles)
 
 
-def test_a_retry_moves_to_the_best_grasp_that_is_not_one():
-    assert 2 < RADIUS < 3
+def test_a_grasp_where_one_just_failed_moves_to_the_best_grasp_outside_the_disc():
+    assert 6 < RADIUS < 7
     failed = Grasp(60, 60, 0.3)
-    plan = plan_of({(60, 60): (0.5, 0.3), (61, 61): (0.3, 0.35), (62, 60): (0.2, 0.3 - RETRY_ANGLE / 2),
-                    (66, 60): (0.1, 0.3), (20, 90): (0.05, -1.0)})
+    plan = plan_of({(60, 60): (0.5, 0.3), (61, 61): (0.3, 0.35), (64, 64): (0.25, -1.2), (66, 60): (0.2, 0.1),
+                    (67, 60): (0.1, 0.7), (20, 90): (0.05, -1.0)})
     moved = avoid_retry(plan, failed, DEPTH, CAMERA)
-    assert (moved.grasp.u, moved.grasp.v, moved.grasp.angle) == (66, 60, pytest.approx(0.3))
+    assert (moved.grasp.u, moved.grasp.v, moved.grasp.angle) == (67, 60, pytest.approx(0.7))
     assert moved.position_probability is plan.position_probability and moved.angle is plan.angle
     assert moved.source == plan.source
 
 
-def test_the_same_place_at_another_jaw_line_is_not_a_retry():
+def test_the_disc_is_measured_at_the_depth_seen_at_the_failed_grasp():
     failed = Grasp(60, 60, 0.3)
-    plan = plan_of({(60, 60): (0.5, 0.3), (61, 60): (0.3, 0.3 + 2 * RETRY_ANGLE), (66, 60): (0.1, 0.3)})
-    moved = avoid_retry(plan, failed, DEPTH, CAMERA)
-    assert (moved.grasp.u, moved.grasp.v) == (61, 60)
-    assert moved.grasp.angle == pytest.approx(0.3 + 2 * RETRY_ANGLE)
-
-
-def test_jaw_lines_a_half_turn_apart_are_the_same():
-    failed = Grasp(60, 60, -math.pi / 2 + 0.05)
-    plan = plan_of({(60, 60): (0.5, math.pi / 2 - 0.05), (70, 60): (0.1, 0.0)})
-    assert (avoid_retry(plan, failed, DEPTH, CAMERA).grasp.u, plan.grasp.u) == (70, 60)
+    plan = plan_of({(60, 60): (0.5, 0.3), (66, 60): (0.2, 0.1), (90, 90): (0.1, 0.0)})
+    assert avoid_retry(plan, failed, DEPTH, CAMERA).grasp.u == 90
+    far = np.full(CAMERA.shape, 0.6 * 1.2 * RADIUS / 6, dtype=np.float32)  # 6 px are more than the radius there
+    assert avoid_retry(plan, failed, far, CAMERA).grasp.u == 66
 
 
 @pytest.mark.parametrize("case", ["elsewhere", "no maps", "not its best pixel", "nothing else"])
@@ -73,9 +68,8 @@ def test_plans_that_are_no_retry_or_that_their_maps_do_not_explain_are_kept(case
 
 def image_retry(step, failed) -> bool:
     """Whether ``step``'s grasp is one avoid_retry moves, on the depth it was planned on."""
-    radius = RETRY_DISTANCE / CAMERA.metres_per_pixel(float(step.depth[failed.v, failed.u]))
-    turn = abs((step.grasp.angle - failed.angle + math.pi / 2) % math.pi - math.pi / 2)
-    return math.hypot(step.grasp.u - failed.u, step.grasp.v - failed.v) < radius and turn < RETRY_ANGLE
+    radius = AVOID_RADIUS / CAMERA.metres_per_pixel(float(step.depth[failed.v, failed.u]))
+    return math.hypot(step.grasp.u - failed.u, step.grasp.v - failed.v) < radius
 
 
 @pytest.mark.slow

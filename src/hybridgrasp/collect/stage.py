@@ -85,7 +85,7 @@ def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
     for key, default in (("policy", None), ("objects", None), ("seed", None), ("sample", False),
                          ("avoid_retries", False)):
         if previous.get(key, default) != to_jsonable(getattr(cfg, key)):
-            raise UserError(f"cannot resume {path}: it was collected with {key}={previous.get(key)!r}, "
+            raise UserError(f"cannot resume {path}: it was collected with {key}={previous.get(key, default)!r}, "
                             f"not {getattr(cfg, key)!r}")
     for topic, log_time, data in raw:
         writer.add_raw(topic, log_time, data)

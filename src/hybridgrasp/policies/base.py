@@ -11,10 +11,9 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from hybridgrasp.errors import UserError
-from hybridgrasp.logs.records import RETRY_ANGLE, RETRY_DISTANCE
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.config import GripperConfig
-from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried, wrap_angle
+from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried
 
 
 @dataclass(frozen=True)
@@ -180,15 +179,20 @@ def normalise(score: np.ndarray) -> np.ndarray:
     return (score / total if total > 0 else np.full(score.shape, 1.0 / score.size)).astype(np.float32)
 
 
+AVOID_RADIUS = 0.025
+"""Metres round a failed grasp's place within which ``avoid_retry`` plans no grasp next, at any jaw angle: after a
+failure the development rounds' next grasps succeeded 7 % of the time at the same pixel, 31-34 % within 4 px
+(1.5 cm), 40-60 % at 4-6 px and 60-80 % from 6 px (2.3 cm) on (docs/results.md)."""
+
+
 def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camera) -> GraspPlan:
-    """``plan``, unless it tries again the grasp that just failed: a place within ``RETRY_DISTANCE`` of the failed
-    grasp's (pixels scaled at the depth seen there) with a jaw line within ``RETRY_ANGLE`` of its, the test
-    ``logs.records.is_retry`` applies to the grasps executed. Then the plan's own map chooses again without those
-    grasps: its best pixel where the map's angle is not such a retry, at that angle (``--avoid-retries``).
+    """``plan``, unless it grasps again where the grasp that just failed did: within ``AVOID_RADIUS`` of its place
+    (pixels scaled at the depth seen there), whatever the jaw angle. Then the plan's own map chooses again
+    without that disc: its best pixel outside it, at the map's angle there (``--avoid-retries``).
 
     Only a plan its maps explain is moved, a greedy one whose grasp is its map's best pixel; a plan without maps,
-    a fallback (the heuristic's highest point where it finds no ridge) or one whose map holds nothing elsewhere
-    is kept as it is."""
+    a fallback (the heuristic's highest point where it finds no ridge) or one whose map holds nothing outside
+    the disc is kept as it is."""
     probability, angles = plan.position_probability, plan.angle
     if probability is None or angles is None:
         return plan
@@ -196,13 +200,12 @@ def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camer
     flat = probability.reshape(-1)
     if int(flat.argmax()) != plan.grasp.index(width):
         return plan
-    radius = RETRY_DISTANCE / camera.metres_per_pixel(float(depth[failed.v, failed.u]))
+    radius = AVOID_RADIUS / camera.metres_per_pixel(float(depth[failed.v, failed.u]))
     v, u = np.indices(depth.shape)
-    turn = np.abs(wrap_angle(angles - failed.angle))
-    again = (np.hypot(u - failed.u, v - failed.v) < radius) & (turn < RETRY_ANGLE)
-    if not again[plan.grasp.v, plan.grasp.u]:
+    near = np.hypot(u - failed.u, v - failed.v) < radius
+    if not near[plan.grasp.v, plan.grasp.u]:
         return plan
-    left = np.where(again.reshape(-1), -np.inf, flat)
+    left = np.where(near.reshape(-1), -np.inf, flat)
     index = int(left.argmax())
     if not left[index] > 0:
         return plan
