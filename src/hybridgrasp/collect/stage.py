@@ -32,10 +32,10 @@ class CollectConfig(Validated, BackendOptions):
     sample: bool = False
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
     avoid_retries: bool = False
-    """In a pile or packed round, after a failed grasp: a planner whose plan tries it again (the same place and jaw
-    line, within 1 cm and 0.2 rad) takes its map's best other grasp instead. Greedy planners with maps (heuristic,
-    ggcnn, hpg, vpg, hac); the others plan as they do. A round ends on two failures in a row, and a failed grasp
-    tried again on the scene it left is the commonest second (docs/clutter.md)."""
+    """In a pile or packed round, after a failed grasp: a planner whose plan grasps within 2.5 cm of it again takes
+    its map's best grasp outside that disc instead. Greedy planners with maps (heuristic, ggcnn, hpg, vpg, hac);
+    the others plan as they do. A round ends on two failures in a row, and a failed grasp tried again on the
+    scene it left is the commonest second (docs/clutter.md)."""
     episodes: int = 100
     """Episodes to record."""
     objects: str = "builtin"

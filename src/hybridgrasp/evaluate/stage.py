@@ -19,7 +19,7 @@ from hybridgrasp.evaluate.paired import episode_outcomes, write_outcomes
 from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
 from hybridgrasp.logs.records import BY_ATTEMPT, RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
-from hybridgrasp.policies.base import check_avoid_retries, check_sampling
+from hybridgrasp.policies.base import AVOID_RADIUS, check_avoid_retries, check_sampling
 from hybridgrasp.sim.config import SimConfig
 
 EVAL_SEED_BASE = 20_000
@@ -69,8 +69,8 @@ class EvaluateConfig(Validated, BackendOptions):
     angle from its Normal) instead of the best pixel: the policy a policy gradient optimises. Greedy by default,
     as the paper evaluates."""
     avoid_retries: bool = False
-    """Clutter rounds: after a failed grasp, a planner whose plan tries it again (the same place and jaw line)
-    takes its map's best other grasp instead, every method alike (`collect --avoid-retries`). Off by default: the
+    """Clutter rounds: after a failed grasp, a planner whose plan grasps within 2.5 cm of it again takes its map's
+    best grasp outside that disc instead, every method alike (`collect --avoid-retries`). Off by default: the
     protocol as VGN and GIGA run it."""
     out: Path = Path("runs/evaluate")
     """Output directory: table.md, table.csv, results.json and logs/*.mcap."""
@@ -390,8 +390,8 @@ def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
                 f"seeds)\n\n" + _single_objects(cells))
         unit = "episode"
     if cfg.avoid_retries:
-        head += ("\n\nAfter a failed grasp, a plan that tried it again (the same place and jaw line) took its map's "
-                 "best other grasp instead (`--avoid-retries`), for every method.")
+        head += (f"\n\nAfter a failed grasp, a plan within {100 * AVOID_RADIUS:g} cm of it took its map's best grasp "
+                 "outside that disc instead (`--avoid-retries`), for every method.")
     if cfg.sample:
         head += ("\n\nThe learned planners acted with their stochastic policy (`--sample`: the pixel drawn from "
                  "their probability map), not greedily.")
