@@ -29,6 +29,8 @@ def test_each_scale_says_what_it_shows_and_quick_uses_the_recommended_recipe():
         rp.ReproduceConfig(scale="quick", teacher="search")
     with pytest.raises(ValueError, match="teacher"):
         rp.ReproduceConfig(scale="quick", teacher="oracle", sim=pile)
+    with pytest.raises(ValueError, match="pile and packed rounds"):
+        rp.ReproduceConfig(scale="quick", avoid_retries=True)
     assert all(scale.shows for scale in rp.SCALES.values())
     quick = rp.SCALES["quick"]
     assert quick.image_size == 128 and quick.trials == (100,)  # n = 100 per method, the paper's image size
@@ -120,7 +122,7 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     out = tmp_path / "r"
     pile = SimConfig(scene=SceneConfig(layout="pile", num_objects=3))
     cfg = rp.ReproduceConfig(out=out, recipe="clutter", teacher="search", objects="random-train", workers=1,
-                             progress=False, sim=pile)
+                             avoid_retries=True, progress=False, sim=pile)
     assert cfg.test_objects == "random-test" and cfg.sizes().collect_episodes == 4
     result = rp.reproduce(cfg)
     taught = list(read_episodes(out / "search.mcap", images=False))
@@ -145,11 +147,13 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert vpg["recipe"] == "clutter" and "trust_kl" not in vpg and vpg["branch_from"] == str(out / "hpg")
     evaluated = json.loads((out / "evaluate" / "evaluate_config.json").read_text())
     assert evaluated["objects"] == "random-test" and evaluated["allow_seen_objects"] is False
+    assert evaluated["avoid_retries"] is True  # the evaluation's protocol; training is the same either way
     assert "highest" in evaluated["policy"] and "search" in evaluated["policy"]
     report = (out / "REPORT.md").read_text()
     assert "evaluated on `random-test`: objects no method learnt from (held out)" in report
     assert "| H-PG |" in report and "| highest point |" in report and "| search (privileged look-ahead) |" in report
     assert "--teacher search" in report and "learnt from the rounds of `search`" in report
+    assert "--sim.scene.layout pile --avoid-retries" in report and "(`--avoid-retries`)" in report
     assert "4 search rounds" in report and "offline on the search log" in report
     assert "first 2 iterations offline" in report and "--switch-fraction" not in report
     assert "the clutter recipe (docs/hpg.md)" in report and "--trust-kl 10.0, --frozen-gamma 0.0." in report

@@ -11,6 +11,7 @@ from pathlib import Path
 from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import ThreadOptions, Validated, require_choice, to_jsonable, write_config
 from hybridgrasp.errors import UserError
+from hybridgrasp.policies.base import check_avoid_retries
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -148,6 +149,9 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
     """The planner whose rounds every method learns from: heuristic (the paper's) or search (the privileged
     look-ahead, clutter layouts only: it reads the segmentation and tries grasps in the simulator before it
     acts; the learners still see only depth). Its log is <out>/<teacher>.mcap."""
+    avoid_retries: bool = False
+    """Clutter: evaluate every method with `evaluate --avoid-retries` (after a failed grasp, no grasp within 2.5 cm
+    of it next); the report says so. Training is the same either way."""
     progress: bool = True
     """Show progress bars on stderr."""
     json: bool = False
@@ -177,6 +181,7 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
         if self.teacher != "heuristic" and not self.clutter:
             raise UserError(f"--teacher {self.teacher} is for clutter rounds: add --sim.scene.layout pile (or "
                             "packed)")
+        check_avoid_retries(self.avoid_retries, False, self.sim.scene.layout)
         self.validate_backend()
         self.validate_threads()
 
@@ -237,7 +242,8 @@ def _stages(cfg: ReproduceConfig) -> dict:
     results["evaluate"] = run_stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.test_objects,
         allow_seen_objects=cfg.test_objects == cfg.objects,
-        out=out / "evaluate", workers=cfg.workers, progress=cfg.progress, sim=sim, **backend_fields(cfg))))
+        avoid_retries=cfg.avoid_retries, out=out / "evaluate", workers=cfg.workers, progress=cfg.progress, sim=sim,
+        **backend_fields(cfg))))
     return results
 
 
@@ -384,15 +390,18 @@ def _clutter_report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     stage_times = _stage_times(results)
     seen = ("the same objects the methods learnt from (fresh scenes): not a held-out result"
             if cfg.test_objects == cfg.objects else "objects no method learnt from (held out)")
+    avoided = ("; after a failed grasp no method grasped within 2.5 cm of it next (`--avoid-retries`)"
+               if cfg.avoid_retries else "")
+    flag = " --avoid-retries" if cfg.avoid_retries else ""
     return f"""# hybridgrasp clutter reproduction ({cfg.scale} scale)
 
 Trained on `{cfg.objects}`, evaluated on `{cfg.test_objects}`: {seen}. Rounds of {scene.num_objects} objects
 ({scene.layout}); a round ends on an empty bin, after {scene.max_failures} consecutive failures or after
-{scene.max_steps} attempts. {s.image_size} x {s.image_size} depth; {cfg.workers} workers; machine:
+{scene.max_steps} attempts{avoided}. {s.image_size} x {s.image_size} depth; {cfg.workers} workers; machine:
 {_machine(cfg)}. Wall time {seconds / 60:.1f} min.
 
 Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --teacher {cfg.teacher} --objects
-{cfg.objects} --test-objects {cfg.test_objects} --sim.scene.layout {scene.layout} --out {cfg.out}`
+{cfg.objects} --test-objects {cfg.test_objects} --sim.scene.layout {scene.layout}{flag} --out {cfg.out}`
 
 ## Clearing a bin: GSR and DR (%), mean ± std over {s.seeds} seeds of {s.trials[-1]} rounds
 
