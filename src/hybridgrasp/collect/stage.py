@@ -70,6 +70,20 @@ class CollectConfig(Validated, BackendOptions):
             raise ValueError(f"out must be a .mcap file, got {self.out}")
 
 
+PROTOCOL = {"sample": False, "avoid_retries": False}
+"""The settings that change how a planner acts, each with its value in logs written before it existed."""
+
+
+def differing_setting(previous: dict, cfg, keys) -> tuple[str, object] | None:
+    """The first of ``keys`` whose value in a log's recorded config (``previous``) differs from ``cfg``'s, with
+    that recorded value (``PROTOCOL``'s default where the log predates the setting); None where all agree."""
+    for key in keys:
+        before = previous.get(key, PROTOCOL.get(key))
+        if before != to_jsonable(getattr(cfg, key)):
+            return key, before
+    return None
+
+
 def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
     """Copy the complete episodes of an interrupted log into ``writer``; their indices."""
     from hybridgrasp.logs.reader import LogScan, TruncatedLogWarning, scan_log
@@ -82,11 +96,9 @@ def _resume_from(path: Path, writer, cfg: CollectConfig) -> set[int]:
         for episode in scan_log(path, images=False, scan=scan, raw=raw):
             done.add(episode.episode)
     previous = json.loads(scan.metadata.get("config", "{}"))
-    for key, default in (("policy", None), ("objects", None), ("seed", None), ("sample", False),
-                         ("avoid_retries", False)):
-        if previous.get(key, default) != to_jsonable(getattr(cfg, key)):
-            raise UserError(f"cannot resume {path}: it was collected with {key}={previous.get(key, default)!r}, "
-                            f"not {getattr(cfg, key)!r}")
+    if (differs := differing_setting(previous, cfg, ("policy", "objects", "seed", *PROTOCOL))) is not None:
+        key, before = differs
+        raise UserError(f"cannot resume {path}: it was collected with {key}={before!r}, not {getattr(cfg, key)!r}")
     for topic, log_time, data in raw:
         writer.add_raw(topic, log_time, data)
     return done

@@ -11,7 +11,7 @@ from pathlib import Path
 from hybridgrasp.collect.backends import BackendOptions, backend_fields
 from hybridgrasp.config import ThreadOptions, Validated, require_choice, to_jsonable, write_config
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import check_avoid_retries
+from hybridgrasp.policies.base import AVOID_RADIUS, check_avoid_retries
 from hybridgrasp.sim.config import SimConfig
 
 
@@ -390,8 +390,8 @@ def _clutter_report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     stage_times = _stage_times(results)
     seen = ("the same objects the methods learnt from (fresh scenes): not a held-out result"
             if cfg.test_objects == cfg.objects else "objects no method learnt from (held out)")
-    avoided = ("; after a failed grasp no method grasped within 2.5 cm of it next (`--avoid-retries`)"
-               if cfg.avoid_retries else "")
+    avoided = (f"; after a failed grasp no method grasped within {100 * AVOID_RADIUS:g} cm of it next "
+               "(`--avoid-retries`)" if cfg.avoid_retries else "")
     flag = " --avoid-retries" if cfg.avoid_retries else ""
     return f"""# hybridgrasp clutter reproduction ({cfg.scale} scale)
 

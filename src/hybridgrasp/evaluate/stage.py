@@ -179,8 +179,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
             per_seed, per_object, rounds, column = [], defaultdict(lambda: [0, 0]), [], []
             for seed in cfg.seed_values(n):
                 log = cfg.out / "logs" / f"{m.label}-n{n}-seed{seed}.mcap"
-                _same_protocol(log, cfg)
-                if not _finished(log, n):  # evaluate can be stopped and rerun: finished logs are kept
+                if not _finished(log, n, cfg):  # evaluate can be stopped and rerun: finished logs are kept
                     collect(CollectConfig(out=log, policy=m.policy, checkpoint=m.checkpoint, sample=cfg.sample,
                                           avoid_retries=cfg.avoid_retries,
                                           episodes=n, objects=cfg.objects, seed=seed, workers=cfg.workers,
@@ -235,30 +234,22 @@ def log_outcomes(log: Path) -> list[tuple[str, bool]]:
     return [o for e in read_episodes(log, images=False) for o in e.outcomes()]
 
 
-def _same_protocol(log: Path, cfg: EvaluateConfig) -> None:
-    """Refuse to count a log kept from an earlier run of this --out that acted under other settings."""
-    from hybridgrasp.logs.reader import command_config
-
-    if not log.is_file():
-        return
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # a truncated log is collect --resume's to report
-        config = command_config(log)
-    for key in ("sample", "avoid_retries"):
-        if config.get(key, False) != getattr(cfg, key):
-            raise UserError(f"{log} was collected with {key}={config.get(key, False)}, not {getattr(cfg, key)}: "
-                            "evaluate into another --out")
-
-
-def _finished(log: Path, episodes: int) -> bool:
+def _finished(log: Path, episodes: int, cfg: EvaluateConfig) -> bool:
+    """Whether a log kept from an earlier run of this --out holds all its episodes; a log that acted under other
+    settings (``PROTOCOL``) is refused rather than counted or resumed."""
+    from hybridgrasp.collect.stage import PROTOCOL, differing_setting
     from hybridgrasp.logs.reader import LogScan, scan_log
 
     if not log.is_file():
         return False
     scan = LogScan(log)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
+        warnings.simplefilter("ignore")  # a truncated log is collect --resume's to report
         count = sum(1 for _ in scan_log(log, images=False, scan=scan))
+    if (differs := differing_setting(json.loads(scan.metadata.get("config", "{}")), cfg, PROTOCOL)) is not None:
+        key, before = differs
+        raise UserError(f"{log} was collected with {key}={before}, not {getattr(cfg, key)}: evaluate into another "
+                        "--out")
     return scan.finished and count == episodes
 
 
