@@ -1,6 +1,7 @@
 """--avoid-retries: after a failed grasp, a greedy plan that would grasp there again takes its map's best grasp
-elsewhere."""
+elsewhere, and a sampled one draws again from its map outside the disc."""
 
+import dataclasses
 import math
 from itertools import pairwise
 
@@ -66,6 +67,37 @@ def test_plans_that_are_no_retry_or_that_their_maps_do_not_explain_are_kept(case
     assert avoid_retry(plan, failed, DEPTH, CAMERA) is plan
 
 
+def test_a_sampled_plan_draws_again_outside_the_disc_keeping_its_angle_noise():
+    failed = Grasp(60, 60, 0.3)
+    cells = {(60, 60): (0.4, 0.3), (62, 60): (0.2, 0.0), (80, 60): (0.3, 1.4), (20, 90): (0.1, -0.5)}
+    greedy = plan_of(cells)
+    outside = greedy.position_probability.astype(np.float64).copy()
+    v, u = np.indices(CAMERA.shape)
+    outside[np.hypot(u - 60, v - 60) < RADIUS] = 0.0
+    outside /= outside.sum()
+    # drawn at (61, 60), where the map reads angle 0, at 0.3 (noise +0.3): each redraw lands outside the disc, in
+    # proportion to the map there, at the map's angle plus the same +0.3 (wrapped onto [-pi/2, pi/2))
+    plan = GraspPlan(Grasp(61, 60, 0.3), greedy.position_probability, greedy.angle, sampled=True)
+    counts = {}
+    rng = np.random.default_rng(0)
+    for _ in range(2000):
+        moved = avoid_retry(plan, failed, DEPTH, CAMERA, rng)
+        assert moved.sampled and np.hypot(moved.grasp.u - 60, moved.grasp.v - 60) >= RADIUS
+        want = (greedy.angle[moved.grasp.v, moved.grasp.u] + 0.3 + math.pi / 2) % math.pi - math.pi / 2
+        assert moved.grasp.angle == pytest.approx(want, abs=1e-6)
+        counts[moved.grasp.u, moved.grasp.v] = counts.get((moved.grasp.u, moved.grasp.v), 0) + 1
+    assert counts[80, 60] / 2000 == pytest.approx(outside[60, 80], abs=0.03)  # 0.3 of the 0.4 left
+    assert counts[20, 90] / 2000 == pytest.approx(outside[90, 20], abs=0.03)
+    # a sampled plan outside the disc is kept, whether or not it is the map's best; one inside needs the rng
+    assert avoid_retry(dataclasses.replace(plan, grasp=Grasp(20, 90, 0.0)), failed, DEPTH, CAMERA, rng).grasp == \
+        Grasp(20, 90, 0.0)
+    with pytest.raises(ValueError, match="rng"):
+        avoid_retry(plan, failed, DEPTH, CAMERA)
+    # the same greedy plan takes the best pixel outside instead
+    best = avoid_retry(greedy, failed, DEPTH, CAMERA).grasp
+    assert (best.u, best.v, best.angle) == (80, 60, pytest.approx(1.4))
+
+
 def image_retry(step, failed) -> bool:
     """Whether ``step``'s grasp is one avoid_retry moves, on the depth it was planned on."""
     radius = AVOID_RADIUS / CAMERA.metres_per_pixel(float(step.depth[failed.v, failed.u]))
@@ -106,10 +138,11 @@ def test_rounds_go_on_as_before_up_to_the_retry_they_avoid(tmp_path):
 def test_avoid_retries_where_it_would_change_nothing_is_a_one_line_error(tmp_path, capsys):
     base = ["evaluate", "--trials", "1", "--seeds", "1", "--avoid-retries", "--out", str(tmp_path / "e")]
     assert main([*base, "--policy", "heuristic"]) == 2  # single objects: one grasp an episode
-    assert "pile and packed rounds" in capsys.readouterr().err
-    assert main([*base, "--sim.scene.layout", "pile", "--policy", "hpg=x", "--sample"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "greedy plans" in err and "\n" not in err
+    assert "pile and packed rounds" in err and "\n" not in err
+    assert main(["train", "hpg", "--avoid-retries", "--iterations", "1", "--out", str(tmp_path / "t")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "pile and packed rounds" in err and "\n" not in err
 
 
 @pytest.mark.slow

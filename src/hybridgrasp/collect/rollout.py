@@ -47,7 +47,8 @@ class RolloutSpec:
     sample: bool = False
     """Learned planners sample from their probability map instead of taking its best pixel."""
     avoid_retries: bool = False
-    """After a failed grasp, a plan that would try it again takes its map's best other grasp (``avoid_retry``)."""
+    """After a failed grasp, a plan that would try it again takes its map's best other grasp, or a sampled plan
+    draws again outside it (``avoid_retry``)."""
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -100,7 +101,7 @@ class Roller:
         while not done:
             plan = self.planner.plan(depth, rng, segmentation=info["segmentation"])
             if failed is not None:
-                plan = avoid_retry(plan, failed, depth, env.camera)
+                plan = avoid_retry(plan, failed, depth, env.camera, rng)
             action = {"position": plan.grasp.index(depth.shape[1]),
                       "angle": np.array([plan.grasp.angle], dtype=np.float32)}
             keep = spec.keep_images

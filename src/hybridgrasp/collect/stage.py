@@ -33,9 +33,9 @@ class CollectConfig(Validated, BackendOptions):
     """Learned planners sample the pixel from their probability map instead of taking its best pixel."""
     avoid_retries: bool = False
     """In a pile or packed round, after a failed grasp: a planner whose plan grasps within 2.5 cm of it again takes
-    its map's best grasp outside that disc instead. Greedy planners with maps (heuristic, ggcnn, hpg, vpg, hac);
-    the others plan as they do. A round ends on two failures in a row, and a failed grasp tried again on the
-    scene it left is the commonest second (docs/clutter.md)."""
+    its map's best grasp outside that disc instead (with --sample: draws again from its map outside the disc).
+    Planners with maps (heuristic, ggcnn, hpg, vpg, hac); the others plan as they do. A round ends on two failures
+    in a row, and a failed grasp tried again on the scene it left is the commonest second (docs/clutter.md)."""
     episodes: int = 100
     """Episodes to record."""
     objects: str = "builtin"
@@ -63,7 +63,7 @@ class CollectConfig(Validated, BackendOptions):
         require_int("seed", self.seed, 0)
         if self.sample:
             check_sampling((self.policy,))
-        check_avoid_retries(self.avoid_retries, self.sample, self.sim.scene.layout)
+        check_avoid_retries(self.avoid_retries, self.sim.scene.layout)
         if not self.flush_seconds >= 0:
             raise ValueError(f"flush_seconds must be non-negative, got {self.flush_seconds}")
         if self.out.suffix != ".mcap":

@@ -181,7 +181,7 @@ class ReproduceConfig(Validated, BackendOptions, ThreadOptions):
         if self.teacher != "heuristic" and not self.clutter:
             raise UserError(f"--teacher {self.teacher} is for clutter rounds: add --sim.scene.layout pile (or "
                             "packed)")
-        check_avoid_retries(self.avoid_retries, False, self.sim.scene.layout)
+        check_avoid_retries(self.avoid_retries, self.sim.scene.layout)
         self.validate_backend()
         self.validate_threads()
 

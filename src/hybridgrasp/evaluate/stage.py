@@ -94,7 +94,7 @@ class EvaluateConfig(Validated, BackendOptions):
         methods = [parse_method(text) for text in self.policy]
         if self.sample:
             check_sampling(m.policy for m in methods)
-        check_avoid_retries(self.avoid_retries, self.sample, self.sim.scene.layout)
+        check_avoid_retries(self.avoid_retries, self.sim.scene.layout)
         for n in self.trials:
             require_int("trials", n, 1, 999)
         require_int("seeds", self.seeds, 1, 999)

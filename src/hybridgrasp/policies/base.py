@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -13,7 +14,7 @@ import numpy as np
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.config import GripperConfig
-from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried
+from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,9 @@ class GraspPlan:
     tried: tuple[Tried, ...] = ()
     """A look-ahead planner's probes of this image, in the order it tried them (``search``: the chosen grasp among
     them; ``dagger``: ``search``'s, up to the first that lifts, of the image its learner then grasped in)."""
+    sampled: bool = False
+    """The grasp was drawn from the maps (a sampling planner's pixel, and angle noise about the map's angle) rather
+    than taken as their best: ``avoid_retry`` then draws again instead of taking the next best."""
 
 
 @dataclass(frozen=True)
@@ -112,15 +116,10 @@ def check_sampling(policies) -> None:
                          f"trade for a draw from its map; those that have: {', '.join(SAMPLING_PLANNERS)})")
 
 
-def check_avoid_retries(avoid_retries: bool, sample: bool, layout: str) -> None:
-    """Raise ValueError where ``avoid_retries`` would silently change nothing: one grasp a scene, or sampled plans
-    (``avoid_retry`` moves greedy plans only)."""
-    if not avoid_retries:
-        return
-    if layout == "single":
+def check_avoid_retries(avoid_retries: bool, layout: str) -> None:
+    """Raise ValueError where ``avoid_retries`` would silently change nothing: one grasp a scene."""
+    if avoid_retries and layout == "single":
         raise ValueError("avoid_retries acts in pile and packed rounds; a single-object episode has one grasp")
-    if sample:
-        raise ValueError("avoid_retries moves greedy plans, not sampled ones: drop --sample or --avoid-retries")
 
 
 PlannerFactory = Callable[[PlannerContext], Planner]
@@ -185,29 +184,44 @@ failure the development rounds' next grasps succeeded 7 % of the time at the sam
 (1.5 cm), 40-60 % at 4-6 px and 60-80 % from 6 px (2.3 cm) on (docs/results.md)."""
 
 
-def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camera) -> GraspPlan:
+def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camera,
+                rng: np.random.Generator | None = None) -> GraspPlan:
     """``plan``, unless it grasps again where the grasp that just failed did: within ``AVOID_RADIUS`` of its place
     (pixels scaled at the depth seen there), whatever the jaw angle. Then the plan's own map chooses again
-    without that disc: its best pixel outside it, at the map's angle there (``--avoid-retries``).
+    without that disc (``--avoid-retries``):
 
-    Only a plan its maps explain is moved, a greedy one whose grasp is its map's best pixel; a plan without maps,
-    a fallback (the heuristic's highest point where it finds no ridge) or one whose map holds nothing outside
-    the disc is kept as it is."""
+    - a greedy plan, whose grasp is its map's best pixel, takes the best pixel outside the disc, at the map's
+      angle there;
+    - a sampled plan (``GraspPlan.sampled``) draws its pixel again from the map outside the disc, renormalised,
+      with ``rng``, and keeps its angle's noise: the map's angle at the new pixel plus the drawn angle's offset
+      from the map's angle at the old one. A policy sampled so acts from its own distribution restricted to the
+      pixels outside the disc.
+
+    A plan without maps, a fallback (the heuristic's highest point where it finds no ridge: not its map's best)
+    or one whose map holds nothing outside the disc is kept as it is."""
     probability, angles = plan.position_probability, plan.angle
     if probability is None or angles is None:
         return plan
     width = depth.shape[1]
-    flat = probability.reshape(-1)
-    if int(flat.argmax()) != plan.grasp.index(width):
+    flat = probability.reshape(-1).astype(np.float64)
+    if not plan.sampled and int(flat.argmax()) != plan.grasp.index(width):
         return plan
     radius = AVOID_RADIUS / camera.metres_per_pixel(float(depth[failed.v, failed.u]))
     v, u = np.indices(depth.shape)
-    near = np.hypot(u - failed.u, v - failed.v) < radius
-    if not near[plan.grasp.v, plan.grasp.u]:
+    near = (np.hypot(u - failed.u, v - failed.v) < radius).reshape(-1)
+    if not near[plan.grasp.index(width)]:
         return plan
-    left = np.where(near.reshape(-1), -np.inf, flat)
-    index = int(left.argmax())
-    if not left[index] > 0:
+    left = np.where(near, 0.0, np.clip(flat, 0.0, None))
+    if not left.max() > 0:
         return plan
-    grasp = Grasp.from_index(index, float(angles.reshape(-1)[index]), width)
-    return GraspPlan(grasp, probability, angles, plan.source, plan.tried)
+    flat_angles = angles.reshape(-1)
+    if plan.sampled:
+        if rng is None:
+            raise ValueError("avoid_retry draws a sampled plan's grasp again: pass the rollout's rng")
+        index = int(rng.choice(left.size, p=left / left.sum()))
+        offset = plan.grasp.angle - float(flat_angles[plan.grasp.index(width)])
+        angle = float(wrap_angle(float(flat_angles[index]) + offset))
+    else:
+        index = int(left.argmax())
+        angle = float(flat_angles[index])
+    return dataclasses.replace(plan, grasp=Grasp.from_index(index, angle, width))

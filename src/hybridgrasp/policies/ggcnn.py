@@ -100,7 +100,7 @@ class GGCNNPlanner(Planner):
         flat = probability.reshape(-1)
         index = int(rng.choice(flat.size, p=flat / flat.sum())) if self.sample else int(flat.argmax())
         grasp = Grasp.from_index(index, float(angles.reshape(-1)[index]), depth.shape[1])
-        return GraspPlan(grasp, probability, angles)
+        return GraspPlan(grasp, probability, angles, sampled=self.sample)
 
 
 @register("ggcnn")

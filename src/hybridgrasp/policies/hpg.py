@@ -196,7 +196,7 @@ class HybridPlanner(Planner):
         else:
             index = int(rng.choice(flat.size, p=flat / flat.sum()))
             angle = float(wrap(torch.tensor(angles.reshape(-1)[index] + self.sigma * rng.standard_normal())))
-        return GraspPlan(Grasp.from_index(index, angle, depth.shape[1]), probability, angles)
+        return GraspPlan(Grasp.from_index(index, angle, depth.shape[1]), probability, angles, sampled=not self.greedy)
 
 
 @register("hpg")

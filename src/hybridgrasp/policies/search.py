@@ -12,6 +12,7 @@ then trains on those labels at the learner's own states, the states a teacher's 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -162,7 +163,7 @@ class DaggerPlanner(SearchPlanner):
         self.check(depth, segmentation)
         own = self.learner.plan(depth, rng, segmentation=segmentation)
         tried = self.until_lift(self.candidates(depth, segmentation))
-        return GraspPlan(own.grasp, own.position_probability, own.angle, source=own.source, tried=tuple(tried))
+        return dataclasses.replace(own, tried=tuple(tried))
 
 
 @register("dagger")
