@@ -98,6 +98,38 @@ def test_a_sampled_plan_draws_again_outside_the_disc_keeping_its_angle_noise():
     assert (best.u, best.v, best.angle) == (80, 60, pytest.approx(1.4))
 
 
+def test_sampled_rounds_draw_each_grasp_after_a_failure_through_the_rule(tmp_path, monkeypatch):
+    """collect --sample --avoid-retries: every grasp after a failure goes through avoid_retry as a sampled plan,
+    with the round's rng, and none of those lands in the failed grasp's disc; without the flag none does."""
+    from hybridgrasp.collect import rollout
+    from hybridgrasp.policies import hpg
+    from hybridgrasp.policies.checkpoint import save_weights
+
+    save_weights(tmp_path / "hpg", hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.1})
+    sim = SimConfig(scene=SceneConfig(image_size=32, layout="pile", num_objects=3))
+    camera = make_camera(sim)
+    calls, real = [], rollout.avoid_retry
+
+    def counted(plan, failed, depth, camera, rng=None):
+        calls.append((plan.sampled, rng is not None))
+        return real(plan, failed, depth, camera, rng)
+
+    monkeypatch.setattr(rollout, "avoid_retry", counted)
+    runs = {}
+    for avoid in (False, True):
+        out = tmp_path / f"{avoid}.mcap"
+        collect(CollectConfig(out=out, policy="hpg", checkpoint=tmp_path / "hpg", sample=True, episodes=3,
+                              seed=5, avoid_retries=avoid, progress=False, sim=sim))
+        runs[avoid] = list(read_episodes(out))
+        if not avoid:
+            assert calls == []
+    after = [(b, s) for e in runs[True] for b, s in pairwise(e.steps) if not b.success]
+    assert after and calls == [(True, True)] * len(after)
+    for b, s in after:
+        radius = AVOID_RADIUS / camera.metres_per_pixel(float(s.depth[b.grasp.v, b.grasp.u]))
+        assert math.hypot(s.grasp.u - b.grasp.u, s.grasp.v - b.grasp.v) >= radius
+
+
 def image_retry(step, failed) -> bool:
     """Whether ``step``'s grasp is one avoid_retry moves, on the depth it was planned on."""
     radius = AVOID_RADIUS / CAMERA.metres_per_pixel(float(step.depth[failed.v, failed.u]))
@@ -138,9 +170,6 @@ def test_rounds_go_on_as_before_up_to_the_retry_they_avoid(tmp_path):
 def test_avoid_retries_where_it_would_change_nothing_is_a_one_line_error(tmp_path, capsys):
     base = ["evaluate", "--trials", "1", "--seeds", "1", "--avoid-retries", "--out", str(tmp_path / "e")]
     assert main([*base, "--policy", "heuristic"]) == 2  # single objects: one grasp an episode
-    err = capsys.readouterr().err.strip()
-    assert "pile and packed rounds" in err and "\n" not in err
-    assert main(["train", "hpg", "--avoid-retries", "--iterations", "1", "--out", str(tmp_path / "t")]) == 2
     err = capsys.readouterr().err.strip()
     assert "pile and packed rounds" in err and "\n" not in err
 

@@ -719,39 +719,6 @@ def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exact
     assert all(torch.equal(resumed[k], straight[k]) for k in straight)
 
 
-def test_avoid_retries_reaches_the_training_rollouts_sampled_and_the_evaluations_greedy(tmp_path, monkeypatch):
-    """train hpg --avoid-retries: every grasp after a failure, in the sampled training rounds and the greedy
-    evaluation rounds, goes through avoid_retry with the round's rng; without the flag none does. A branch may
-    set it only where its first phase was logged."""
-    from hybridgrasp.collect import rollout
-    from hybridgrasp.errors import UserError
-    from hybridgrasp.logs.reader import read_episodes
-
-    pile = SimConfig(scene=SceneConfig(image_size=32, layout="pile", num_objects=3))
-    calls, real = [], rollout.avoid_retry
-
-    def counted(plan, failed, depth, camera, rng=None):
-        calls.append((plan.source, plan.sampled, rng is not None))
-        return real(plan, failed, depth, camera, rng)
-
-    monkeypatch.setattr(rollout, "avoid_retry", counted)
-    train_pg(tiny(tmp_path / "plain", sim=pile), "hpg")
-    assert calls == []
-    train_pg(tiny(tmp_path / "a", sim=pile, avoid_retries=True), "hpg")
-    logged = [e for f in sorted((tmp_path / "a").glob("rollouts-*.mcap")) for e in read_episodes(f, images=False)]
-    after_failure = sum(not b.success for e in logged for b in e.steps[:-1])
-    assert after_failure > 0 and len(calls) == after_failure
-    assert all(with_rng for *_, with_rng in calls)
-    assert ("policy", True, True) in calls  # sampled training grasps
-    assert ("policy", False, True) in calls  # greedy evaluation grasps
-    with pytest.raises(UserError, match="--avoid-retries"):  # its first phase collected online under the rule
-        train_pg(tiny(tmp_path / "b", sim=pile, branch_from=tmp_path / "plain", avoid_retries=True), "hpg")
-    from hybridgrasp.train.hpg import branch_may_change
-
-    assert "avoid_retries" in branch_may_change(tiny(tmp_path / "c", sim=pile, pretrain_batches="pg"))
-    assert "avoid_retries" not in branch_may_change(tiny(tmp_path / "c", sim=pile))
-
-
 @pytest.mark.slow
 def test_trust_kl_holds_the_heads_and_steps_once_on_the_whole_online_phase(tmp_path):
     """--trust-kl: after the switch the online iterations only collect; at the last one the position head moves

@@ -85,13 +85,10 @@ def resume_may_change(cfg: PGConfig):
 
 
 def branch_may_change(cfg: PGConfig) -> tuple[str, ...]:
-    """What a branch of ``cfg`` may set anew: BRANCH_MAY_CHANGE; where the first phase was logged, --avoid-retries
-    (its rows are the same either way: only the periodic evaluations before the switch, which the branch
-    copies, were measured under the parent's protocol), and --batch where its own --pretrain-batch rows (itself
-    checked) leave --batch acting only on the online iterations."""
-    logged = getattr(cfg, "pretrain_batches", None) is not None
-    pinned = logged and getattr(cfg, "pretrain_batch", None) is not None
-    return (*BRANCH_MAY_CHANGE, *(("avoid_retries",) if logged else ()), *(("batch",) if pinned else ()))
+    """What a branch of ``cfg`` may set anew: BRANCH_MAY_CHANGE, and --batch where a logged first phase of its
+    own --pretrain-batch rows (itself checked) leaves --batch acting only on the online iterations."""
+    pinned = getattr(cfg, "pretrain_batches", None) is not None and getattr(cfg, "pretrain_batch", None) is not None
+    return (*BRANCH_MAY_CHANGE, "batch") if pinned else BRANCH_MAY_CHANGE
 
 
 # 1. Schedules ----------------------------------------------------------------------------------------------
@@ -525,8 +522,7 @@ def train_pg(cfg: PGConfig, algo: str) -> dict:
     load_object_set(cfg.objects)
     trainer, t0 = Trainer(cfg, algo), time.perf_counter()
     cfg = trainer.cfg  # its first phase sized to its rows, or a sized one branched from (--first-phase-passes)
-    spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out,
-                       avoid_retries=cfg.avoid_retries)
+    spec = RolloutSpec("hpg-explore", cfg.objects, cfg.sim, cfg.seed, checkpoint=cfg.out)
     run_loop(trainer, spec, cfg, cfg.iterations, f"train {algo}")
     rows = trainer.run.metrics()
     write_eval_curve(cfg.out, rows)

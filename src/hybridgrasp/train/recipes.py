@@ -15,7 +15,6 @@ from typing import Any
 from hybridgrasp.collect.backends import BackendOptions
 from hybridgrasp.config import RunOptions, Validated, require_choice, require_int, require_positive
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import check_avoid_retries
 from hybridgrasp.sim.config import SimConfig
 
 ANGLE_STEPS = ("score", "natural")
@@ -132,11 +131,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     """Base seed of the evaluation scenes (training scenes use --seed)."""
     checkpoint_every: int = 10
     """Checkpoint every this many iterations: a kill loses at most this many."""
-    avoid_retries: bool = False
-    """Clutter rounds: the rollouts, online and in the run's evaluations, follow `evaluate --avoid-retries`. After
-    a failed grasp a plan within 2.5 cm of it draws again from the policy's map outside that disc (the greedy
-    evaluations take the best pixel there), so the policy learns from rounds that go on as the rule's evaluations
-    do. A logged first phase is the same either way."""
     branch_from: Path | None = None
     """Start from an H-PG run's first phase (its checkpoint at the switch, kept in RUN/first-phase/) instead of
     training it again: runs branched from one first phase differ only after the switch. RUN's settings must
@@ -165,7 +159,6 @@ class PGConfig(Validated, BackendOptions, RunOptions):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         self.validate_run_options()
-        check_avoid_retries(self.avoid_retries, self.sim.scene.layout)
         if self.eval_seed == self.seed:
             raise ValueError("eval_seed must differ from seed, so evaluation scenes never repeat training ones")
 
