@@ -202,14 +202,14 @@ def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camer
     probability, angles = plan.position_probability, plan.angle
     if probability is None or angles is None:
         return plan
-    width = depth.shape[1]
+    width, at = depth.shape[1], plan.grasp.index(depth.shape[1])
     flat = probability.reshape(-1).astype(np.float64)
-    if not plan.sampled and int(flat.argmax()) != plan.grasp.index(width):
+    if not plan.sampled and int(flat.argmax()) != at:
         return plan
     radius = AVOID_RADIUS / camera.metres_per_pixel(float(depth[failed.v, failed.u]))
     v, u = np.indices(depth.shape)
     near = (np.hypot(u - failed.u, v - failed.v) < radius).reshape(-1)
-    if not near[plan.grasp.index(width)]:
+    if not near[at]:
         return plan
     left = np.where(near, 0.0, np.clip(flat, 0.0, None))
     if not left.max() > 0:
@@ -219,7 +219,7 @@ def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camer
         if rng is None:
             raise ValueError("avoid_retry draws a sampled plan's grasp again: pass the rollout's rng")
         index = int(rng.choice(left.size, p=left / left.sum()))
-        offset = plan.grasp.angle - float(flat_angles[plan.grasp.index(width)])
+        offset = plan.grasp.angle - float(flat_angles[at])
         angle = float(wrap_angle(float(flat_angles[index]) + offset))
     else:
         index = int(left.argmax())
