@@ -58,7 +58,7 @@ COMMANDS: tuple[Command, ...] = (
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
     Command(("evaluate", "paired"), "hybridgrasp.evaluate.paired:PairedConfig", "hybridgrasp.evaluate.paired:run",
-            "two evaluated methods grasp by grasp on the same scenes (exact McNemar test)"),
+            "two evaluated methods grasp by grasp on the same scenes (exact McNemar test), or pairs of them pooled"),
     Command(("evaluate", "confidence"), "hybridgrasp.evaluate.confidence:ConfidenceConfig",
             "hybridgrasp.evaluate.confidence:run",
             "does a learned planner's own score tell its successes from its failures? (AUC and a figure)"),

@@ -107,6 +107,14 @@ def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):
     both = [f"{tmp_path / 'ev'}:heuristic", f"{tmp_path / 'ev'}:random"]
     assert main(["evaluate", "paired", *both, "--trials", "4"]) == 0
     assert main(["evaluate", "paired", *both]) == 2  # no n=100 column
+    # the same pair twice pools to itself: the mean difference is the difference of the success rates
+    from hybridgrasp.evaluate.paired import PairedConfig, run
+
+    twice, text = run(PairedConfig((*both, *both), trials=4))
+    once = compare(a, b)["objects"]
+    assert [p["objects"] for p in twice["pairs"]] == [once, once]
+    assert twice["pooled"]["success"]["mean_difference"] == pytest.approx(once["all"]["a"] - once["all"]["b"])
+    assert twice["pooled"]["scenes"] == 8 and "pooled over 2 pairs" in text
     # the outcomes files evaluate writes are enough, once the logs are gone; a damaged one is refused in a line
     kept = tmp_path / "kept"
     shutil.copytree(tmp_path / "ev" / "outcomes", kept / "outcomes")
@@ -229,6 +237,34 @@ def test_clutter_rounds_are_paired_round_by_round():
     assert r["objects"]["x"]["only_a"] == 0 and r["objects"]["y"]["only_a"] == 1
     with pytest.raises(UserError, match="starts with"):
         compare_rounds(a, Outcomes("c", Path("c"), {}, {0: Round(("x", "y", "w"), 3, (), 2, 0)}))
+
+
+def test_paired_runs_pool_scene_by_scene_over_their_pairs(capsys):
+    """Two pairs on the same three rounds (and one round only the first pair saw): each round's A - B averaged
+    over the pairs, the Wilcoxon test on those means, the t-test across the pairs' mean differences."""
+    from hybridgrasp.cli import main
+    from hybridgrasp.evaluate.paired import Outcomes, Round, pool
+
+    objs = ("x", "y", "z")
+
+    def outcomes(label, cleared):
+        return Outcomes(label, Path(label), {}, {s: Round(objs, 3, c, 4, len(c)) for s, c in enumerate(cleared)})
+
+    a1 = outcomes("a1", [("x", "y", "z"), ("x", "y"), ("z",), ("x",)])
+    b1 = outcomes("b1", [("x",), ("y", "x"), (), ()])
+    a2 = outcomes("a2", [("x",), ("y",), ("z",)])
+    b2 = outcomes("b2", [("x", "y"), ("x",), ()])
+    r = pool([(a1, b1), (a2, b2)])
+    assert (r["pairs"], r["scenes"]) == (2, 3)  # round 3 is the first pair's alone
+    c = r["cleared"]  # differences (2, 0, 1) and (-1, 0, 1): means (0.5, 0, 1)
+    assert c["mean_difference"] == pytest.approx(0.5) and c["per_pair"] == pytest.approx([1.0, 0.0])
+    assert (c["a_more"], c["b_more"], c["ties"]) == (2, 0, 1)
+    assert c["p"] == pytest.approx(0.5)  # exact Wilcoxon on (0.5, 1): both signs alike, 2 of 4 sign patterns
+    assert c["t_p"] == pytest.approx(0.5)  # t = 0.5 / (0.707 / sqrt 2) = 1 on 1 degree of freedom
+    e = r["emptied"]  # only the first pair's A empties a bin, in round 0
+    assert e["per_pair"] == pytest.approx([1 / 3, 0.0]) and (e["a_more"], e["ties"]) == (1, 2)
+    assert main(["evaluate", "paired", "a", "b", "c"]) == 2
+    assert "pairs A1 B1 A2 B2" in capsys.readouterr().err
 
 
 def _results(directory, cells):

@@ -8,6 +8,12 @@ Clutter rounds are compared round by round instead (after the first grasp two me
 bin): the objects each cleared from the same starting scene, with the Wilcoxon signed-rank test on the
 differences; per object, the rounds in which only one of the two cleared it (McNemar again).
 
+Several pairs (``A1 B1 A2 B2 ...``: one per training seed, say a run against its own first phase) are compared
+each as above and then pooled on the scenes all of them saw: each scene's difference averaged over the pairs, and
+the Wilcoxon signed-rank test on those means. That asks whether these runs, taken together, beat their partners
+on the same scenes; the training runs are held fixed. Whether another training seed would do the same is the
+t-test across the pairs' own mean differences, with one degree of freedom fewer than pairs, printed beside it.
+
 `evaluate` also writes each column's outcomes to ``outcomes/METHOD-nN.json`` (each grasp's scene, object,
 success and pixel for single objects; each round's objects and what it cleared for clutter): a few tens of
 kilobytes where the logs take tens of megabytes, so that a published evaluation can be kept, and compared
@@ -35,8 +41,9 @@ from hybridgrasp.sim.grasp import Grasp, wrap_angle
 class PairedConfig(Validated):
     """Compare two `evaluate` outputs on their common scenes: discordant grasps and the exact McNemar test."""
 
-    methods: Positional[tuple[str, str]]
-    """A and B: each an `evaluate --out` directory, DIR:LABEL where it holds several methods."""
+    methods: Positional[tuple[str, ...]]
+    """A and B: each an `evaluate --out` directory, DIR:LABEL where it holds several methods. More pairs
+    (A1 B1 A2 B2 ...: one per training seed) are compared each, then pooled scene by scene."""
     trials: int = 100
     """The table column (grasps per seed; for clutter, rounds per seed) to compare."""
     json: bool = False
@@ -44,6 +51,8 @@ class PairedConfig(Validated):
 
     def validate(self) -> None:
         require_int("trials", self.trials, 1, 999)
+        if len(self.methods) < 2 or len(self.methods) % 2:
+            raise ValueError(f"give A and B, or pairs A1 B1 A2 B2 ...: {len(self.methods)} evaluations given")
 
 
 @dataclass(frozen=True)
@@ -255,10 +264,68 @@ def _text(result: dict) -> str:
     return "\n".join(lines)
 
 
+def scene_differences(a: Outcomes, b: Outcomes) -> dict[tuple[int, ...], tuple[float, ...]]:
+    """Each common scene's A - B: for clutter a round's (objects cleared, bin emptied), keyed by its seed; for
+    single objects a grasp's success, keyed by (seed, step)."""
+    if a.rounds:
+        return {(seed,): (len(a.rounds[seed].cleared) - len(b.rounds[seed].cleared),
+                          int(len(a.rounds[seed].cleared) == a.rounds[seed].placed)
+                          - int(len(b.rounds[seed].cleared) == b.rounds[seed].placed))
+                for seed in set(a.rounds) & set(b.rounds)}
+    return {key: (int(a.grasps[key][1]) - int(b.grasps[key][1]),) for key in set(a.grasps) & set(b.grasps)}
+
+
+def pool(pairs: list[tuple[Outcomes, Outcomes]]) -> dict:
+    """Several pairs on the scenes all of them saw: per scene the A - B differences averaged over the pairs, the
+    Wilcoxon signed-rank test on those means (the runs held fixed), and the one-sample t-test across the pairs'
+    mean differences (the runs as a sample of training seeds)."""
+    from scipy.stats import ttest_1samp, wilcoxon
+
+    per_pair = [scene_differences(a, b) for a, b in pairs]
+    common = sorted(set.intersection(*(set(d) for d in per_pair)))
+    if not common:
+        raise UserError("the pairs share no scene: evaluate every run on the same seeds")
+    d = np.array([[pair[key] for key in common] for pair in per_pair], dtype=np.float64)  # pairs x scenes x kinds
+    names = ("cleared", "emptied") if pairs[0][0].rounds else ("success",)
+    result = {"pairs": len(pairs), "scenes": len(common)}
+    for k, name in enumerate(names):
+        mean = d[:, :, k].mean(axis=0)
+        runs = d[:, :, k].mean(axis=1)
+        result[name] = {
+            "mean_difference": float(mean.mean()), "a_more": int((mean > 0).sum()), "b_more": int((mean < 0).sum()),
+            "ties": int((mean == 0).sum()),
+            "p": float(wilcoxon(mean, zero_method="wilcox").pvalue) if np.any(mean != 0) else 1.0,
+            "per_pair": runs.tolist(),
+            "t_p": float(ttest_1samp(runs, 0.0).pvalue) if len(runs) > 1 and np.ptp(runs) > 0 else None}
+    return result
+
+
+def _pooled_text(result: dict, unit: str) -> str:
+    lines = [f"pooled over {result['pairs']} pairs on the {result['scenes']} {unit}s all of them saw "
+             f"(each {unit}'s A - B averaged over the pairs):"]
+    for name, r in result.items():
+        if not isinstance(r, dict):
+            continue
+        t = "" if r["t_p"] is None else f"; t-test across the pairs p = {r['t_p']:.2g} (df {result['pairs'] - 1})"
+        lines.append(f"  {name}: mean A - B {r['mean_difference']:+.3f} per {unit} (per pair "
+                     f"{', '.join(f'{x:+.3f}' for x in r['per_pair'])}); A ahead in {r['a_more']} {unit}s, "
+                     f"B in {r['b_more']}, equal in {r['ties']}; Wilcoxon signed-rank p = {r['p']:.2g}{t}")
+    return "\n".join(lines)
+
+
 def run(cfg: PairedConfig) -> tuple[dict, str]:
-    a, b = (read_outcomes(spec, cfg.trials) for spec in cfg.methods)
-    if bool(a.rounds) != bool(b.rounds):
-        raise UserError("one of the two evaluations is of clutter rounds and the other of single-object grasps")
-    result = compare_rounds(a, b) if a.rounds else compare(a, b)
-    result["trials"] = cfg.trials
-    return result, (_rounds_text if a.rounds else _text)(result)
+    outcomes = [read_outcomes(spec, cfg.trials) for spec in cfg.methods]
+    if len({bool(o.rounds) for o in outcomes}) > 1:
+        raise UserError("some of the evaluations are of clutter rounds and others of single-object grasps")
+    pairs = list(zip(outcomes[::2], outcomes[1::2], strict=True))
+    results = []
+    for a, b in pairs:
+        result = compare_rounds(a, b) if a.rounds else compare(a, b)
+        result["trials"] = cfg.trials
+        results.append(result)
+    text = "\n".join((_rounds_text if outcomes[0].rounds else _text)(r) for r in results)
+    if len(pairs) == 1:
+        return results[0], text
+    pooled = pool(pairs)
+    return ({"pairs": results, "pooled": pooled, "trials": cfg.trials},
+            text + "\n" + _pooled_text(pooled, "round" if outcomes[0].rounds else "grasp"))
