@@ -77,7 +77,10 @@ def read_pg_rows(directory: str | Path, columns: tuple[str, ...] = ("pixel", "an
         parts = []
         for file in files:  # a local folder or a URL's, each file streamed
             with storage.open_binary(file) as f:
-                parts.append(pq.read_table(f, columns=["image_height", "image_width", "depth", *columns]))
+                # pre_buffer reads a Python file from Arrow's I/O threads, which can outlive the read and abort the
+                # interpreter at exit ("terminate called without an active exception", apache/arrow#34314)
+                parts.append(pq.read_table(f, columns=["image_height", "image_width", "depth", *columns],
+                                           pre_buffer=False))
         table = pa.concat_tables(parts)
     except (OSError, ValueError, KeyError, pa.ArrowInvalid) as exc:
         raise UserError(f"cannot read the batches in {directory}: {str(exc).splitlines()[0]}") from None
