@@ -263,6 +263,9 @@ def test_paired_runs_pool_scene_by_scene_over_their_pairs(capsys):
     assert c["t_p"] == pytest.approx(0.5)  # t = 0.5 / (0.707 / sqrt 2) = 1 on 1 degree of freedom
     e = r["emptied"]  # only the first pair's A empties a bin, in round 0
     assert e["per_pair"] == pytest.approx([1 / 3, 0.0]) and (e["a_more"], e["ties"]) == (1, 2)
+    other = Outcomes("c", Path("c"), {}, {0: Round(("x", "y", "w"), 3, (), 2, 0)})
+    with pytest.raises(UserError, match="other objects"):
+        pool([(a1, b1), (other, other)])
     assert main(["evaluate", "paired", "a", "b", "c"]) == 2
     assert "pairs A1 B1 A2 B2" in capsys.readouterr().err
 

@@ -285,6 +285,15 @@ def pool(pairs: list[tuple[Outcomes, Outcomes]]) -> dict:
     common = sorted(set.intersection(*(set(d) for d in per_pair)))
     if not common:
         raise UserError("the pairs share no scene: evaluate every run on the same seeds")
+    def placed(o: Outcomes, key: tuple[int, ...]):
+        return o.rounds[key[0]].objects if o.rounds else o.grasps[key][0]
+
+    first = pairs[0][0]
+    for a, _ in pairs[1:]:  # each pair's own A and B were matched by compare; here the pairs with each other
+        for key in common:
+            if placed(a, key) != placed(first, key):
+                raise UserError(f"scene {key[0]} holds other objects for {a.label} than for {first.label}: the pairs "
+                                "were not evaluated on the same object set or simulator settings")
     d = np.array([[pair[key] for key in common] for pair in per_pair], dtype=np.float64)  # pairs x scenes x kinds
     names = ("cleared", "emptied") if pairs[0][0].rounds else ("success",)
     result = {"pairs": len(pairs), "scenes": len(common)}
