@@ -152,11 +152,16 @@ def load_outcomes(path: Path, directory: Path) -> Outcomes:
         raise UserError(f"{path} is not a readable outcomes file ({type(e).__name__}: {e})") from None
 
 
+def signed_rank_p(d: np.ndarray) -> float:
+    """Two-sided Wilcoxon signed-rank p of paired differences (zeros dropped); 1 where all are zero."""
+    from scipy.stats import wilcoxon
+
+    return float(wilcoxon(d, zero_method="wilcox").pvalue) if np.any(d != 0) else 1.0
+
+
 def compare_rounds(a: Outcomes, b: Outcomes) -> dict:
     """Round by round on the starting scenes both saw: objects cleared, the Wilcoxon signed-rank test on the
     per-round differences, bins emptied (McNemar), and per object the rounds only one of the two cleared it in."""
-    from scipy.stats import wilcoxon
-
     common = sorted(set(a.rounds) & set(b.rounds))
     if not common:
         raise UserError(f"{a.directory} and {b.directory} share no round: evaluate both on the same seeds")
@@ -180,7 +185,7 @@ def compare_rounds(a: Outcomes, b: Outcomes) -> dict:
                 left_b.remove(name)
             per_object[name][0 if ok_a and ok_b else 1 if ok_a else 2 if ok_b else 3] += 1
     d = np.asarray(diffs)
-    p = float(wilcoxon(d, zero_method="wilcox").pvalue) if np.any(d != 0) else 1.0
+    p = signed_rank_p(d)
 
     def totals(o: Outcomes) -> dict:
         rs = [o.rounds[s] for s in common]
@@ -279,12 +284,13 @@ def pool(pairs: list[tuple[Outcomes, Outcomes]]) -> dict:
     """Several pairs on the scenes all of them saw: per scene the A - B differences averaged over the pairs, the
     Wilcoxon signed-rank test on those means (the runs held fixed), and the one-sample t-test across the pairs'
     mean differences (the runs as a sample of training seeds)."""
-    from scipy.stats import ttest_1samp, wilcoxon
+    from scipy.stats import ttest_1samp
 
     per_pair = [scene_differences(a, b) for a, b in pairs]
     common = sorted(set.intersection(*(set(d) for d in per_pair)))
     if not common:
         raise UserError("the pairs share no scene: evaluate every run on the same seeds")
+
     def placed(o: Outcomes, key: tuple[int, ...]):
         return o.rounds[key[0]].objects if o.rounds else o.grasps[key][0]
 
@@ -295,7 +301,7 @@ def pool(pairs: list[tuple[Outcomes, Outcomes]]) -> dict:
                 raise UserError(f"scene {key[0]} holds other objects for {a.label} than for {first.label}: the pairs "
                                 "were not evaluated on the same object set or simulator settings")
     d = np.array([[pair[key] for key in common] for pair in per_pair], dtype=np.float64)  # pairs x scenes x kinds
-    names = ("cleared", "emptied") if pairs[0][0].rounds else ("success",)
+    names = ("cleared", "emptied") if first.rounds else ("success",)
     result = {"pairs": len(pairs), "scenes": len(common)}
     for k, name in enumerate(names):
         mean = d[:, :, k].mean(axis=0)
@@ -303,7 +309,7 @@ def pool(pairs: list[tuple[Outcomes, Outcomes]]) -> dict:
         result[name] = {
             "mean_difference": float(mean.mean()), "a_more": int((mean > 0).sum()), "b_more": int((mean < 0).sum()),
             "ties": int((mean == 0).sum()),
-            "p": float(wilcoxon(mean, zero_method="wilcox").pvalue) if np.any(mean != 0) else 1.0,
+            "p": signed_rank_p(mean),
             "per_pair": runs.tolist(),
             "t_p": float(ttest_1samp(runs, 0.0).pvalue) if len(runs) > 1 and np.ptp(runs) > 0 else None}
     return result
