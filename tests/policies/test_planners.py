@@ -30,7 +30,7 @@ def checkpoints(tmp_path_factory):
     save_weights(root / "hpg", hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.1})
     save_weights(root / "hac", hac.HybridCritic().state_dict(), {"architecture": hac.ARCHITECTURE})
     return {"ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg", "hpg-explore": root / "hpg",
-            "hac": root / "hac", "dagger": root / "hpg"}
+            "hpg-ridge": root / "hpg", "hac": root / "hac", "dagger": root / "hpg"}
 
 
 def make(name, scene, checkpoints, sample=False):
@@ -177,3 +177,20 @@ def test_the_clutter_oracle_takes_the_object_on_top_not_the_largest():
     seg[50:70, 80:90], depth[50:70, 80:90] = 0, 0.58
     plan = oracle.plan(depth, np.random.default_rng(0), segmentation=seg)
     assert seg[plan.grasp.v, plan.grasp.u] == 0
+
+
+def test_hpg_ridge_takes_hpgs_pixel_and_the_heuristics_jaw_line_where_it_has_a_ridge(scene, checkpoints):
+    """hpg-ridge grasps at H-PG's greedy pixel; its angle map is the heuristic's on the ridge pixels and H-PG's
+    off them, both checked pixel by pixel against the two planners run alone."""
+    env, depth, info = scene
+    rng = np.random.default_rng(0)
+    ridge = make("hpg-ridge", scene, checkpoints).plan(depth, rng)
+    alone = make("hpg", scene, checkpoints).plan(depth, rng)
+    score, ridge_angles = make("heuristic", scene, checkpoints).maps(depth)
+    on = score > 0
+    assert on.any() and (~on).any()  # the scene has both kinds of pixel, so both branches are checked
+    assert (ridge.grasp.u, ridge.grasp.v) == (alone.grasp.u, alone.grasp.v)
+    np.testing.assert_array_equal(ridge.position_probability, alone.position_probability)
+    np.testing.assert_array_equal(ridge.angle[on], ridge_angles[on])
+    np.testing.assert_array_equal(ridge.angle[~on], alone.angle[~on])
+    assert ridge.grasp.angle == pytest.approx(float(ridge.angle[ridge.grasp.v, ridge.grasp.u]))
