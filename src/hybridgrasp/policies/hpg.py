@@ -8,6 +8,7 @@ planner that samples from it. See docs/hpg.md for the choices the paper leaves o
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -209,30 +210,22 @@ def _vpg(context: PlannerContext) -> HybridPlanner:
     return HybridPlanner(context, "vpg")
 
 
-class RidgeAnglePlanner(Planner):
+class RidgeAnglePlanner(HybridPlanner):
     """H-PG's pixel (its map's best, greedy) with the heuristic's jaw line there: where the heuristic finds a
     ridge at that pixel its best rotation's angle, elsewhere H-PG's own. Both maps are passed on, the angle map
     merged the same way, so that ``--avoid-retries`` chooses again from them (docs/clutter.md)."""
 
-    name = "hpg-ridge"
-
     def __init__(self, context: PlannerContext) -> None:
         from hybridgrasp.policies.heuristic import HeuristicPlanner
 
-        self.policy = HybridPlanner(PlannerContext(context.camera, context.gripper, context.checkpoint), "hpg")
+        super().__init__(dataclasses.replace(context, sample=False), "hpg-ridge")  # greedy: it has no sampled angle
         self.ridges = HeuristicPlanner(context)
 
     def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """H-PG's position map, and the heuristic's angle where it has a ridge, H-PG's elsewhere."""
-        probability, angles = self.policy.maps(depth)
+        probability, angles = super().maps(depth)
         score, ridge_angles = self.ridges.maps(depth)
         return probability, np.where(score > 0, ridge_angles, angles).astype(np.float32)
-
-    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.ridges.camera)
-        probability, angles = self.maps(depth)
-        index = int(probability.reshape(-1).argmax())
-        return GraspPlan(Grasp.from_index(index, float(angles.reshape(-1)[index]), depth.shape[1]), probability, angles)
 
 
 @register("hpg-ridge")
