@@ -49,6 +49,8 @@ COMMANDS: tuple[Command, ...] = (
     Command(("train", "hac"), "hybridgrasp.train.hac:TrainHACConfig", "hybridgrasp.train.hac:run",
             "train the hybrid actor-critic off-policy from logged grasps (every attempt, failures included)",
             "hybridgrasp.train.hac:hac_preset"),
+    Command(("train", "equi"), "hybridgrasp.train.equi:TrainEquiConfig", "hybridgrasp.train.equi:run",
+            "train the equivariant hybrid learner online from its own grasps in clutter, from scratch"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("train", "agreement"), "hybridgrasp.train.agreement:AgreementConfig", "hybridgrasp.train.agreement:run",

@@ -138,6 +138,7 @@ _BUILTIN: dict[str, str] = {
     "hpg-explore": "hybridgrasp.policies.hpg",
     "hpg-ridge": "hybridgrasp.policies.hpg",
     "hac": "hybridgrasp.policies.hac",
+    "equi": "hybridgrasp.policies.equi",
 }
 
 

@@ -151,7 +151,7 @@ def seen_objects(config: dict) -> dict[str, list[str] | None]:
             name = _log_object_set(source["path"])
             if name is not None:
                 seen.setdefault(name, None)
-    online = config.get("online_iterations", 1) if "batches" in config else "iterations" in config
+    online = config.get("online_iterations", 1) if "batches" in config else "iterations" in config or "grasps" in config
     if config.get("objects") and online:  # a policy-gradient run (or an online actor-critic) learns online too
         try:
             seen[load_object_set(config["objects"]).source] = None
@@ -176,6 +176,8 @@ class RunDir:
             torch.set_num_threads(cfg.threads)
         self.threads = torch.get_num_threads()
         """The intra-op threads this process trains with (recorded with each checkpoint)."""
+        self.state: dict = {}
+        """The training state of the checkpoint a resumed run goes on from (``checkpoint``'s ``extra`` with it)."""
 
     def start(self, model, optimizer) -> int | None:
         """The step to go on from when resuming (later metrics and logs dropped); None for a new run."""
@@ -183,7 +185,7 @@ class RunDir:
             if self.out.exists() and any(self.out.iterdir()) and not self.cfg.resume:
                 raise UserError(f"{self.out} is not empty: pass --resume to continue it, or choose another --out")
             return None
-        state = load_training_state(self.out, optimizer)
+        state = self.state = load_training_state(self.out, optimizer)
         if state.get("algo", self.kind) != self.kind:
             raise UserError(f"cannot resume {self.out} as {self.kind}: it is a {state.get('algo')} run")
         start = int(state[self.key])
@@ -228,11 +230,13 @@ class RunDir:
     def checkpointed(self) -> bool:
         return (self.out / STATE).is_file()
 
-    def checkpoint(self, model, optimizer, step: int, meta: dict) -> None:
-        """Weights (with ``meta`` in their config.json) and the optimizer and training state, after ``step``."""
+    def checkpoint(self, model, optimizer, step: int, meta: dict, extra: dict | None = None) -> None:
+        """Weights (with ``meta`` in their config.json) and the optimizer and training state (with ``extra``),
+        after ``step``."""
         save_weights(self.out, model.state_dict(), {**meta, self.key: step, "threads": self.threads})
-        save_training_state(self.out, optimizer, {self.key: step, "algo": self.kind, "threads": self.threads,
-                                                  "libraries": library_versions(), "config": to_jsonable(self.cfg)})
+        save_training_state(self.out, optimizer, {**(extra or {}), self.key: step, "algo": self.kind,
+                                                  "threads": self.threads, "libraries": library_versions(),
+                                                  "config": to_jsonable(self.cfg)})
 
     def keep(self, name: str) -> None:
         """Copy the last checkpoint to ``out/name/`` (replaced whole, atomically), for a later ``branch``; with the

@@ -1,0 +1,238 @@
+"""The equivariant hybrid learner's model and planner (``equi``): where from q1, how from q2.
+
+A grasp is the paper's hybrid action: the pixel is the best of q1's map (the predicted success of grasping
+there), the jaw angle the maximiser of q2's continuous Q(phi) on a crop centred on that pixel
+(``equi_nets``). Pixels less than ``MIN_HEIGHT`` above the bin floor are not candidates: the floor's depth
+follows from the camera's pose, so this uses no knowledge of the objects. The networks are trained online from
+the planner's own attempts by ``hybridgrasp train equi`` (docs/equi.md).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import ndimage
+from torch import nn
+
+from hybridgrasp.errors import UserError
+from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, register
+from hybridgrasp.policies.checkpoint import load_weights, read_config
+from hybridgrasp.policies.equi_nets import ANGLE_GRID, AngleNet, PixelNet, best_angle, export, fourier_q
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.sim.grasp import Grasp
+
+ARCHITECTURE = "equi"
+MIN_HEIGHT = 0.005
+"""Metres above the bin floor below which a pixel is not a grasp candidate (Zhu et al.'s heightmap threshold)."""
+ANGLE_MAP_PIXELS = 128
+"""The angle map is q2's best angle at q1's best this-many candidate pixels, each other pixel taking the angle
+of the nearest of them (``--avoid-retries`` re-chooses among the best pixels, which are computed exactly)."""
+
+
+@dataclass(frozen=True)
+class EquiNetConfig:
+    """The two networks' shape, written to ``config.json`` and read back to rebuild them."""
+
+    group: int = 8
+    """Rotations of the cyclic group C_N both networks are equivariant to."""
+    pixel_widths: tuple[int, ...] = (8, 16, 32, 32)
+    """Regular fields of q1's U-Net at each of its four scales."""
+    angle_widths: tuple[int, ...] = (8, 16, 32)
+    """Regular fields of q2's three scales."""
+    crop: int = 32
+    """Side of q2's crop in pixels (about 12 cm at the floor; the jaws open 8.5 cm)."""
+
+    def validate(self) -> None:
+        if self.group < 8 or self.group % 8:
+            raise ValueError(f"group must be a multiple of 8 (C_8, C_16, ...), got {self.group}")
+        if len(self.pixel_widths) < 2 or any(w < 1 for w in self.pixel_widths):
+            raise ValueError(f"pixel_widths must be two or more positive field counts, got {self.pixel_widths}")
+        if len(self.angle_widths) < 1 or any(w < 1 for w in self.angle_widths):
+            raise ValueError(f"angle_widths must be positive field counts, got {self.angle_widths}")
+        if self.crop < 8 or self.crop % (2 ** len(self.angle_widths)):
+            raise ValueError(f"crop must be a multiple of {2 ** len(self.angle_widths)} (q2 halves it "
+                             f"{len(self.angle_widths)} times), got {self.crop}")
+
+    @classmethod
+    def from_json(cls, data: dict) -> EquiNetConfig:
+        try:
+            net = cls(group=int(data["group"]), pixel_widths=tuple(int(w) for w in data["pixel_widths"]),
+                      angle_widths=tuple(int(w) for w in data["angle_widths"]), crop=int(data["crop"]))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise UserError(f"an equi checkpoint's config.json has no valid network shape ({exc})") from None
+        net.validate()
+        return net
+
+
+class EquiModel(nn.Module):
+    """q1 and q2 together: the state dict one checkpoint holds."""
+
+    def __init__(self, net: EquiNetConfig = EquiNetConfig()) -> None:
+        super().__init__()
+        net.validate()
+        self.net = net
+        with warnings.catch_warnings():  # e2cnn's basis expansion indexes with uint8 masks (deprecated by torch)
+            warnings.simplefilter("ignore", UserWarning)
+            self.pixel = PixelNet(net.group, net.pixel_widths)
+            self.angle = AngleNet(net.group, net.angle_widths)
+
+    def state_dict(self, *args, **kwargs):
+        """The learnt parameters only: e2cnn's buffers (sampled filter bases, expanded filters) follow from the
+        architecture and the parameters, and share memory across layers, so they are rebuilt, not stored."""
+        names = {name for name, _ in self.named_parameters()}
+        return {k: v for k, v in super().state_dict(*args, **kwargs).items() if k in names}
+
+    def load_state_dict(self, state, strict: bool = True, assign: bool = False):
+        names = {name for name, _ in self.named_parameters()}
+        if strict and set(state) != names:
+            missing, unexpected = sorted(names - set(state)), sorted(set(state) - names)
+            raise RuntimeError(f"equi state dict: missing {missing[:3]}, unexpected {unexpected[:3]}")
+        result = super().load_state_dict(state, strict=False, assign=assign)
+        self.train(self.training)  # e2cnn caches expanded filters in eval mode: expand them from these weights
+        return result
+
+    def pixel_values(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, 1, H, W) zero-mean depth -> (N, H, W) predicted success of a grasp at each pixel."""
+        q = self.pixel.forward(x)
+        return nn.functional.interpolate(q, size=x.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
+
+    def angle_coefficients(self, crops: torch.Tensor) -> torch.Tensor:
+        """(N, 1, S, S) crops -> (N, 1 + 2 * HARMONICS) coefficients of Q(phi)."""
+        return self.angle.forward(crops)
+
+    def export(self) -> EquiModel:
+        """This model with plain torch layers, for evaluation (in place)."""
+        export(self.pixel)
+        export(self.angle)
+        return self.eval()
+
+
+def crops(x: torch.Tensor, u: torch.Tensor, v: torch.Tensor, size: int) -> torch.Tensor:
+    """(N, 1, size, size) windows of (N, 1, H, W) images centred on pixels (u, v) (the window's centre falls half
+    a pixel up and left of the pixel's centre); beyond the border the image's edge values repeat."""
+    half = size // 2
+    padded = nn.functional.pad(x, (half, half, half, half), mode="replicate")
+    rows = (v[:, None] + torch.arange(size)[None, :])  # padded coordinates: v - half + half + i
+    cols = (u[:, None] + torch.arange(size)[None, :])
+    batch = torch.arange(x.shape[0])[:, None, None]
+    return padded[batch, 0, rows[:, :, None], cols[:, None, :]][:, None]
+
+
+def candidates(depth: np.ndarray, floor_depth: float) -> np.ndarray:
+    """Pixels at least ``MIN_HEIGHT`` above the floor (all of them where none is)."""
+    mask = floor_depth - depth >= MIN_HEIGHT
+    return mask if mask.any() else np.ones_like(mask)
+
+
+def nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """Each pixel the value of the nearest ``known`` pixel."""
+    _, (rows, cols) = ndimage.distance_transform_edt(~known, return_indices=True)
+    return values[rows, cols]
+
+
+def load_equi(run: Path) -> tuple[EquiModel, dict]:
+    """The model of a ``train equi`` run directory (or one of its ``grasps-*`` snapshots), in eval mode."""
+    config = read_config(run)
+    if config.get("architecture") != ARCHITECTURE:
+        raise UserError(f"checkpoint {run} holds a {config.get('architecture')!r} model, not {ARCHITECTURE!r}")
+    model = EquiModel(EquiNetConfig.from_json(config.get("net", {})))
+    load_weights(run, model)
+    return model.eval(), config
+
+
+class EquiPlanner(Planner):
+    """Greedy (``plan``): q1's best candidate pixel, q2's best angle there. While training, ``act`` draws the
+    grasp instead: with probability epsilon a uniform candidate pixel and angle, else Boltzmann on q1 over the
+    candidates, then on Q(phi) over a half-degree grid at the drawn pixel, both at temperature ``tau``."""
+
+    name = "equi"
+
+    def __init__(self, context: PlannerContext, model: EquiModel | None = None) -> None:
+        self.camera = context.camera
+        self.floor = float(context.camera.position[2])
+        if model is None:
+            if context.checkpoint is None:
+                raise UserError("the equi policy needs a checkpoint (a `hybridgrasp train equi` run directory)")
+            model, _ = load_equi(context.checkpoint)
+            model.export()
+        self.model = model
+
+    @torch.inference_mode()
+    def values(self, depth: np.ndarray) -> np.ndarray:
+        """q1's map (H, W), with non-candidate pixels at -inf."""
+        q = self.model.pixel_values(preprocess(depth))[0].numpy().astype(np.float64)
+        return np.where(candidates(depth, self.floor), q, -np.inf)
+
+    @torch.inference_mode()
+    def coefficients(self, depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> torch.Tensor:
+        """q2's Fourier coefficients of Q(phi) at each pixel (u, v) of the image."""
+        x = preprocess(depth)
+        c = crops(x.expand(len(u), -1, -1, -1), torch.as_tensor(u), torch.as_tensor(v), self.model.net.crop)
+        return self.model.angle_coefficients(c)
+
+    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The position map (q1 rescaled to [0, 1] over the candidates, normalised: its best pixel is q1's) and
+        the angle map (``ANGLE_MAP_PIXELS``)."""
+        q = self.values(depth)
+        finite = np.isfinite(q)
+        low, high = q[finite].min(), q[finite].max()
+        score = np.where(finite, (q - low) / (high - low) if high > low else 1.0, 0.0)
+        order = np.argsort(q.reshape(-1), kind="stable")[::-1][:ANGLE_MAP_PIXELS]
+        order = order[finite.reshape(-1)[order]]
+        w = depth.shape[1]
+        phi, _ = best_angle(self.coefficients(depth, order % w, order // w))
+        known = np.zeros(depth.shape, bool)
+        angles = np.zeros(depth.shape, np.float32)
+        known.reshape(-1)[order] = True
+        angles.reshape(-1)[order] = phi.numpy()
+        return (score / score.sum()).astype(np.float32), nearest_fill(angles, known)
+
+    def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
+        check_depth(depth, self.camera)
+        probability, angles = self.maps(depth)
+        index = int(probability.reshape(-1).argmax())
+        return GraspPlan(Grasp.from_index(index, float(angles.reshape(-1)[index]), depth.shape[1]),
+                         probability, angles)
+
+    def act(self, depth: np.ndarray, rng: np.random.Generator, epsilon: float, tau: float) -> GraspPlan:
+        """A training grasp, drawn (the class docstring); its maps are q1's Boltzmann distribution and the greedy
+        angle map."""
+        check_depth(depth, self.camera)
+        q = self.values(depth)
+        w = depth.shape[1]
+        if rng.random() < epsilon:
+            pool = np.flatnonzero(np.isfinite(q))
+            index = int(pool[rng.integers(pool.size)])
+            grasp = Grasp.from_index(index, float(rng.uniform(-math.pi / 2, math.pi / 2)), w)
+            return GraspPlan(grasp, source="explore", sampled=True)
+        index = int(rng.choice(q.size, p=boltzmann(q.reshape(-1), tau)))
+        c = self.coefficients(depth, np.array([index % w]), np.array([index // w]))
+        q_phi = fourier_q(c, ANGLE_GRID)[0].numpy().astype(np.float64)
+        angle = float(ANGLE_GRID[int(rng.choice(q_phi.size, p=boltzmann(q_phi, tau)))])
+        probability = boltzmann(q.reshape(-1), tau).reshape(q.shape).astype(np.float32)
+        return GraspPlan(Grasp.from_index(index, angle, w), probability, sampled=True)
+
+
+def boltzmann(q: np.ndarray, tau: float) -> np.ndarray:
+    """softmax(q / tau), with -inf entries at probability zero."""
+    z = (q - q[np.isfinite(q)].max()) / tau
+    p = np.exp(np.where(np.isfinite(z), z, -np.inf))
+    return p / p.sum()
+
+
+def model_config(model: EquiModel) -> dict:
+    """What ``config.json`` records of the model."""
+    return {"architecture": ARCHITECTURE, "net": asdict(model.net)}
+
+
+@register("equi")
+def _equi(context: PlannerContext) -> EquiPlanner:
+    return EquiPlanner(context)
+
+
+__all__ = ["EquiModel", "EquiNetConfig", "EquiPlanner", "boltzmann", "crops", "load_equi", "model_config"]

@@ -1,0 +1,349 @@
+"""``hybridgrasp train equi``: the equivariant hybrid learner, trained online from its own grasps in clutter.
+
+After Zhu et al., "Sample Efficient Grasp Learning Using Equivariant Models" (RSS 2022), for the paper's hybrid
+action: q1 (where) and q2 (how, a continuous Q(phi)) are C_N-equivariant networks (``policies.equi_nets``).
+Each grasp is drawn from them (epsilon-uniform at first, then Boltzmann at a decaying temperature), executed in
+a pile, stored, and followed by one Adam step on a batch of stored grasps, each turned and mirrored at random:
+the newest grasp and ``batch - 1`` drawn uniformly. The objective (``--objective``):
+
+- ``q`` (Zhu's): smooth-L1 of q1 at the grasp's pixel and of q2's Q(phi) at its angle against the binary reward;
+- ``hpg``: the paper's H-PG (Eq. 6) on the same networks: softmax(q1) over the candidates is pi(p|s), Q(phi)
+  the log-density of a von-Mises-like pi(phi|s, p) on a half-degree grid, weighted by the reward standardised
+  over the batch.
+
+No teacher, no logged demonstrations. Checkpoints come at the end of a round (every ``--checkpoint-every``
+grasps or more), with the buffer's new grasps; every random draw is a function of the seed and the grasp's
+index, so a run killed and resumed gives the weights of one never stopped (same thread count).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from hybridgrasp.config import RUN_OPTIONS, RunOptions, Validated, require_choice, require_int, require_positive
+from hybridgrasp.policies.equi import EquiModel, EquiNetConfig, EquiPlanner, candidates, crops, model_config
+from hybridgrasp.policies.equi_nets import ANGLE_GRID, fourier_q
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.seeds import DEVELOPMENT_CLUTTER
+from hybridgrasp.sim.config import SceneConfig, SimConfig
+from hybridgrasp.train.replay import ReplayBuffer, Transition, random_augment
+from hybridgrasp.train.run import RunDir, SegmentLogs
+
+OBJECTIVES = ("q", "hpg")
+
+
+def _pile() -> SimConfig:
+    return SimConfig(scene=SceneConfig(layout="pile"))
+
+
+@dataclass(frozen=True)
+class TrainEquiConfig(Validated, RunOptions):
+    """Train the equivariant learner online in clutter rounds from scratch; --stop-after counts grasps."""
+
+    out: Path = Path("runs/equi")
+    """Run directory: weights, buffer/, rollouts-*.mcap, metrics.jsonl, grasps-NNNNN/ snapshots, curve.png."""
+    objects: str = "random-train"
+    """Object set the rounds draw from."""
+    grasps: int = 1500
+    """Own grasps to learn from."""
+    seed: int = 0
+    """Seed of the initial weights, the training scenes and every draw."""
+    objective: str = "q"
+    """q: smooth-L1 regression of q1 and q2 on the reward (Zhu et al.); hpg: the paper's H-PG (Eq. 6)."""
+    batch: int = 8
+    """Stored grasps per update: the newest and batch - 1 drawn uniformly (Zhu et al.: 8)."""
+    lr: float = 1e-4
+    """Adam learning rate (Zhu et al.: 1e-4)."""
+    train_after: int = 20
+    """Grasps stored before the first update (Zhu et al.: 20)."""
+    epsilon_grasps: int = 20
+    """Grasps over which epsilon, the chance of a uniform candidate pixel and angle, falls from 1 to 0."""
+    tau: tuple[float, float] = (0.01, 0.002)
+    """Boltzmann temperature at the first and the last grasp, linear between (Zhu et al.: 0.01 training,
+    0.002 testing)."""
+    augment: bool = True
+    """Turn (uniform angle) and mirror (even chance) each stored grasp anew whenever it is drawn."""
+    net: EquiNetConfig = field(default_factory=EquiNetConfig)
+    """The networks."""
+    checkpoint_every: int = 50
+    """Checkpoint at the end of the first round after each multiple of this many grasps."""
+    snapshot_every: int = 200
+    """Keep the weights after each multiple of this many grasps in grasps-NNNNN/ (for the learning curve)."""
+    eval_rounds: int = 0
+    """Greedy rounds on --eval-objects after each snapshot (0: none); not counted in the training time."""
+    eval_objects: str = "random-test"
+    """Object set of those rounds."""
+    eval_seed: int = DEVELOPMENT_CLUTTER
+    """Base seed of those rounds (the development seeds)."""
+    sim: SimConfig = field(default_factory=_pile)
+    """Simulator parameters (default: piles of 5)."""
+
+    def validate(self) -> None:
+        self.validate_run_options()
+        require_choice("objective", self.objective, OBJECTIVES)
+        require_int("grasps", self.grasps, 1)
+        require_int("batch", self.batch, 1, 256)
+        require_positive("lr", self.lr)
+        require_int("train_after", self.train_after, 1)
+        require_int("epsilon_grasps", self.epsilon_grasps, 0)
+        if len(self.tau) != 2 or not all(isinstance(t, (int, float)) and math.isfinite(t) and t > 0 for t in self.tau):
+            raise ValueError(f"tau must be two positive temperatures (first, last), got {self.tau}")
+        for name in ("checkpoint_every", "snapshot_every"):
+            require_int(name, getattr(self, name), 1)
+        require_int("eval_rounds", self.eval_rounds, 0)
+        if self.sim.scene.layout == "single":
+            raise ValueError("train equi learns in clutter: pass --sim.scene.layout pile or packed")
+        self.net.validate()
+
+
+def schedule(cfg: TrainEquiConfig, grasp: int) -> tuple[float, float]:
+    """(epsilon, tau) for the grasp of index ``grasp``."""
+    epsilon = max(0.0, 1.0 - grasp / cfg.epsilon_grasps) if cfg.epsilon_grasps else 0.0
+    first, last = cfg.tau
+    tau = first + (last - first) * min(1.0, grasp / max(1, cfg.grasps - 1))
+    return epsilon, tau
+
+
+def _batch(items: list[Transition], crop: int) -> tuple[torch.Tensor, ...]:
+    x = preprocess(np.stack([t.depth for t in items]))
+    u = torch.tensor([t.u for t in items])
+    v = torch.tensor([t.v for t in items])
+    angle = torch.tensor([t.angle for t in items], dtype=torch.float32)
+    reward = torch.tensor([t.reward for t in items], dtype=torch.float32)
+    return x, u, v, angle, reward, crops(x, u, v, crop)
+
+
+def q_loss(model: EquiModel, items: list[Transition]) -> dict[str, torch.Tensor]:
+    """Zhu et al.'s objective: smooth-L1 of q1(p) and of q2's Q(phi) against the reward."""
+    x, u, v, angle, reward, c = _batch(items, model.net.crop)
+    q1 = model.pixel_values(x)[torch.arange(len(items)), v, u]
+    q2 = fourier_q(model.angle_coefficients(c), angle)
+    pixel = torch.nn.functional.smooth_l1_loss(q1, reward)
+    angular = torch.nn.functional.smooth_l1_loss(q2, reward)
+    return {"loss": pixel + angular, "pixel_loss": pixel.detach(), "angle_loss": angular.detach()}
+
+
+def hpg_loss(model: EquiModel, items: list[Transition], floor: float) -> dict[str, torch.Tensor]:
+    """The paper's Eq. 6 on the equivariant networks: -A log pi(p|s) - A log pi(phi|s, p), with pi(p|s) the
+    softmax of q1 over the candidate pixels, pi(phi|s, p) the softmax of Q(phi) over the half-degree grid, and
+    the advantage A the reward standardised over the batch (zero where all rewards are equal)."""
+    x, u, v, angle, reward, c = _batch(items, model.net.crop)
+    n = len(items)
+    logits = model.pixel_values(x).reshape(n, -1)
+    mask = torch.as_tensor(np.stack([candidates(t.depth, floor) for t in items])).reshape(n, -1)
+    log_p = torch.log_softmax(logits.masked_fill(~mask, -1e9), dim=1)[torch.arange(n), v * x.shape[-1] + u]
+    grid = fourier_q(model.angle_coefficients(c), ANGLE_GRID)
+    at = torch.round((angle + math.pi / 2) / (math.pi / len(ANGLE_GRID))).long() % len(ANGLE_GRID)
+    log_phi = torch.log_softmax(grid, dim=1)[torch.arange(n), at]
+    std = reward.std() if n > 1 else torch.tensor(0.0)
+    advantage = (reward - reward.mean()) / std if std > 0 else torch.zeros_like(reward)
+    pixel, angular = -(advantage * log_p).mean(), -(advantage * log_phi).mean()
+    return {"loss": pixel + angular, "pixel_loss": pixel.detach(), "angle_loss": angular.detach()}
+
+
+class EquiTrainer:
+    """The online loop's state: model, optimizer, buffer, environment, run directory and logs."""
+
+    def __init__(self, cfg: TrainEquiConfig) -> None:
+        from hybridgrasp.policies.base import PlannerContext
+        from hybridgrasp.sim.env import GraspEnv
+
+        self.cfg = cfg
+        self.run = RunDir(cfg, "equi", "grasps", RUN_OPTIONS)
+        torch.manual_seed(cfg.seed)
+        self.model = EquiModel(cfg.net)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.env = GraspEnv(cfg.objects, cfg.sim)
+        self.planner = EquiPlanner(PlannerContext(self.env.camera, cfg.sim.gripper), model=self.model)
+        self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(_jsonable(cfg)), "command": "train equi"})
+        start = self.run.start(self.model, self.optimizer)
+        self.grasps = start or 0
+        self.rounds = int(self.run.state.get("rounds", 0)) if start is not None else 0
+        self.seconds = float(self.run.state.get("seconds", 0.0)) if start is not None else 0.0
+        shape = self.env.camera.shape
+        self.buffer = ReplayBuffer.load(cfg.out, shape, self.grasps) if start is not None else ReplayBuffer(shape)
+        self.pending: list[Path] = []
+        """Snapshots not yet evaluated."""
+        if start is None:
+            self.run.prepare()
+
+    def grasp(self, depth: np.ndarray):
+        """Draw one grasp, execute it, store it and learn from it; returns the env's step and the plan."""
+        cfg, g = self.cfg, self.grasps
+        epsilon, tau = schedule(cfg, g)
+        self.model.eval()
+        plan = self.planner.act(depth, np.random.default_rng([cfg.seed, g, 1]), epsilon, tau)
+        action = {"position": plan.grasp.index(depth.shape[1]), "angle": np.array([plan.grasp.angle], np.float32)}
+        step = self.env.step(action)
+        self.buffer.add(Transition(depth, plan.grasp.u, plan.grasp.v, plan.grasp.angle, float(step[1] > 0)))
+        self.grasps += 1
+        losses = self.update() if len(self.buffer) >= cfg.train_after else {}
+        return step, plan, {"epsilon": epsilon, "tau": tau, **{k: float(v.detach()) for k, v in losses.items()}}
+
+    def update(self) -> dict[str, torch.Tensor]:
+        """One Adam step on the newest grasp and batch - 1 drawn uniformly, each augmented."""
+        cfg, rng = self.cfg, np.random.default_rng([self.cfg.seed, self.grasps, 2])
+        items = self.buffer.items
+        picked = [items[-1]] + [items[int(i)] for i in rng.integers(len(items), size=cfg.batch - 1)]
+        if cfg.augment:
+            picked = [random_augment(t, rng) for t in picked]
+        self.model.train()
+        if cfg.objective == "q":
+            losses = q_loss(self.model, picked)
+        else:
+            losses = hpg_loss(self.model, picked, self.planner.floor)
+        self.optimizer.zero_grad()
+        losses["loss"].backward()
+        self.optimizer.step()
+        return losses
+
+    def round(self, end: int) -> tuple[list, dict]:
+        """One training round (or its part up to grasp ``end``): its Episode record and its figures."""
+        from hybridgrasp.collect.rollout import episode_seed
+        from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
+
+        scene = episode_seed(self.cfg.seed, self.rounds)
+        depth, info = self.env.reset(seed=scene)
+        steps, done, rows = [], False, []
+        while not done and self.grasps < end:
+            before = time.perf_counter()
+            (next_depth, reward, terminated, truncated, after), plan, row = self.grasp(depth)
+            self.seconds += time.perf_counter() - before
+            steps.append(Step(step=len(steps), grasp=plan.grasp, source=plan.source, reward=reward,
+                              success=after["success"], failure=after["failure"], object_name=after["object"],
+                              objects=info["objects"], world=tuple(after["grasp_world"][k] for k in WORLD_KEYS),
+                              sim_time=self.env.world.sim_time, depth=depth))
+            rows.append({"grasps": self.grasps, "success": bool(after["success"]), **row})
+            depth, info, done = next_depth, after, terminated or truncated
+            self.snapshot_if_due()
+        episode = Episode(self.rounds, scene, self.env.episode_objects, tuple(steps), planner="equi",
+                          object_set=self.env.object_set.source, iteration=self.grasps,
+                          cleared=info.get("cleared", ()), lost=info.get("lost", ()),
+                          left_out=info.get("left_out", ()), outside=info.get("outside", ()))
+        self.rounds += 1
+        return [episode], rows
+
+    def snapshot_if_due(self) -> None:
+        """The weights after each ``snapshot_every`` grasps, kept in grasps-NNNNN/ with the run's settings."""
+        if self.grasps % self.cfg.snapshot_every == 0 or self.grasps == self.cfg.grasps:
+            from hybridgrasp.policies.checkpoint import save_weights
+
+            folder = self.cfg.out / f"grasps-{self.grasps:05d}"
+            save_weights(folder, self.model.state_dict(), {**model_config(self.model), "grasps": self.grasps})
+            for name in ("train_config.json", "objects.json"):
+                (folder / name).write_bytes((self.cfg.out / name).read_bytes())
+            self.pending.append(folder)
+
+    def checkpoint(self) -> None:
+        self.buffer.save(self.cfg.out)
+        self.run.checkpoint(self.model, self.optimizer, self.grasps,
+                            {**model_config(self.model), "rounds": self.rounds},
+                            extra={"rounds": self.rounds, "seconds": self.seconds})
+
+
+def _jsonable(cfg) -> dict:
+    from hybridgrasp.config import to_jsonable
+
+    return to_jsonable(cfg)
+
+
+def evaluate_snapshot(cfg: TrainEquiConfig, folder: Path) -> dict:
+    """Greedy rounds of the weights in ``folder`` on the evaluation objects and seeds: GSR and DR."""
+    from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
+    from hybridgrasp.logs.records import clutter_metrics
+
+    spec = RolloutSpec("equi", cfg.eval_objects, cfg.sim, cfg.eval_seed, checkpoint=folder, keep_images=False)
+    metrics = clutter_metrics(run_episodes(spec, list(range(cfg.eval_rounds))))
+    return {"eval_gsr": metrics["gsr"], "eval_dr": metrics["dr"]}
+
+
+def train_equi(cfg: TrainEquiConfig) -> dict:
+    from tqdm import tqdm
+
+    trainer = EquiTrainer(cfg)
+    end = cfg.grasps if cfg.stop_after is None else min(cfg.grasps, cfg.stop_after)
+    bar = tqdm(total=cfg.grasps, initial=trainer.grasps, desc="train equi", unit="grasp", disable=not cfg.progress,
+               mininterval=1.0)
+    trainer.logs.open(trainer.grasps)
+    next_checkpoint = (trainer.grasps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    try:
+        while trainer.grasps < end:
+            before = trainer.grasps
+            episodes, rows = trainer.round(end)
+            trainer.logs.write(episodes)
+            for row in rows:
+                trainer.run.append({**row, "round": trainer.rounds - 1})
+            bar.update(trainer.grasps - before)
+            if trainer.grasps >= next_checkpoint or trainer.grasps >= end:
+                trainer.logs.close()
+                trainer.checkpoint()
+                next_checkpoint = (trainer.grasps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+                if trainer.grasps < end:
+                    trainer.logs.open(trainer.grasps)
+            for folder in trainer.pending if cfg.eval_rounds else ():
+                result = evaluate_snapshot(cfg, folder)
+                trainer.run.append({"grasps": int(folder.name.split("-")[1]), **result,
+                                    "train_seconds": round(trainer.seconds, 1)})
+            trainer.pending = []
+    finally:
+        trainer.logs.close()
+        trainer.env.close()
+        bar.close()
+    write_learning_curve(cfg.out)
+    rows = trainer.run.metrics()
+    attempts = [r for r in rows if "success" in r]
+    evals = [r for r in rows if "eval_gsr" in r]
+    return {"out": str(cfg.out), "grasps": trainer.grasps, "rounds": trainer.rounds,
+            "train_seconds": round(trainer.seconds, 1),
+            "train_success_last_200": (sum(r["success"] for r in attempts[-200:]) / max(1, len(attempts[-200:]))),
+            "evaluations": [{k: r[k] for k in ("grasps", "eval_gsr", "eval_dr")} for r in evals]}
+
+
+def write_learning_curve(run: Path) -> None:
+    """``curve.png``: the greedy policy's GSR and DR on the evaluation rounds, and the training grasps' success
+    (a running mean of 100), against the grasps learnt from."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [json.loads(line) for line in (Path(run) / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    attempts = np.array([r["success"] for r in rows if "success" in r], dtype=float)
+    evals = [r for r in rows if "eval_gsr" in r]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    if attempts.size:
+        window = min(100, attempts.size)
+        running = np.convolve(attempts, np.ones(window) / window, mode="valid")
+        ax.plot(np.arange(window, attempts.size + 1), 100 * running, color="0.6", label="training grasps (mean of 100)")
+    if evals:
+        ax.plot([r["grasps"] for r in evals], [100 * r["eval_gsr"] for r in evals], "o-", label="greedy GSR")
+        ax.plot([r["grasps"] for r in evals], [100 * r["eval_dr"] for r in evals], "s--", label="greedy DR")
+    ax.set_xlabel("own grasps learnt from")
+    ax.set_ylabel("%")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right")
+    ax.set_title(Path(run).name)
+    fig.tight_layout()
+    fig.savefig(Path(run) / "curve.png", dpi=120)
+    plt.close(fig)
+
+
+def run(cfg: TrainEquiConfig) -> tuple[dict, str]:
+    result = train_equi(cfg)
+    lines = [f"train equi: {result['grasps']} grasps in {result['rounds']} rounds, "
+             f"{result['train_seconds'] / 60:.1f} min of training (evaluation excluded) -> {result['out']}",
+             f"  success of the last 200 training grasps: {100 * result['train_success_last_200']:.1f} %"]
+    lines += [f"  after {e['grasps']} grasps: greedy GSR {100 * e['eval_gsr']:.1f} %, DR {100 * e['eval_dr']:.1f} %"
+              for e in result["evaluations"]]
+    return result, "\n".join(lines)
+
+
+__all__ = ["TrainEquiConfig", "hpg_loss", "q_loss", "schedule", "train_equi"]
