@@ -22,14 +22,16 @@ def scene():
 @pytest.fixture(scope="module")
 def checkpoints(tmp_path_factory):
     """An untrained checkpoint for each learned planner (the contract does not depend on training)."""
-    from hybridgrasp.policies import ggcnn, hac, hpg
+    from hybridgrasp.policies import equi, ggcnn, hac, hpg
     from hybridgrasp.policies.checkpoint import save_weights
 
     root = tmp_path_factory.mktemp("ckpt")
     save_weights(root / "ggcnn", ggcnn.GGCNN(4).state_dict(), {"architecture": ggcnn.ARCHITECTURE, "channels": 4})
     save_weights(root / "hpg", hpg.HybridActor().state_dict(), {"architecture": hpg.ARCHITECTURE, "sigma": 0.1})
     save_weights(root / "hac", hac.HybridCritic().state_dict(), {"architecture": hac.ARCHITECTURE})
-    return {"ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg", "hpg-explore": root / "hpg",
+    tiny = equi.EquiModel(equi.EquiNetConfig(pixel_widths=(2, 2), angle_widths=(2,), crop=16))
+    save_weights(root / "equi", tiny.state_dict(), equi.model_config(tiny))
+    return {"equi": root / "equi", "ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg", "hpg-explore": root / "hpg",
             "hpg-ridge": root / "hpg", "hac": root / "hac", "dagger": root / "hpg"}
 
 

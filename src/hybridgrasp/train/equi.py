@@ -45,7 +45,8 @@ def _pile() -> SimConfig:
 
 @dataclass(frozen=True)
 class TrainEquiConfig(Validated, RunOptions):
-    """Train the equivariant learner online in clutter rounds from scratch; --stop-after counts grasps."""
+    """Train the equivariant learner online in clutter rounds from scratch; --stop-after N stops (checkpointed)
+    at the end of the round in which grasp N falls."""
 
     out: Path = Path("runs/equi")
     """Run directory: weights, buffer/, rollouts-*.mcap, metrics.jsonl, grasps-NNNNN/ snapshots, curve.png."""
@@ -220,7 +221,7 @@ class EquiTrainer:
                               success=after["success"], failure=after["failure"], object_name=after["object"],
                               objects=info["objects"], world=tuple(after["grasp_world"][k] for k in WORLD_KEYS),
                               sim_time=self.env.world.sim_time, depth=depth))
-            rows.append({"grasps": self.grasps, "success": bool(after["success"]), **row})
+            rows.append({"grasps": self.grasps - 1, "success": bool(after["success"]), **row})  # learnt from before it
             depth, info, done = next_depth, after, terminated or truncated
             self.snapshot_if_due()
         episode = Episode(self.rounds, scene, self.env.episode_objects, tuple(steps), planner="equi",
@@ -276,7 +277,7 @@ def train_equi(cfg: TrainEquiConfig) -> dict:
     try:
         while trainer.grasps < end:
             before = trainer.grasps
-            episodes, rows = trainer.round(end)
+            episodes, rows = trainer.round(cfg.grasps)  # --stop-after ends the run at a round's end
             trainer.logs.write(episodes)
             for row in rows:
                 trainer.run.append({**row, "round": trainer.rounds - 1})

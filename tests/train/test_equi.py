@@ -1,0 +1,83 @@
+"""``train equi``: the augmentation's geometry, a tiny online run, resume to the same weights, and refusals."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from safetensors.numpy import load_file
+
+from hybridgrasp.cli import main
+from hybridgrasp.errors import UserError
+from hybridgrasp.train.equi import TrainEquiConfig, schedule, train_equi
+from hybridgrasp.train.replay import Transition, augment
+
+TINY = ["--net.pixel-widths", "2", "2", "--net.angle-widths", "2", "--net.crop", "16", "--objects", "builtin",
+        "--train-after", "2", "--checkpoint-every", "4", "--snapshot-every", "6", "--no-progress", "--threads", "1"]
+
+
+def test_augment_turns_the_image_the_pixel_and_the_jaw_angle_together():
+    depth = np.zeros((33, 33), np.float32)
+    depth[16, 16:26] = 1.0  # a bar from the centre along +u
+    t = Transition(depth, 24, 16, 0.0, 1.0)
+    quarter = augment(t, math.pi / 2, mirror=False)  # +u turns onto +v: the bar now runs down from the centre
+    assert (quarter.u, quarter.v) == (16, 24)
+    assert quarter.angle == pytest.approx(math.pi / 2) or quarter.angle == pytest.approx(-math.pi / 2)
+    assert quarter.depth[24, 16] == pytest.approx(1.0) and quarter.depth[16, 24] == pytest.approx(0.0)
+    tilted = augment(Transition(depth, 24, 16, 0.3, 0.0), math.pi / 4, mirror=False)
+    assert tilted.angle == pytest.approx(0.3 + math.pi / 4)
+    mirrored = augment(Transition(depth, 24, 16, 0.3, 0.0), 0.0, mirror=True)
+    assert (mirrored.u, mirrored.v, mirrored.angle) == (8, 16, pytest.approx(-0.3))
+    assert mirrored.depth[16, 8] == pytest.approx(1.0)
+    assert augment(Transition(depth, 32, 0, 0.0, 0.0), math.pi / 4, mirror=False) is None  # the corner leaves
+
+
+def test_exploration_decays():
+    cfg = TrainEquiConfig(grasps=101, epsilon_grasps=10, tau=(0.01, 0.002))
+    assert schedule(cfg, 0) == (1.0, pytest.approx(0.01))
+    assert schedule(cfg, 5)[0] == pytest.approx(0.5)
+    assert schedule(cfg, 100) == (0.0, pytest.approx(0.002))
+
+
+@pytest.mark.slow
+def test_a_killed_run_resumes_to_the_weights_of_one_never_stopped(tmp_path):
+    whole, halves = tmp_path / "whole", tmp_path / "halves"
+    assert main(["train", "equi", "--out", str(whole), "--grasps", "12", *TINY]) == 0
+    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--stop-after", "5", *TINY]) == 0
+    state = json.loads((halves / "state.json").read_text())
+    assert 5 <= state["grasps"] < 12
+    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--resume", *TINY]) == 0
+    a, b = load_file(str(whole / "model.safetensors")), load_file(str(halves / "model.safetensors"))
+    assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
+    assert sorted(p.name for p in whole.glob("grasps-*")) == ["grasps-00006", "grasps-00012"]
+    snap_a, snap_b = (load_file(str(d / "grasps-00006" / "model.safetensors")) for d in (whole, halves))
+    assert all(np.array_equal(snap_a[k], snap_b[k]) for k in snap_a)
+    rows = [json.loads(line) for line in (halves / "metrics.jsonl").read_text().splitlines()]
+    assert [r["grasps"] for r in rows if "success" in r] == list(range(12))
+    assert (whole / "curve.png").stat().st_size > 0
+    buffers = sorted((halves / "buffer").glob("*.safetensors"))
+    assert sum(len(load_file(str(p))["reward"]) for p in buffers) == 12
+
+
+@pytest.mark.slow
+def test_a_corrupt_buffer_or_another_setting_refuses_to_resume_in_one_line(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--stop-after", "5", *TINY]) == 0
+    before = (out / "model.safetensors").read_bytes()
+    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--resume", "--lr", "0.01", *TINY]) == 2
+    assert "--lr" in capsys.readouterr().err
+    chunk = sorted((out / "buffer").glob("*.safetensors"))[0]
+    chunk.write_bytes(b"not a safetensors file")
+    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--resume", *TINY]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and chunk.name in err[0] and "Traceback" not in err[0]
+    assert (out / "model.safetensors").read_bytes() == before
+
+
+def test_single_objects_are_refused():
+    from hybridgrasp.sim import SimConfig
+
+    with pytest.raises(ValueError, match="clutter"):
+        TrainEquiConfig(sim=SimConfig())
+    with pytest.raises(UserError):
+        train_equi(TrainEquiConfig(out=__import__("pathlib").Path("/nonexistent/x"), objects="no-such-set"))
