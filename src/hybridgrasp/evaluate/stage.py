@@ -20,9 +20,10 @@ from hybridgrasp.evaluate.stats import mean_std, wilson
 from hybridgrasp.logs.reader import read_episodes
 from hybridgrasp.logs.records import BY_ATTEMPT, RETRY_ANGLE, RETRY_DISTANCE, clutter_metrics, clutter_per_object
 from hybridgrasp.policies.base import AVOID_RADIUS, check_avoid_retries, check_sampling
+from hybridgrasp.seeds import DEVELOPMENT_BASE, FINAL_BASE
 from hybridgrasp.sim.config import SimConfig
 
-EVAL_SEED_BASE = 20_000
+EVAL_SEED_BASE = DEVELOPMENT_BASE
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,15 @@ class EvaluateConfig(Validated, BackendOptions):
     seeds: int = 5
     """Environment seeds per n (paper: 5)."""
     seed_base: int = EVAL_SEED_BASE
-    """Evaluation seed s of column n is seed_base + 1000 * n + s; training runs use other seeds (checked)."""
+    """Evaluation seed s of column n is seed_base + 1000 * n + s; training runs use other seeds (checked). The
+    default gives the development seeds (docs/seeds.md)."""
+    final: bool = False
+    """Evaluate on the final seeds (docs/seeds.md) and append each method's result to the ledger; a configuration
+    (method, weights' SHA-256, protocol) the ledger holds is refused."""
+    reproduces: bool = False
+    """With --final: evaluate a configuration the ledger holds again, which must give its entry's numbers."""
+    ledger: Path = Path("docs/ledger.jsonl")
+    """The final-seed ledger --final appends to."""
     objects: str = "builtin"
     """Object set: builtin, random-train, random-test (pybullet's procedural objects, split), a directory laid
     out as <name>/model.urdf, or DIR:train / DIR:test (the split in DIR/split.json)."""
@@ -100,9 +109,14 @@ class EvaluateConfig(Validated, BackendOptions):
         require_int("seeds", self.seeds, 1, 999)
         require_int("workers", self.workers, 1, 64)
         self.validate_backend()
+        if self.final and self.seed_base != EVAL_SEED_BASE:
+            raise ValueError("--final evaluates on the final seeds: drop --seed-base")
+        if self.reproduces and not self.final:
+            raise ValueError("--reproduces checks a ledger entry: pass --final with it")
 
     def seed_values(self, n: int) -> list[int]:
-        return [self.seed_base + 1000 * n + s for s in range(self.seeds)]
+        base = FINAL_BASE if self.final else self.seed_base
+        return [base + 1000 * n + s for s in range(self.seeds)]
 
 
 def training_seeds(method: Method) -> set[int]:
@@ -171,6 +185,12 @@ def evaluate(cfg: EvaluateConfig) -> dict:
         if overlap:
             raise UserError(f"evaluation seeds {sorted(overlap)} were used to train {m.label}: "
                             "pick another --seed-base")
+    planned = []
+    if cfg.final:
+        from hybridgrasp.evaluate.ledger import check_new, planned_entries
+
+        planned = planned_entries(cfg, methods)
+        check_new(planned, cfg.ledger, cfg.reproduces)
     cfg.out.mkdir(parents=True, exist_ok=True)
     write_config(cfg, cfg.out / "evaluate_config.json")
     cells: dict = {}
@@ -205,7 +225,12 @@ def evaluate(cfg: EvaluateConfig) -> dict:
             if rounds:
                 cells[(m.label, n)]["clutter"] = clutter_cell(rounds) | {"per_object": clutter_per_object(column)}
             write_outcomes(cfg.out / "outcomes" / f"{m.label}-n{n}.json", episode_outcomes(m.label, cfg.out, column))
-    return _report(cfg, methods, cells)
+    results = _report(cfg, methods, cells)
+    if cfg.final:
+        from hybridgrasp.evaluate.ledger import record
+
+        results["ledger"] = record(planned, cells, cfg.out, cfg.ledger, cfg.reproduces)
+    return results
 
 
 AFTER_COUNTS = ("after_failure", "after_failure_successes", "after_success", "after_success_successes", "retries",

@@ -29,9 +29,11 @@ from hybridgrasp.sim.grasp import Grasp
 ARCHITECTURE = "equi"
 MIN_HEIGHT = 0.005
 """Metres above the bin floor below which a pixel is not a grasp candidate (Zhu et al.'s heightmap threshold)."""
-ANGLE_MAP_PIXELS = 128
-"""The angle map is q2's best angle at q1's best this-many candidate pixels, each other pixel taking the angle
-of the nearest of them (``--avoid-retries`` re-chooses among the best pixels, which are computed exactly)."""
+ANGLE_MAP_PIXELS = 16
+"""The angle map is q2's best angle at this many of q1's best candidate pixels, taken best first at least
+``ANGLE_MAP_SPACING`` pixels apart; every other pixel takes the angle of the nearest of them. The grasp itself is
+always at one of them (``--avoid-retries``' next choice is within the spacing of one)."""
+ANGLE_MAP_SPACING = 4
 
 
 @dataclass(frozen=True)
@@ -129,6 +131,23 @@ def candidates(depth: np.ndarray, floor_depth: float) -> np.ndarray:
     return mask if mask.any() else np.ones_like(mask)
 
 
+def spread_best(q: np.ndarray, count: int, spacing: float) -> np.ndarray:
+    """Flat indices of up to ``count`` finite pixels of ``q``, best first, each at least ``spacing`` pixels from
+    those before it."""
+    flat = q.reshape(-1)
+    order = np.argsort(-flat, kind="stable")
+    order = order[np.isfinite(flat[order])]
+    w = q.shape[1]
+    chosen: list[int] = []
+    for index in order:
+        u, v = index % w, index // w
+        if all((u - c % w) ** 2 + (v - c // w) ** 2 >= spacing ** 2 for c in chosen):
+            chosen.append(int(index))
+            if len(chosen) == count:
+                break
+    return np.array(chosen, dtype=np.int64)
+
+
 def nearest_fill(values: np.ndarray, known: np.ndarray) -> np.ndarray:
     """Each pixel the value of the nearest ``known`` pixel."""
     _, (rows, cols) = ndimage.distance_transform_edt(~known, return_indices=True)
@@ -182,9 +201,8 @@ class EquiPlanner(Planner):
         finite = np.isfinite(q)
         low, high = q[finite].min(), q[finite].max()
         score = np.where(finite, (q - low) / (high - low) if high > low else 1.0, 0.0)
-        order = np.argsort(q.reshape(-1), kind="stable")[::-1][:ANGLE_MAP_PIXELS]
-        order = order[finite.reshape(-1)[order]]
         w = depth.shape[1]
+        order = spread_best(q, ANGLE_MAP_PIXELS, ANGLE_MAP_SPACING)
         phi, _ = best_angle(self.coefficients(depth, order % w, order // w))
         known = np.zeros(depth.shape, bool)
         angles = np.zeros(depth.shape, np.float32)
