@@ -64,7 +64,7 @@ def test_q2_turns_its_q_as_the_crop_turns_by_an_eighth():
         torch.manual_seed(seed)
         net = AngleNet(8, (4, 8, 16)).eval()
         with torch.no_grad():
-            def pooled(image):
+            def pooled(image, net=net):
                 f = net.features(enn.GeometricTensor(torch.tensor(image)[None, None] * 20, net.input_type))
                 return enn.GeometricTensor(f.tensor.mean(dim=(-1, -2), keepdim=True), f.type)
 

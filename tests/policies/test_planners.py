@@ -31,8 +31,8 @@ def checkpoints(tmp_path_factory):
     save_weights(root / "hac", hac.HybridCritic().state_dict(), {"architecture": hac.ARCHITECTURE})
     tiny = equi.EquiModel(equi.EquiNetConfig(pixel_widths=(2, 2), angle_widths=(2,), crop=16))
     save_weights(root / "equi", tiny.state_dict(), equi.model_config(tiny))
-    return {"equi": root / "equi", "ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg", "hpg-explore": root / "hpg",
-            "hpg-ridge": root / "hpg", "hac": root / "hac", "dagger": root / "hpg"}
+    return {"equi": root / "equi", "ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg",
+            "hpg-explore": root / "hpg", "hpg-ridge": root / "hpg", "hac": root / "hac", "dagger": root / "hpg"}
 
 
 def make(name, scene, checkpoints, sample=False):

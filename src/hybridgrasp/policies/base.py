@@ -150,14 +150,34 @@ def register(name: str) -> Callable[[PlannerFactory], PlannerFactory]:
     return wrap
 
 
+PLUGIN_GROUP = "hybridgrasp.planners"
+"""The entry-point group through which other installed packages add planners: ``NAME = "package.module:factory"``,
+the factory taking a ``PlannerContext`` (docs/extending.md)."""
+
+
+def _plugins() -> dict:
+    """The planners other installed packages declare, by name (built-in names cannot be taken)."""
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP) if ep.name not in _BUILTIN}
+
+
 def planner_names() -> tuple[str, ...]:
-    return tuple(sorted(set(_REGISTRY) | set(_BUILTIN)))
+    return tuple(sorted(set(_REGISTRY) | set(_BUILTIN) | set(_plugins())))
 
 
 def make_planner(name: str, context: PlannerContext) -> Planner:
-    """The planner registered as ``name``."""
+    """The planner registered as ``name``: built in, registered with ``register``, or from a plugin."""
     if name not in _REGISTRY and name in _BUILTIN:
         importlib.import_module(_BUILTIN[name])
+    if name not in _REGISTRY and (plugin := _plugins().get(name)) is not None:
+        try:
+            factory = plugin.load()
+        except Exception as exc:  # a broken plugin names itself, whatever it raised
+            raise UserError(f"planner plugin {name!r} ({plugin.value}) failed to load: {exc}") from None
+        if not callable(factory):
+            raise UserError(f"planner plugin {name!r} ({plugin.value}) is not a factory (a callable of a context)")
+        _REGISTRY[name] = factory
     if name not in _REGISTRY:
         raise UserError(f"unknown policy {name!r} (known: {', '.join(planner_names())})")
     return _REGISTRY[name](context)
