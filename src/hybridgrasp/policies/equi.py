@@ -41,7 +41,7 @@ class EquiNetConfig:
     """The two networks' shape, written to ``config.json`` and read back to rebuild them."""
 
     group: int = 8
-    """Rotations of the cyclic group C_N both networks are equivariant to."""
+    """Rotations of the cyclic group C_N both networks are equivariant to (1: none, plain convolutions)."""
     pixel_widths: tuple[int, ...] = (8, 16, 32, 32)
     """Regular fields of q1's U-Net at each of its four scales."""
     angle_widths: tuple[int, ...] = (8, 16, 32)
@@ -50,8 +50,8 @@ class EquiNetConfig:
     """Side of q2's crop in pixels (about 12 cm at the floor; the jaws open 8.5 cm)."""
 
     def validate(self) -> None:
-        if self.group < 8 or self.group % 8:
-            raise ValueError(f"group must be a multiple of 8 (C_8, C_16, ...), got {self.group}")
+        if isinstance(self.group, bool) or not isinstance(self.group, int) or not 1 <= self.group <= 32:
+            raise ValueError(f"group must be the order N of C_N, an integer in [1, 32], got {self.group}")
         if len(self.pixel_widths) < 2 or any(w < 1 for w in self.pixel_widths):
             raise ValueError(f"pixel_widths must be two or more positive field counts, got {self.pixel_widths}")
         if len(self.angle_widths) < 1 or any(w < 1 for w in self.angle_widths):

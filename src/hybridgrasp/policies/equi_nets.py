@@ -45,6 +45,11 @@ def e2cnn():
     return gspaces, enn
 
 
+def gspace(gspaces, group: int):
+    """Rotations by multiples of 360/N degrees acting on the image plane; N = 1: no symmetry (plain convolutions)."""
+    return gspaces.TrivialOnR2() if group == 1 else gspaces.Rot2dOnR2(group)
+
+
 def _block(enn, cin, cout) -> list:
     return [enn.R2Conv(cin, cout, 3, padding=1), enn.ReLU(cout, inplace=True)]
 
@@ -58,7 +63,7 @@ class PixelNet(nn.Module):
     def __init__(self, group: int = 8, widths: tuple[int, ...] = (4, 8, 16, 16)) -> None:
         super().__init__()
         gspaces, enn = e2cnn()
-        self.gspace = gspaces.Rot2dOnR2(group)
+        self.gspace = gspace(gspaces, group)
         g = self.gspace
         self.input_type = enn.FieldType(g, [g.trivial_repr])
         types = [enn.FieldType(g, w * [g.regular_repr]) for w in widths]
@@ -93,10 +98,8 @@ class AngleNet(nn.Module):
 
     def __init__(self, group: int = 8, widths: tuple[int, ...] = (4, 8, 16)) -> None:
         super().__init__()
-        if group % 8:
-            raise ValueError(f"the angle head's harmonics need a group C_N with N a multiple of 8, got {group}")
         gspaces, enn = e2cnn()
-        g = self.gspace = gspaces.Rot2dOnR2(group)
+        g = self.gspace = gspace(gspaces, group)
         self.input_type = enn.FieldType(g, [g.trivial_repr])
         types = [enn.FieldType(g, w * [g.regular_repr]) for w in widths]
         layers = _block(enn, self.input_type, types[0])
@@ -121,7 +124,8 @@ class AngleNet(nn.Module):
         """(a_m, b_m) for m = 1..HARMONICS: a turn of the crop by one group step shifts each regular field's G
         values cyclically, which multiplies their discrete Fourier component of frequency f by a phase; the
         component of frequency 2m (mod G) turns as harmonic m of Q(phi) must, so complex-linear maps of those
-        components (``harmonics``: one complex weight per field and harmonic) keep the head equivariant."""
+        components (``harmonics``: one complex weight per field and harmonic) keep the head equivariant. For
+        G = 1 (no symmetry) the components are the fields themselves and the map is any linear one."""
         spectrum = torch.fft.fft(pooled.reshape(pooled.shape[0], self.fields, self.group), dim=-1)
         z = spectrum[:, :, [(2 * m) % self.group for m in range(1, HARMONICS + 1)]]  # (N, F, M)
         c = torch.einsum("nfm,mf->nm", z, torch.view_as_complex(self.harmonics.contiguous()))
