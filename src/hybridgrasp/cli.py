@@ -53,22 +53,12 @@ COMMANDS: tuple[Command, ...] = (
             "train the equivariant hybrid learner online from its own grasps in clutter, from scratch"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
-    Command(("train", "agreement"), "hybridgrasp.train.agreement:AgreementConfig", "hybridgrasp.train.agreement:run",
-            "how closely a hybrid actor's greedy pixel and mean angle match logged successful grasps"),
-    Command(("train", "noise"), "hybridgrasp.train.noise:NoiseConfig", "hybridgrasp.train.noise:run",
-            "how much of H-PG's online gradient is signal: batches needed, over a run's own online rounds"),
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
             "the paper's Table 1 protocol for any planners, every rollout recorded to MCAP"),
     Command(("evaluate", "paired"), "hybridgrasp.evaluate.paired:PairedConfig", "hybridgrasp.evaluate.paired:run",
             "two evaluated methods grasp by grasp on the same scenes (exact McNemar test), or pairs of them pooled"),
-    Command(("evaluate", "confidence"), "hybridgrasp.evaluate.confidence:ConfidenceConfig",
-            "hybridgrasp.evaluate.confidence:run",
-            "does a learned planner's own score tell its successes from its failures? (AUC and a figure)"),
     Command(("evaluate", "runs"), "hybridgrasp.evaluate.runs:RunsConfig", "hybridgrasp.evaluate.runs:run",
             "one method's training runs evaluated on the same seeds: mean ± std over the runs, and each run"),
-    Command(("evaluate", "data-efficiency"), "hybridgrasp.evaluate.data_efficiency:DataEfficiencyConfig",
-            "hybridgrasp.evaluate.data_efficiency:run",
-            "success against the logged attempts learnt from: the actor-critic, GGCNN and H-PG's first phase"),
     Command(("reproduce",), "hybridgrasp.evaluate.reproduce:ReproduceConfig", "hybridgrasp.evaluate.reproduce:run",
             "the whole pipeline to REPORT.md: Table 1 and Figures 3-5 (smoke or paper scale)"),
     Command(("viz",), "hybridgrasp.viz.replay:VizConfig", "hybridgrasp.viz.replay:run",
@@ -89,6 +79,8 @@ COMMANDS: tuple[Command, ...] = (
             "complete grasp trials per second and success rate"),
     Command(("bench", "dataset"), "hybridgrasp.bench.dataset:BenchDatasetConfig", "hybridgrasp.bench.dataset:run",
             "episodes per second of building a dataset from MCAP logs"),
+    Command(("bench", "equi"), "hybridgrasp.bench.equi:BenchEquiConfig", "hybridgrasp.bench.equi:run",
+            "the equivariant learner: online training grasps per second and planned images per second"),
     Command(("bench", "model"), "hybridgrasp.bench.model:BenchModelConfig", "hybridgrasp.bench.model:run",
             "images per second of the H-PG network, inference and training"),
 )
@@ -126,6 +118,25 @@ def _config(command: Command, args: list[str]):
     name = _flag(args, "--recipe") if command.presets else None
     default = _load(command.presets)(cls, name) if name is not None else None
     return tyro.cli(cls, args=args, default=default, prog="hybridgrasp " + " ".join(command.words))
+
+
+def script(config: type, runner, argv: list[str] | None = None) -> int:
+    """Run ``runner(config)`` from a script's command line as the ``hybridgrasp`` commands run (tyro options from
+    the config's fields, one-line errors, exit status 2): how the scripts under experiments/ take their options."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        with deferred_validation():
+            cfg = tyro.cli(config, args=argv, prog=os.path.basename(sys.argv[0]))
+        validate_tree(cfg)
+        result, text = runner(cfg)
+    except (UserError, ValueError, OSError) as exc:
+        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        return 2
+    if getattr(cfg, "json", False):
+        print(json.dumps(result))
+    elif text:
+        print(text)
+    return 0
 
 
 def _match(argv: list[str]) -> Command | None:

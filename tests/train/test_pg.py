@@ -514,40 +514,6 @@ def test_pretrain_batches_replace_the_first_phase_only(tmp_path, monkeypatch):
         train_pg(tiny(tmp_path / "s", pretrain_batches=tmp_path / "pg", batch=3, branch_from=tmp_path / "p"), "hpg")
 
 
-def test_agreement_measures_pixel_and_angle_against_logged_successes(tmp_path):
-    """Logged grasps made from the actor's own argmax and mean (one angle turned 30 degrees, one pixel moved
-    3 px, one failure that must be ignored): the figures come out as constructed."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from hybridgrasp.policies.checkpoint import save_weights
-    from hybridgrasp.policies.hpg import ARCHITECTURE
-    from hybridgrasp.train.agreement import AgreementConfig, agreement
-
-    torch.manual_seed(2)
-    model = HybridActor().eval()
-    save_weights(tmp_path / "run", model.state_dict(), {"architecture": ARCHITECTURE, "hidden": 64})
-    depth = np.random.default_rng(0).random((4, 32, 32), dtype=np.float32) * 0.05 + 0.5
-    with torch.no_grad():
-        logits, mean = model(preprocess(depth))
-    best = logits.argmax(1).numpy()
-    angle = mean.gather(1, torch.as_tensor(best)[:, None])[:, 0].numpy().astype(np.float64)
-    pixel = best.copy()
-    angle[1] = float(wrap(torch.tensor(angle[1] + math.radians(30))))  # the mean at the logged pixel is 30 deg off
-    pixel[2] = best[2] + 3 if best[2] % 32 < 29 else best[2] - 3  # 3 px along u
-    angle[2] = float(mean[2, pixel[2]])
-    (tmp_path / "pg").mkdir()
-    pq.write_table(pa.table({"image_height": [32] * 4, "image_width": [32] * 4,
-                             "depth": [d.reshape(-1).tolist() for d in depth], "pixel": pixel.tolist(),
-                             "angle": angle.tolist(), "reward": [1.0, 1.0, 1.0, 0.0],
-                             "object": ["a", "b", "a", "a"]}), tmp_path / "pg" / "batch-00000.parquet")
-    result = agreement(AgreementConfig(run=tmp_path / "run", batches=tmp_path / "pg"))
-    assert result["n"] == 3
-    assert result["per_object"]["b"]["angle_median_deg"] == pytest.approx(30, abs=0.01)
-    assert result["per_object"]["a"]["n"] == 2 and result["per_object"]["a"]["angle_median_deg"] < 0.01
-    assert result["per_object"]["a"]["pixel_median_px"] == pytest.approx(1.5)  # 0 and 3 px
-
-
 @pytest.mark.slow
 def test_frozen_lr_slows_the_heads_after_the_switch_and_survives_resume(tmp_path):
     def head_move(run, **kw):
@@ -723,10 +689,8 @@ def test_hpg_trains_on_clutter_rounds_and_an_interrupted_iteration_resumes_exact
 def test_trust_kl_holds_the_heads_and_steps_once_on_the_whole_online_phase(tmp_path):
     """--trust-kl: after the switch the online iterations only collect; at the last one the position head moves
     once along the mean gradient over all their batches (read back from closed segments and held since the
-    last checkpoint) to the KL asked for. It is the step `train noise --step-out` takes from the kept first
-    phase on the same rounds, and a run interrupted in its online phase resumes to the same weights."""
-    from hybridgrasp.train.noise import NoiseConfig, measure
-
+    last checkpoint) to the KL asked for, and a run interrupted in its online phase resumes to the same weights
+    (experiments/online-gradient-noise checks that it is the step its script takes on the same rounds)."""
     cfg = tiny(tmp_path / "t", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4)
     train_pg(cfg, "hpg")
     first, final = weights(tmp_path / "t" / "first-phase"), weights(tmp_path / "t")
@@ -735,9 +699,6 @@ def test_trust_kl_holds_the_heads_and_steps_once_on_the_whole_online_phase(tmp_p
     rows = [json.loads(line) for line in (tmp_path / "t" / "metrics.jsonl").read_text().splitlines()]
     assert "loss" not in rows[2] and rows[3]["trust_batches"] == 2 and rows[3]["trust_attempts"] == 8
     assert rows[3]["trust_reached_kl"] == pytest.approx(0.2, rel=1e-3)
-    measure(NoiseConfig(tmp_path / "t", step_out=tmp_path / "steps", step_advantage=("immediate",), step_kl=(0.2,)))
-    noiseless = weights(tmp_path / "steps" / "immediate-kl0.2")
-    assert all(torch.allclose(noiseless[k], final[k], atol=1e-6) for k in final)
     train_pg(tiny(tmp_path / "r", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4, stop_after=3), "hpg")
     train_pg(tiny(tmp_path / "r", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4, resume=True), "hpg")
     assert all(torch.equal(weights(tmp_path / "r")[k], v) for k, v in final.items())

@@ -17,9 +17,12 @@ class CurvesConfig(Validated):
     """Plot the evaluation curves of one or more `train hpg|vpg` runs on one figure."""
 
     runs: Positional[tuple[Path, ...]]
-    """Run directories."""
+    """Run directories (``train equi`` runs: one method's training seeds, drawn as a band)."""
     out: Path = Path("runs/figure3.png")
     """PNG to write."""
+    baseline: tuple[str, ...] = ()
+    """``train equi`` runs: LABEL=EVAL_DIR, repeatable: a method's GSR in an `evaluate` of the same rounds, as a
+    horizontal line (its results.json; the mean over that evaluation's seeds)."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -136,6 +139,66 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
     return summary
 
 
+def _baseline(text: str) -> tuple[str, float]:
+    label, _, folder = text.partition("=")
+    path = Path(folder) / "results.json"
+    if not label or not path.is_file():
+        raise UserError(f"baseline {text!r} is not LABEL=EVAL_DIR with an evaluation's results.json in EVAL_DIR")
+    cell = json.loads(path.read_text())["cells"][0]
+    if "clutter" not in cell:
+        raise UserError(f"baseline {text!r}: {path} is not a clutter evaluation")
+    return label, float(cell["clutter"]["gsr"]["mean"])
+
+
+def plot_learning_curve(runs: list[Path], baselines: list[tuple[str, float]], path: Path) -> dict:
+    """GSR of the greedy policy against the own grasps learnt from: the runs' mean with a band from their lowest to
+    their highest, each run thin, and the baselines as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from hybridgrasp.train.run import read_metrics
+
+    curves = {}
+    for run in runs:
+        rows = [r for r in read_metrics(run, key="grasps") if "eval_gsr" in r]
+        if not rows:
+            raise UserError(f"{run} has no evaluations (train equi --eval-rounds N)")
+        curves[str(run)] = {r["grasps"]: r["eval_gsr"] for r in rows}
+    shared = sorted(set.intersection(*(set(c) for c in curves.values())))
+    table = np.array([[c[g] for g in shared] for c in curves.values()]) * 100
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for c in curves.values():
+        ax.plot(list(c), [100 * v for v in c.values()], color="C0", alpha=0.3, linewidth=0.8)
+    ax.plot(shared, table.mean(0), "o-", color="C0", label=f"equivariant learner, mean of {len(runs)} runs")
+    ax.fill_between(shared, table.min(0), table.max(0), color="C0", alpha=0.2, linewidth=0)
+    for k, (label, gsr) in enumerate(baselines):
+        ax.axhline(100 * gsr, color=f"C{k + 1}", linestyle="--", label=f"{label} ({100 * gsr:.1f})")
+    ax.set(xlabel="own grasps learnt from", ylabel="greedy GSR on held-out objects (%)", ylim=(0, 100),
+           title="Learning from its own grasps in piles of 5 (development seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return {"grasps": shared, "mean": table.mean(0).tolist(), "low": table.min(0).tolist(),
+            "high": table.max(0).tolist(), "baselines": dict(baselines)}
+
+
+def _is_equi(run: Path) -> bool:
+    from hybridgrasp.train.run import STATE
+
+    state = Path(run) / STATE
+    return state.is_file() and json.loads(state.read_text()).get("algo") == "equi"
+
+
 def run(cfg: CurvesConfig) -> tuple[dict, str]:
+    if all(_is_equi(r) for r in cfg.runs):
+        summary = plot_learning_curve(list(cfg.runs), [_baseline(b) for b in cfg.baseline], cfg.out)
+        return {"out": str(cfg.out), **summary}, f"wrote {cfg.out}"
+    if cfg.baseline:
+        raise UserError("--baseline draws lines beside train equi runs only")
     summary = plot_runs(list(cfg.runs), cfg.out)
     return {"out": str(cfg.out), "runs": summary}, f"wrote {cfg.out}"

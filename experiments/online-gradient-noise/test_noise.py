@@ -5,19 +5,20 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-from safetensors.torch import load_file
-
-from hybridgrasp.cli import main
-from hybridgrasp.policies.nets import preprocess
-from hybridgrasp.train.hpg import Batch
-from hybridgrasp.train.noise import (
+from noise import (
     CriticCredit,
     NoiseConfig,
     measure,
     next_in_episode,
+    run,
     signal_and_noise,
     td_advantages,
 )
+from safetensors.torch import load_file
+
+from hybridgrasp.cli import script
+from hybridgrasp.policies.nets import preprocess
+from hybridgrasp.train.hpg import Batch
 from hybridgrasp.train.recipes import TrainHPGConfig
 from tests.train.test_pg import TINY
 
@@ -134,7 +135,7 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     assert [r["key"] for r in with_critic["variants"]] == ["batch", "step", "immediate", "critic"]
     assert row["gamma"] == 0.5 and row["position_head"]["halves_cosine"] == pytest.approx(
         cosine(*sgd_steps(CriticCredit(critic).advantages)[0]), abs=1e-4)
-    assert main(["train", "noise", str(tmp_path / "h")]) == 0
+    assert script(NoiseConfig, run, [str(tmp_path / "h")]) == 0
     assert "batches for signal = noise" in capsys.readouterr().out
     # --step-out: the first phase with its position head moved down the mean gradient to a KL of 0.01
     stepped = measure(NoiseConfig(tmp_path / "h", step_out=tmp_path / "s", step_advantage=("batch", "random"),
@@ -161,7 +162,7 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
 
 
 def test_train_noise_refuses_what_is_not_a_run_past_its_switch(tmp_path, capsys):
-    assert main(["train", "noise", str(tmp_path / "nothing")]) == 2
+    assert script(NoiseConfig, run, [str(tmp_path / "nothing")]) == 2
     err = capsys.readouterr().err.strip()
     assert "nothing" in err and "Traceback" not in err and len(err.splitlines()) == 1
     with pytest.raises(ValueError, match="step_advantage"):  # the critic's step needs --critic
@@ -169,7 +170,7 @@ def test_train_noise_refuses_what_is_not_a_run_past_its_switch(tmp_path, capsys)
 
 
 def test_a_missing_critic_is_one_line(tmp_path, capsys):
-    assert main(["train", "noise", str(tmp_path), "--critic", str(tmp_path / "no-such-run")]) == 2
+    assert script(NoiseConfig, run, [str(tmp_path), "--critic", str(tmp_path / "no-such-run")]) == 2
     err = capsys.readouterr().err.strip()
     assert "no-such-run" in err and "Traceback" not in err and len(err.splitlines()) == 1
 
@@ -209,3 +210,17 @@ def test_a_step_taken_inside_head_kept_is_undone_on_leaving_even_by_an_error():
         step()
         raise RuntimeError("mid-step")
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
+
+
+@pytest.mark.slow
+def test_its_step_out_is_the_one_step_online_phase_of_train_hpg(tmp_path):
+    """``--trust-kl`` steps once along the mean gradient of the online batches; the script's ``--step-out`` from
+    the kept first phase on the same rounds gives the same weights."""
+    from hybridgrasp.train.hpg import train_pg
+    from tests.train.test_pg import tiny, weights
+
+    train_pg(tiny(tmp_path / "t", trust_kl=0.2, frozen_gamma=0.0, baseline="step", batch=4), "hpg")
+    final = weights(tmp_path / "t")
+    measure(NoiseConfig(tmp_path / "t", step_out=tmp_path / "steps", step_advantage=("immediate",), step_kl=(0.2,)))
+    noiseless = weights(tmp_path / "steps" / "immediate-kl0.2")
+    assert all(torch.allclose(noiseless[k], final[k], atol=1e-6) for k in final)

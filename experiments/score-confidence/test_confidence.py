@@ -6,9 +6,10 @@ import shutil
 import numpy as np
 import pytest
 import torch
+from confidence import ConfidenceConfig, auc, run
 
+from hybridgrasp.cli import script
 from hybridgrasp.errors import UserError
-from hybridgrasp.evaluate.confidence import auc
 from hybridgrasp.evaluate.stage import EvaluateConfig, evaluate
 from hybridgrasp.sim import SceneConfig, SimConfig
 
@@ -28,14 +29,13 @@ def test_confidence_scores_each_logged_grasp_with_the_named_checkpoint(tmp_path,
     """The heuristic's grasps (successes and failures) scored by an untrained H-PG actor: each score is the
     actor's pi(p|s) at the logged pixel, the AUC the pairwise count over them; a planner without a score, and
     logs without a success, are refused in one line."""
-    from hybridgrasp.cli import main
 
     ev = tmp_path / "ev"
     evaluate(EvaluateConfig(policy=("heuristic", f"hpg={untrained_hpg}"), trials=(12,), seeds=1, out=ev,
                             progress=False, sim=SMALL))
-    assert main(["evaluate", "confidence", f"{ev}:heuristic", "--trials", "12"]) == 2
+    assert script(ConfidenceConfig, run, [f"{ev}:heuristic", "--trials", "12"]) == 2
     assert "the heuristic planner has no score" in capsys.readouterr().err
-    assert main(["evaluate", "confidence", f"{ev}:hpg", "--trials", "12"]) == 2  # the untrained actor never grasps
+    assert script(ConfidenceConfig, run, [f"{ev}:hpg", "--trials", "12"]) == 2  # the untrained actor never grasps
     err = capsys.readouterr().err
     assert "0 successes" in err and err.count("\n") == 1
 
@@ -70,14 +70,13 @@ def pairwise(successes: np.ndarray, failures: np.ndarray) -> float:
 def graded_by_the_actor(ev, scored, actor, trials: int, capsys):
     """`evaluate confidence` on the heuristic's logs of ``ev`` named as graded by ``actor``; its JSON result, and
     each grasp's pi(p|s) computed independently from the logged depth, its success and its attempt number."""
-    from hybridgrasp.cli import main
     from hybridgrasp.logs.reader import read_episodes
     from hybridgrasp.policies.hpg import load_actor
     from hybridgrasp.policies.nets import preprocess
 
     shutil.copytree(ev / "logs", scored / "logs", ignore=shutil.ignore_patterns("hpg-*"))
     (scored / "evaluate_config.json").write_text(json.dumps({"policy": [f"heuristic:hpg={actor}"]}))
-    assert main(["evaluate", "confidence", str(scored), "--trials", str(trials), "--json"]) == 0
+    assert script(ConfidenceConfig, run, [str(scored), "--trials", str(trials), "--json"]) == 0
     result = json.loads(capsys.readouterr().out)
     model, _ = load_actor(actor)
     score, ok, step = [], [], []

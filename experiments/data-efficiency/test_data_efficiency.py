@@ -11,8 +11,9 @@ TINY = SimConfig(scene=SceneConfig(image_size=32))
 
 
 def test_each_size_reads_its_first_episodes_trains_every_method_and_reruns_skip(tmp_path):
+    from data_efficiency import DataEfficiencyConfig, data_efficiency
+
     from hybridgrasp.collect.stage import CollectConfig, collect
-    from hybridgrasp.evaluate.data_efficiency import DataEfficiencyConfig, data_efficiency
 
     collect(CollectConfig(out=tmp_path / "h.mcap", episodes=8, seed=3, progress=False, sim=TINY))
     cfg = DataEfficiencyConfig(logs=(str(tmp_path / "h.mcap"),), sizes=(4, 8), out=tmp_path / "de", hac_iterations=2,

@@ -82,3 +82,11 @@ def run(cfg: AgreementConfig) -> tuple[dict, str]:
         lines.append(f"  {name:14s} {s['n']:5d} {s['pixel_median_px']:8.1f}px {s['pixel_p90_px']:5.1f} "
                      f"{s['angle_median_deg']:8.1f}deg {s['angle_over_45_fraction']:7.0%}")
     return result, "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    from hybridgrasp.cli import script
+
+    sys.exit(script(AgreementConfig, run))

@@ -150,3 +150,11 @@ def _text(r: dict) -> str:
 def run(cfg: ConfidenceConfig) -> tuple[dict, str]:
     result = confidence(cfg)
     return result, _text(result)
+
+
+if __name__ == "__main__":
+    import sys
+
+    from hybridgrasp.cli import script
+
+    sys.exit(script(ConfidenceConfig, run))

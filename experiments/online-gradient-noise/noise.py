@@ -263,3 +263,11 @@ def run(cfg: NoiseConfig) -> tuple[dict, str]:
                      f"{step['argmax_changed']:.1%} of {step['states']} online states, the map's entropy "
                      f"{step['entropy_before']:.3f} -> {step['entropy_after']:.3f} nats")
     return result, "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import sys
+
+    from hybridgrasp.cli import script
+
+    sys.exit(script(NoiseConfig, run))

@@ -191,3 +191,11 @@ def _report(cfg: DataEfficiencyConfig, rows: list[dict], reference: dict) -> dic
 def run(cfg: DataEfficiencyConfig) -> tuple[dict, str]:
     results = data_efficiency(cfg)
     return results, results["table_markdown"] + f"\n(figure in {results['figure']})"
+
+
+if __name__ == "__main__":
+    import sys
+
+    from hybridgrasp.cli import script
+
+    sys.exit(script(DataEfficiencyConfig, run))
