@@ -157,3 +157,14 @@ def test_checkpoints_of_another_shape_or_kind_are_one_line_errors(pile, tmp_path
     save_weights(tmp_path / "ggcnn", model.state_dict(), {"architecture": "ggcnn"})
     with pytest.raises(UserError, match="not 'equi'"):
         EquiPlanner(PlannerContext(env.camera, env.config.gripper, tmp_path / "ggcnn"))
+
+
+def test_with_angle_bins_every_angle_is_one_of_the_bins(pile):
+    env, depth = pile
+    net = EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16, angle_bins=8)
+    planner = EquiPlanner(PlannerContext(env.camera, env.config.gripper), model=EquiModel(net).eval())
+    bins = np.arange(8) * math.pi / 8 - math.pi / 2
+    plan = planner.plan(depth, np.random.default_rng(0))
+    drawn = planner.act(depth, np.random.default_rng(1), epsilon=0.0, tau=0.01)
+    for angle in (plan.grasp.angle, drawn.grasp.angle, *np.unique(plan.angle)):
+        assert np.min(np.abs(bins - angle)) < 1e-6

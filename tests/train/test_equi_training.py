@@ -81,3 +81,33 @@ def test_single_objects_are_refused():
         TrainEquiConfig(sim=SimConfig())
     with pytest.raises(UserError):
         train_equi(TrainEquiConfig(out=__import__("pathlib").Path("/nonexistent/x"), objects="no-such-set"))
+
+
+def test_the_hpg_objective_raises_the_successes_log_probability_and_ignores_equal_rewards():
+    import torch
+
+    from hybridgrasp.policies.equi import EquiModel, EquiNetConfig
+    from hybridgrasp.train.equi import hpg_loss
+
+    torch.manual_seed(0)
+    model = EquiModel(EquiNetConfig(pixel_widths=(2, 2), angle_widths=(2,), crop=16))
+    depth = np.full((32, 32), 0.6, np.float32)
+    depth[10:20, 10:20] = 0.55  # a box 5 cm high on a floor 0.6 m away
+    won, lost = Transition(depth, 12, 12, 0.3, 1.0), Transition(depth, 17, 17, -0.5, 0.0)
+    assert float(hpg_loss(model, [won, won], floor=0.6)["loss"]) == 0.0  # no advantage when all are alike
+
+    def log_probs():
+        from hybridgrasp.policies.nets import preprocess
+
+        with torch.no_grad():
+            x = preprocess(depth[None])
+            return torch.log_softmax(model.pixel_values(x).reshape(-1), 0)[[12 * 32 + 12, 17 * 32 + 17]]
+
+    before = log_probs()
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.05)
+    for _ in range(3):
+        optimizer.zero_grad()
+        hpg_loss(model, [won, lost], floor=0.6)["loss"].backward()
+        optimizer.step()
+    after = log_probs()
+    assert after[0] - after[1] > before[0] - before[1]

@@ -48,6 +48,15 @@ class EquiNetConfig:
     """Regular fields of q2's three scales."""
     crop: int = 32
     """Side of q2's crop in pixels (about 12 cm at the floor; the jaws open 8.5 cm)."""
+    angle_bins: int = 0
+    """0: the jaw angle is continuous (Q(phi)'s maximiser); K > 0: it is the best of K angles pi/K apart (the
+    ablation of the continuous angle)."""
+
+    def angles(self) -> torch.Tensor:
+        """The angles the planner chooses among: the half-degree grid (refined by ``best_angle``), or the K bins."""
+        if self.angle_bins:
+            return torch.arange(self.angle_bins, dtype=torch.float32) * (math.pi / self.angle_bins) - math.pi / 2
+        return ANGLE_GRID
 
     def validate(self) -> None:
         if isinstance(self.group, bool) or not isinstance(self.group, int) or not 1 <= self.group <= 32:
@@ -56,6 +65,8 @@ class EquiNetConfig:
             raise ValueError(f"pixel_widths must be two or more positive field counts, got {self.pixel_widths}")
         if len(self.angle_widths) < 1 or any(w < 1 for w in self.angle_widths):
             raise ValueError(f"angle_widths must be positive field counts, got {self.angle_widths}")
+        if isinstance(self.angle_bins, bool) or not isinstance(self.angle_bins, int) or not 0 <= self.angle_bins <= 360:
+            raise ValueError(f"angle_bins must be 0 (continuous) or a count of bins up to 360, got {self.angle_bins}")
         if self.crop < 8 or self.crop % (2 ** len(self.angle_widths)):
             raise ValueError(f"crop must be a multiple of {2 ** len(self.angle_widths)} (q2 halves it "
                              f"{len(self.angle_widths)} times), got {self.crop}")
@@ -64,7 +75,8 @@ class EquiNetConfig:
     def from_json(cls, data: dict) -> EquiNetConfig:
         try:
             net = cls(group=int(data["group"]), pixel_widths=tuple(int(w) for w in data["pixel_widths"]),
-                      angle_widths=tuple(int(w) for w in data["angle_widths"]), crop=int(data["crop"]))
+                      angle_widths=tuple(int(w) for w in data["angle_widths"]), crop=int(data["crop"]),
+                      angle_bins=int(data.get("angle_bins", 0)))
         except (KeyError, TypeError, ValueError) as exc:
             raise UserError(f"an equi checkpoint's config.json has no valid network shape ({exc})") from None
         net.validate()
@@ -194,6 +206,13 @@ class EquiPlanner(Planner):
         c = crops(x.expand(len(u), -1, -1, -1), torch.as_tensor(u), torch.as_tensor(v), self.model.net.crop)
         return self.model.angle_coefficients(c)
 
+    def best_angles(self, coefficients: torch.Tensor) -> torch.Tensor:
+        """The greedy jaw angle of each crop's Q(phi): continuous, or the best of the K bins."""
+        if not self.model.net.angle_bins:
+            return best_angle(coefficients)[0]
+        grid = self.model.net.angles()
+        return grid[fourier_q(coefficients, grid).argmax(dim=1)]
+
     def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The position map (q1 rescaled to [0, 1] over the candidates, normalised: its best pixel is q1's) and
         the angle map (``ANGLE_MAP_PIXELS``)."""
@@ -203,7 +222,7 @@ class EquiPlanner(Planner):
         score = np.where(finite, (q - low) / (high - low) if high > low else 1.0, 0.0)
         w = depth.shape[1]
         order = spread_best(q, ANGLE_MAP_PIXELS, ANGLE_MAP_SPACING)
-        phi, _ = best_angle(self.coefficients(depth, order % w, order // w))
+        phi = self.best_angles(self.coefficients(depth, order % w, order // w))
         known = np.zeros(depth.shape, bool)
         angles = np.zeros(depth.shape, np.float32)
         known.reshape(-1)[order] = True
@@ -230,8 +249,9 @@ class EquiPlanner(Planner):
             return GraspPlan(grasp, source="explore", sampled=True)
         index = int(rng.choice(q.size, p=boltzmann(q.reshape(-1), tau)))
         c = self.coefficients(depth, np.array([index % w]), np.array([index // w]))
-        q_phi = fourier_q(c, ANGLE_GRID)[0].numpy().astype(np.float64)
-        angle = float(ANGLE_GRID[int(rng.choice(q_phi.size, p=boltzmann(q_phi, tau)))])
+        grid = self.model.net.angles()
+        q_phi = fourier_q(c, grid)[0].numpy().astype(np.float64)
+        angle = float(grid[int(rng.choice(q_phi.size, p=boltzmann(q_phi, tau)))])
         probability = boltzmann(q.reshape(-1), tau).reshape(q.shape).astype(np.float32)
         return GraspPlan(Grasp.from_index(index, angle, w), probability, sampled=True)
 

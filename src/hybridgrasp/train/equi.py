@@ -29,7 +29,7 @@ import torch
 
 from hybridgrasp.config import RUN_OPTIONS, RunOptions, Validated, require_choice, require_int, require_positive
 from hybridgrasp.policies.equi import EquiModel, EquiNetConfig, EquiPlanner, candidates, crops, model_config
-from hybridgrasp.policies.equi_nets import ANGLE_GRID, fourier_q
+from hybridgrasp.policies.equi_nets import fourier_q
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.seeds import DEVELOPMENT_CLUTTER
 from hybridgrasp.sim.config import SceneConfig, SimConfig
@@ -140,8 +140,9 @@ def hpg_loss(model: EquiModel, items: list[Transition], floor: float) -> dict[st
     logits = model.pixel_values(x).reshape(n, -1)
     mask = torch.as_tensor(np.stack([candidates(t.depth, floor) for t in items])).reshape(n, -1)
     log_p = torch.log_softmax(logits.masked_fill(~mask, -1e9), dim=1)[torch.arange(n), v * x.shape[-1] + u]
-    grid = fourier_q(model.angle_coefficients(c), ANGLE_GRID)
-    at = torch.round((angle + math.pi / 2) / (math.pi / len(ANGLE_GRID))).long() % len(ANGLE_GRID)
+    angles = model.net.angles()
+    grid = fourier_q(model.angle_coefficients(c), angles)
+    at = torch.round((angle + math.pi / 2) / (math.pi / len(angles))).long() % len(angles)
     log_phi = torch.log_softmax(grid, dim=1)[torch.arange(n), at]
     std = reward.std() if n > 1 else torch.tensor(0.0)
     advantage = (reward - reward.mean()) / std if std > 0 else torch.zeros_like(reward)
