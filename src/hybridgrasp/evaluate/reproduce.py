@@ -36,6 +36,8 @@ class Scale:
     fraction of pg_iterations)."""
     recipe: str = "paper"
     """The recipe a reproduction at this scale uses unless --recipe names another."""
+    equi_grasps: int = 0
+    """Own grasps the equivariant learner learns from (clutter reproductions only)."""
     shows: str = ""
     """What a report at this scale can and cannot show, said in the report."""
 
@@ -90,12 +92,13 @@ PIPELINES = {
 CLUTTER_SIZES = {
     # A clutter round is about five attempts, and its rollouts cost twice a single grasp's: fewer rounds.
     "smoke": {"collect_episodes": 24, "pg_iterations": 20, "pg_batch": 2, "eval_every": 10, "eval_episodes": 4,
-              "trials": (6,), "seeds": 2},
+              "trials": (6,), "seeds": 2, "equi_grasps": 30},
+    # The equivariant learner's 500 own grasps take about 7 minutes on 2 cores (`hybridgrasp bench equi`).
     "quick": {"collect_episodes": 300, "pg_iterations": 100, "pg_batch": 4, "eval_every": 25, "eval_episodes": 8,
-              "trials": (50,), "seeds": 2},
+              "trials": (50,), "seeds": 2, "equi_grasps": 500},
     # A first phase of 500 offline iterations (200 scored 8 points less GSR: docs/results.md), 150 online on top.
     "paper": {"collect_episodes": 1200, "pg_iterations": 650, "pretrain_iterations": 500, "pg_batch": 8,
-              "eval_every": 50, "eval_episodes": 16, "trials": (100,), "seeds": 5},
+              "eval_every": 50, "eval_episodes": 16, "trials": (100,), "seeds": 5, "equi_grasps": 1500},
 }
 """Per scale, the sizes that differ when the scene is a clutter round (``--sim.scene.layout pile|packed``): rounds
 collected, H-PG's iterations (and of them offline, where the recipe has an offline first phase) and rounds per
@@ -104,7 +107,12 @@ online iteration, rounds per evaluation."""
 TEACHERS = ("heuristic", "search")
 """Planners a reproduction may collect its training rounds with (``--teacher``)."""
 LEARNERS = ("ggcnn", "vpg", "hpg")
-"""The methods a reproduction trains, each evaluated from its run directory <out>/<name>."""
+"""The methods a reproduction trains, each evaluated from its run directory <out>/<name>; a clutter reproduction
+also trains the equivariant learner (``learners``)."""
+
+
+def learners(cfg) -> tuple[str, ...]:
+    return (*LEARNERS, "equi") if cfg.clutter else LEARNERS
 
 HELD_OUT = {"random-train": "random-test"}
 """The evaluation side of an object set that has one (``DIR:train``'s is ``DIR:test``)."""
@@ -237,7 +245,14 @@ def _stages(cfg: ReproduceConfig) -> dict:
                     "sim": sim, "threads": cfg.threads, **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
-    compared = (f"{m}={out / m}" if m in LEARNERS else m for m in strip_methods(cfg))
+    if cfg.clutter:  # from scratch, on its own grasps in the training objects' rounds
+        from hybridgrasp.train.equi import TrainEquiConfig, train_equi
+
+        results["equi"] = run_stage(out, "equi", lambda: train_equi(TrainEquiConfig(
+            out=out / "equi", objects=cfg.objects, grasps=s.equi_grasps, seed=cfg.seed + 1, sim=sim,
+            snapshot_every=max(1, s.equi_grasps // 5), resume=(out / "equi").exists(), progress=cfg.progress,
+            threads=cfg.threads)))
+    compared = (f"{m}={out / m}" if m in learners(cfg) else m for m in strip_methods(cfg))
     methods = ("random", *(("highest",) if cfg.clutter else ()), "oracle", *compared)
     results["evaluate"] = run_stage(out, "evaluate", lambda: evaluate(EvaluateConfig(
         policy=methods, trials=s.trials, seeds=s.seeds, objects=cfg.test_objects,
@@ -250,7 +265,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
 def strip_methods(cfg: ReproduceConfig) -> tuple[str, ...]:
     """The planners the report compares, beside its references, and the rows of a clutter report's one-round strip
     (figure 5): the teacher first where it is not the heuristic (a row in any case), then the learners."""
-    return (*(() if cfg.teacher == "heuristic" else (cfg.teacher,)), "heuristic", *LEARNERS)
+    return (*(() if cfg.teacher == "heuristic" else (cfg.teacher,)), "heuristic", *learners(cfg))
 
 
 def _figures(cfg: ReproduceConfig) -> dict:
@@ -280,7 +295,8 @@ def _figures(cfg: ReproduceConfig) -> dict:
     return {"figure3": "figure3.png", "figure4": "figure4.png", "figure5": "figure5.png"}
 
 
-LABELS = {"heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg": "H-PG", "random": "random",
+LABELS = {"equi": "equivariant learner",
+          "heuristic": "Heuristic", "ggcnn": "GGCNN", "vpg": "Vanilla-PG", "hpg": "H-PG", "random": "random",
           "oracle": "oracle", "highest": "highest point", "search": "search (privileged look-ahead)"}
 
 
@@ -407,6 +423,8 @@ Command: `hybridgrasp reproduce --scale {cfg.scale} --recipe {cfg.recipe} --teac
 
 {chr(10).join(_clutter_lines(results["evaluate"]))}
 
+{_equi_line(results, s)}
+
 GSR: successful grasps / attempts; DR: objects cleared / objects placed. The oracle reads the segmentation (the
 least occluded object): privileged, not an upper bound. One training run per learned method: the spread between
 training runs is not in these numbers (docs/clutter.md). Per object and per seed: `evaluate/table.md`,
@@ -435,6 +453,18 @@ methods round by round).
 grasps for GGCNN), GGCNN {s.ggcnn_epochs} epochs, H-PG and Vanilla-PG {s.pg_iterations} iterations ({s.pg_batch}
 rounds per online iteration), {_recipe_line(cfg, s)}
 """
+
+
+def _equi_line(results: dict, s: Scale) -> str:
+    """Where the equivariant learner stands against the heuristic, on the same rounds."""
+    cells = {c["method"]: c["clutter"] for c in results["evaluate"]["cells"]}
+    if "equi" not in cells or "heuristic" not in cells:
+        return ""
+    gap = {k: 100 * (cells["equi"][k]["mean"] - cells["heuristic"][k]["mean"]) for k in ("gsr", "dr")}
+    return (f"The equivariant learner learnt from {results['equi']['grasps']} of its own grasps, from scratch, in "
+            f"{results['equi']['train_seconds'] / 60:.1f} min (`hybridgrasp train equi`; the shipped checkpoint "
+            f"learnt from 1500): {gap['gsr']:+.1f} points of GSR and {gap['dr']:+.1f} of DR against the heuristic "
+            f"on these rounds. Its training grasps: `equi/curve.png`.")
 
 
 def _teacher_line(cfg: ReproduceConfig) -> str:
