@@ -16,7 +16,9 @@ from hybridgrasp.config import require_int, to_jsonable
 from hybridgrasp.datasets.parquet import (
     FromLogs,
     ShardWriter,
+    listed_files,
     logged_episodes,
+    new_dataset,
     probe_label_text,
     sources_of,
     write_card,
@@ -78,11 +80,17 @@ def _camera_for(env: dict):
 
 
 def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
+    """Write the Parquet files and dataset.json into --out (refused where it holds a dataset, unless --overwrite:
+    ``new_dataset``); returns the dataset card."""
+    with new_dataset(cfg.out, cfg.overwrite) as out:
+        return _build_ggcnn_dataset(cfg, out)
+
+
+def _build_ggcnn_dataset(cfg: GGCNNDatasetConfig, out: Path) -> dict:
     """Write the Parquet files and dataset.json; returns the dataset card."""
     start = time.perf_counter()
-    cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
-    shards = {k: ShardWriter(cfg.out, k, cfg.rows_per_file) for k in ("train", "val")}
+    shards = {k: ShardWriter(out, k, cfg.rows_per_file) for k in ("train", "val")}
     counts: dict[str, Counter] = {"train": Counter(), "val": Counter()}
     shape, episodes, taken, capped, relabelled = None, 0, 0, False, 0
     for source, episode in logged_episodes(sources, cfg.progress, "dataset ggcnn", seen, cfg.max_episodes,
@@ -128,7 +136,7 @@ def build_ggcnn_dataset(cfg: GGCNNDatasetConfig) -> dict:
             "per_object": {k: dict(sorted(v.items())) for k, v in counts.items()},
             "columns": COLUMNS,
             "config": to_jsonable(cfg)}
-    return write_card(cfg.out, card, start, seen)
+    return write_card(out, card, start, seen)
 
 
 @dataclass(frozen=True)
@@ -183,21 +191,26 @@ class SparseTargets:
 def read_ggcnn_split(data: Path, split: str) -> tuple[np.ndarray, SparseTargets]:
     """Depth (N, H, W) and targets (N rows of 4 maps, H x W, kept sparse) of one split, from every
     ``<split>-*.parquet`` file."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
-    files = sorted(data.glob(f"{split}-*.parquet"))
+    files = listed_files(data, f"{split}-*.parquet")
     if not files:
         return np.zeros((0, 1, 1), np.float32), SparseTargets.from_dense(np.zeros((0, 4, 1, 1), np.float32))
     depth, targets = [], []
     for f in files:
-        table = pq.read_table(f)
-        h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
+        try:
+            table = pq.read_table(f, columns=["image_height", "image_width", "depth", *MAPS])
+            h, w = table.column("image_height")[0].as_py(), table.column("image_width")[0].as_py()
 
-        def column(name: str, table=table, h=h, w=w) -> np.ndarray:
-            return table.column(name).combine_chunks().flatten().to_numpy().reshape(-1, h, w)
+            def column(name: str, table=table, h=h, w=w) -> np.ndarray:
+                return table.column(name).combine_chunks().flatten().to_numpy().reshape(-1, h, w)
 
-        depth.append(column("depth").astype(np.float32))
-        targets.append(SparseTargets.from_dense(np.stack([column(k) for k in MAPS], axis=1)))
+            depth.append(column("depth").astype(np.float32))
+            targets.append(SparseTargets.from_dense(np.stack([column(k) for k in MAPS], axis=1)))
+        except (OSError, KeyError, IndexError, ValueError, pa.ArrowException) as exc:
+            raise UserError(f"{f} is not a GGCNN dataset file ({str(exc).splitlines()[0]}): build it with "
+                            "`dataset ggcnn`") from None
     return np.concatenate(depth), SparseTargets.concatenate(targets)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -10,6 +11,7 @@ import numpy as np
 from tyro.conf import Positional
 
 from hybridgrasp.config import Validated, require_int
+from hybridgrasp.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -26,6 +28,8 @@ class FromLogs(Validated):
     probe_labels: bool = False
     """Relabel each failed grasp that a look-ahead planner probed with the first of its probes that lifted an
     object (a success; `collect --policy dagger`'s logs: the teacher's label at the learner's state)."""
+    overwrite: bool = False
+    """Replace an existing --out whole (built beside it, then swapped in); without it an existing --out is refused."""
     progress: bool = True
     """Show a progress bar on stderr."""
     json: bool = False
@@ -146,13 +150,68 @@ def sources_of(logs) -> list[dict]:
     return out
 
 
+@contextlib.contextmanager
+def new_dataset(out: Path, overwrite: bool):
+    """A folder to build a dataset in, beside ``out``; on success it becomes ``out`` (an existing ``out`` is
+    refused unless ``overwrite``: then it is renamed away and removed once the new one is in place), on failure
+    it is removed, so nothing is mixed into an old dataset and nothing blocks the corrected rerun. A crash between
+    the two renames leaves the old dataset as ``.NAME.replaced`` and the new as ``.NAME.building``, which the next
+    run names."""
+    import shutil
+
+    out = Path(out)
+    if out.is_file() or out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file, not a folder")
+    if out.is_dir() and any(out.iterdir()) and not overwrite:
+        raise UserError(f"--out {out} already holds a dataset: choose another --out, or pass --overwrite to replace it")
+    building, replaced = out.parent / f".{out.name}.building", out.parent / f".{out.name}.replaced"
+    if replaced.exists() and not out.exists():
+        raise UserError(f"an interrupted --overwrite left the old dataset in {replaced} and the new one in {building}: "
+                        f"rename the one to keep to {out}")
+    shutil.rmtree(replaced, ignore_errors=True)  # the swap had finished: only its removal was cut short
+    shutil.rmtree(building, ignore_errors=True)  # never a whole dataset: a build that was killed
+    try:
+        building.mkdir(parents=True)
+    except (FileExistsError, NotADirectoryError):
+        raise UserError(f"cannot create --out {out}: a parent of it is a file") from None
+    try:
+        yield building
+    except BaseException:
+        shutil.rmtree(building, ignore_errors=True)
+        raise
+    if out.exists():
+        out.rename(replaced)
+    building.rename(out)
+    shutil.rmtree(replaced, ignore_errors=True)
+
+
+def listed_files(directory: str | Path, pattern: str) -> list[str]:
+    """The Parquet files of a dataset: those its ``dataset.json`` names (so a stray file is never read in), or
+    for a card from before the list, every file matching ``pattern``."""
+    import fnmatch
+    import json
+
+    from hybridgrasp import storage
+
+    card = f"{str(directory).rstrip('/')}/dataset.json"
+    try:
+        with storage.open_binary(card) as f:
+            names = json.loads(f.read()).get("file_names")
+    except (OSError, ValueError, UserError):
+        names = None
+    if names is None:
+        return storage.list_files(directory, pattern)
+    return [f"{str(directory).rstrip('/')}/{n}" for n in names if fnmatch.fnmatch(n, pattern)]
+
+
 def write_card(out: Path, card: dict, start: float, seen: dict[str, set[str]]) -> dict:
     """Write ``dataset.json`` beside the Parquet files (with ``object_sets``: the objects of each set the
     episodes read held); the card plus build time and episodes per second."""
     import json
     import time
 
-    card = {**card, "object_sets": {k: sorted(v) for k, v in sorted(seen.items())}}
+    card = {**card, "object_sets": {k: sorted(v) for k, v in sorted(seen.items())},
+            "file_names": sorted(p.name for p in Path(out).glob("*.parquet"))}
     (out / "dataset.json").write_text(json.dumps(card, indent=2) + "\n")
     elapsed = time.perf_counter() - start
     episodes = card["episodes_read"]

@@ -11,7 +11,9 @@ from hybridgrasp.config import to_jsonable
 from hybridgrasp.datasets.parquet import (
     FromLogs,
     ShardWriter,
+    listed_files,
     logged_episodes,
+    new_dataset,
     probe_label_text,
     sources_of,
     write_card,
@@ -33,10 +35,16 @@ class PGDatasetConfig(FromLogs):
 
 
 def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
+    """Write the Parquet files and dataset.json into --out (refused where it holds a dataset, unless --overwrite:
+    ``new_dataset``); returns the dataset card."""
+    with new_dataset(cfg.out, cfg.overwrite) as out:
+        return _build_pg_dataset(cfg, out)
+
+
+def _build_pg_dataset(cfg: PGDatasetConfig, out: Path) -> dict:
     start = time.perf_counter()
-    cfg.out.mkdir(parents=True, exist_ok=True)
     sources, seen = sources_of(cfg.logs), {}
-    shard, shape, episodes, relabelled = ShardWriter(cfg.out, "batch", cfg.rows_per_file), None, 0, 0
+    shard, shape, episodes, relabelled = ShardWriter(out, "batch", cfg.rows_per_file), None, 0, 0
     for source, episode in logged_episodes(sources, cfg.progress, "dataset pg", seen, cfg.max_episodes,
                                               cfg.probe_labels):
         episodes += 1
@@ -62,7 +70,7 @@ def build_pg_dataset(cfg: PGDatasetConfig) -> dict:
             "probe_labelled": relabelled if cfg.probe_labels else None,
             "rows": shard.rows, "image_size": list(shape), "files": shard.files, "columns": COLUMNS,
             "config": to_jsonable(cfg)}
-    return write_card(cfg.out, card, start, seen)
+    return write_card(out, card, start, seen)
 
 
 def read_pg_rows(directory: str | Path, columns: tuple[str, ...] = ("pixel", "angle", "reward", "episode")) -> dict:
@@ -70,7 +78,7 @@ def read_pg_rows(directory: str | Path, columns: tuple[str, ...] = ("pixel", "an
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    files = storage.list_files(directory, "batch-*.parquet")
+    files = listed_files(directory, "batch-*.parquet")
     if not files:
         raise UserError(f"{directory} holds no batch-*.parquet files (build them with `dataset pg`)")
     try:

@@ -158,9 +158,13 @@ def _dataset(data: Path) -> dict:
     """The card of a `dataset ggcnn` directory; one-line errors for anything else."""
     if not (data / "dataset.json").is_file():
         raise UserError(f"{data} is not a GGCNN dataset (no dataset.json; build one with `dataset ggcnn`)")
-    card = json.loads((data / "dataset.json").read_text())
-    if card.get("kind") != "ggcnn":
-        raise UserError(f"{data} is a {card.get('kind')!r} dataset, not a GGCNN one")
+    try:
+        card = json.loads((data / "dataset.json").read_text())
+    except json.JSONDecodeError:
+        raise UserError(f"{data / 'dataset.json'} is not valid JSON") from None
+    if not isinstance(card, dict) or card.get("kind") != "ggcnn":
+        raise UserError(f"{data} is a {card.get('kind') if isinstance(card, dict) else None!r} dataset, not a "
+                        "GGCNN one")
     return card
 
 
