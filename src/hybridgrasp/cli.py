@@ -117,7 +117,57 @@ def _config(command: Command, args: list[str]):
     cls = _load(command.config)
     name = _flag(args, "--recipe") if command.presets else None
     default = _load(command.presets)(cls, name) if name is not None else None
-    return tyro.cli(cls, args=args, default=default, prog="hybridgrasp " + " ".join(command.words))
+    return parse(cls, args, "hybridgrasp " + " ".join(command.words), default)
+
+
+def parse(cls, args: list[str], prog: str, default=None):
+    """tyro's parse of ``args`` into ``cls``; an option it cannot parse is a ``UserError`` of one line (tyro's
+    own message, out of the box it draws), ``--help`` is printed as tyro prints it."""
+    import contextlib
+    import io
+
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(cls, args=args, default=default, prog=prog)
+    except SystemExit as exc:
+        if not exc.code:
+            sys.stderr.write(captured.getvalue())
+            raise
+        raise UserError(_parse_error(captured.getvalue())) from None
+
+
+def _parse_error(box: str) -> str:
+    """The first paragraph of tyro's error box as one line: 'Error parsing --x: ...', 'Unrecognized options ...'."""
+    text, started = [], False
+    for raw in box.splitlines():
+        if raw.lstrip().startswith(("╭", "╰")):  # the box's top (its title) and bottom
+            continue
+        line = raw.strip(" │─\t")
+        if not line or set(line) <= set("─ "):
+            if started:
+                break
+            continue
+        started = True
+        text.append(line)
+    return " ".join(text) or "could not parse the options (see --help)"
+
+
+def error_line(exc: BaseException) -> str:
+    """One line for a user's error: the message, or for an operating-system error the path and its cause in words
+    (a parent that is a file, a full disk, a refused permission) instead of Python's ``[Errno N]`` text."""
+    import errno
+
+    if isinstance(exc, OSError) and not isinstance(exc, UserError) and exc.strerror:
+        causes = {errno.ENOTDIR: "a parent of it is a file, not a folder", errno.EISDIR: "it is a folder",
+                  errno.ENOSPC: "the disk is full", errno.EACCES: "permission denied",
+                  errno.ENOENT: "no such file or folder", errno.EROFS: "the file system is read-only"}
+        cause = causes.get(exc.errno, exc.strerror.lower())
+        if exc.errno == errno.EEXIST and exc.filename and os.path.isfile(exc.filename):
+            cause = "a file stands where a folder is needed"
+        return f"{exc.filename}: {cause}" if exc.filename else cause
+    text = str(exc)
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def script(config: type, runner, argv: list[str] | None = None) -> int:
@@ -126,11 +176,11 @@ def script(config: type, runner, argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         with deferred_validation():
-            cfg = tyro.cli(config, args=argv, prog=os.path.basename(sys.argv[0]))
+            cfg = parse(config, argv, os.path.basename(sys.argv[0]))
         validate_tree(cfg)
         result, text = runner(cfg)
     except (UserError, ValueError, OSError) as exc:
-        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        print(f"error: {error_line(exc)}", file=sys.stderr)
         return 2
     if getattr(cfg, "json", False):
         print(json.dumps(result))
@@ -179,8 +229,7 @@ def _main(argv: list[str] | None) -> int:
         validate_tree(config)
         result, text = _load(command.runner)(config)
     except (UserError, ValueError, OSError) as exc:
-        message = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        print(f"hybridgrasp: error: {message}", file=sys.stderr)
+        print(f"hybridgrasp: error: {error_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("hybridgrasp: interrupted", file=sys.stderr)

@@ -69,13 +69,34 @@ def open_binary(location: str | Path):
     fs, path = filesystem(str(location))
     try:
         return fs.open(path, "rb")
-    except FileNotFoundError:
+    except FileNotFoundError as exc:
+        if (cause := connection_cause(exc)) is not None:  # fsspec's HTTP reports a refused connection so
+            raise UserError(f"cannot reach {location}: {cause}") from None
         raise UserError(f"{location} does not exist") from None
     except IsADirectoryError:
         raise UserError(f"{location} is a directory, not a file") from None
     except OSError as exc:
         raise UserError(f"cannot open {location}: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") \
             from None
+
+
+def connection_cause(exc: BaseException) -> str | None:
+    """Why a URL could not be reached, where the error that says "not found" was caused by the network (a refused
+    connection, an unknown host, a time-out); None where it really was not there."""
+    seen = exc.__cause__ or exc.__context__
+    while seen is not None:
+        if isinstance(seen, ConnectionRefusedError):
+            return "the connection was refused (is a server listening there?)"
+        if isinstance(seen, TimeoutError):
+            return "the connection timed out"
+        text = type(seen).__name__
+        if "ClientConnector" in text or "DNS" in text or "gaierror" in text:
+            inner = seen.__cause__ or getattr(seen, "os_error", None)
+            if isinstance(inner, ConnectionRefusedError) or "refused" in str(seen).lower():
+                return "the connection was refused (is a server listening there?)"
+            return f"the host cannot be reached ({str(seen).splitlines()[0]})"
+        seen = seen.__cause__ or seen.__context__
+    return None
 
 
 def size(location: str | Path) -> int:

@@ -163,6 +163,17 @@ def check_unseen_objects(cfg: EvaluateConfig, methods: list[Method]) -> None:
                             "objects, or pass --allow-seen-objects (as the paper's Table 1 protocol does)")
 
 
+def check_planners(cfg: EvaluateConfig, methods: list[Method]) -> None:
+    """Build each method's planner once before anything is written: an unknown name, a missing checkpoint or one
+    of another architecture is refused while --out is still untouched."""
+    from hybridgrasp.policies.base import PlannerContext, make_planner
+    from hybridgrasp.sim.world import make_camera
+
+    camera = make_camera(cfg.sim)
+    for m in methods:
+        make_planner(m.policy, PlannerContext(camera, cfg.sim.gripper, m.checkpoint, sample=cfg.sample))
+
+
 def _log_seeds(path: Path) -> set[int]:
     from hybridgrasp.logs.reader import command_config
 
@@ -179,6 +190,7 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     if len({m.label for m in methods}) != len(methods):
         raise UserError("two methods share a label: name them LABEL:NAME=RUN")
     check_unseen_objects(cfg, methods)
+    check_planners(cfg, methods)
     used = {s for n in cfg.trials for s in cfg.seed_values(n)}
     for m in methods:
         overlap = used & training_seeds(m)

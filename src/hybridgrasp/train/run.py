@@ -62,12 +62,28 @@ def save_training_state(run: Path, optimizer: torch.optim.Optimizer, state: dict
 
 
 def load_training_state(run: Path, optimizer: torch.optim.Optimizer) -> dict:
+    """The JSON training state of a checkpoint, its optimizer restored; a missing, corrupt or mismatched file is
+    a one-line error naming it."""
+    from safetensors import SafetensorError
     from safetensors.torch import load_file
 
     if not (run / STATE).is_file() or not (run / OPTIMIZER).is_file():
         raise UserError(f"cannot resume {run}: no {STATE} and {OPTIMIZER} (was it ever checkpointed?)")
-    state = json.loads((run / STATE).read_text())
-    restore_optimizer(optimizer, load_file(str(run / OPTIMIZER)), state.pop("optimizer"))
+    try:
+        state = json.loads((run / STATE).read_text())
+        meta = state.pop("optimizer")
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, KeyError, TypeError):
+        raise UserError(f"cannot resume {run}: {run / STATE} is not a training state (corrupt JSON)") from None
+    try:
+        tensors = load_file(str(run / OPTIMIZER))
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise UserError(f"cannot resume {run}: {run / OPTIMIZER} is not a readable safetensors file "
+                        f"({str(exc).splitlines()[0]})") from None
+    try:
+        restore_optimizer(optimizer, tensors, meta)
+    except (KeyError, ValueError, TypeError, RuntimeError) as exc:
+        raise UserError(f"cannot resume {run}: {run / OPTIMIZER} does not fit this run's optimizer "
+                        f"({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
     return state
 
 
