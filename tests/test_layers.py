@@ -7,7 +7,7 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "hybridgrasp"
 LAYERS = (
-    ("errors", "config", "_version"),
+    ("errors", "config", "_version", "seeds"),
     ("storage",),
     ("sim",),
     ("logs",),

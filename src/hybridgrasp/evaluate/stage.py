@@ -190,13 +190,13 @@ def evaluate(cfg: EvaluateConfig) -> dict:
     if len({m.label for m in methods}) != len(methods):
         raise UserError("two methods share a label: name them LABEL:NAME=RUN")
     check_unseen_objects(cfg, methods)
-    check_planners(cfg, methods)
     used = {s for n in cfg.trials for s in cfg.seed_values(n)}
     for m in methods:
         overlap = used & training_seeds(m)
         if overlap:
             raise UserError(f"evaluation seeds {sorted(overlap)} were used to train {m.label}: "
                             "pick another --seed-base")
+    check_planners(cfg, methods)
     planned = []
     if cfg.final:
         from hybridgrasp.evaluate.ledger import check_new, planned_entries

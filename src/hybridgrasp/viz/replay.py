@@ -24,14 +24,14 @@ class VizConfig(Validated):
     spawn: bool = False
     """Open a Rerun viewer."""
     serve: bool = False
-    """Serve the recording over gRPC for a native viewer to connect to."""
+    """Serve the recording over gRPC (on --bind, port --port) for a native viewer to connect to, until Ctrl-C."""
     web: bool = False
     """Serve the Rerun web viewer with the recording over HTTP (no display needed; open the printed URL in a
     browser, through `ssh -L` from another machine); Ctrl-C stops it. Also takes .rrd files (`train --rerun`)."""
     port: int = 9090
-    """--web: the web viewer's HTTP port; the recording's gRPC proxy uses the next one."""
+    """--web: the web viewer's HTTP port, the recording's gRPC proxy on the next one; --serve: the gRPC port."""
     bind: str = "127.0.0.1"
-    """--web: the address to listen on (127.0.0.1: this machine only; 0.0.0.0: every interface)."""
+    """--web, --serve: the address to listen on (127.0.0.1: this machine only; 0.0.0.0: every interface)."""
     png: Path | None = None
     """Also write the same content as PNG figures into this directory (one per episode)."""
     json: bool = False
@@ -68,8 +68,6 @@ def _sink(cfg, save: Path | None = None):
             rec.save(str(save), default_blueprint=blueprint)
         elif cfg.spawn:
             rec.spawn(default_blueprint=blueprint)
-        elif cfg.serve:
-            rec.serve_grpc(default_blueprint=blueprint)
 
     return sink
 
@@ -81,12 +79,12 @@ def show(cfg, columns: dict[str, list]) -> dict:
         from hybridgrasp.viz.png import write_pngs
 
         result["png"] = [str(p) for p in write_pngs(columns, cfg.png)]
-    if cfg.save is not None or cfg.spawn or cfg.serve:
+    if cfg.save is not None or cfg.spawn:
         from hybridgrasp.viz.rerun_log import record
 
         result["steps"] = record(columns, _sink(cfg, cfg.save))
         result["rrd"] = str(cfg.save) if cfg.save else None
-    if cfg.web:
+    if cfg.web or cfg.serve:
         import tempfile
 
         from hybridgrasp.viz.rerun_log import record
@@ -96,7 +94,8 @@ def show(cfg, columns: dict[str, list]) -> dict:
             result["steps"] = record(columns, lambda rec, blueprint: rec.connect_grpc(url, default_blueprint=blueprint))
 
         with tempfile.TemporaryDirectory(prefix="hybridgrasp-web-") as tmp:
-            result["web"] = serve(send, cfg.bind, cfg.port, Path(tmp) / "rerun.log")
+            result["web" if cfg.web else "serve"] = serve(send, cfg.bind, cfg.port, Path(tmp) / "rerun.log",
+                                                          web=cfg.web)
     return result
 
 
@@ -145,13 +144,13 @@ class CompareConfig(Validated):
     spawn: bool = False
     """Open a Rerun viewer."""
     serve: bool = False
-    """Serve the recording over gRPC."""
+    """Serve the recording over gRPC (on --bind, port --port) until Ctrl-C."""
     web: bool = False
     """Serve the Rerun web viewer with the recording over HTTP; Ctrl-C stops it."""
     port: int = 9090
-    """--web: the web viewer's HTTP port; the recording's gRPC proxy uses the next one."""
+    """--web: the web viewer's HTTP port, the recording's gRPC proxy on the next one; --serve: the gRPC port."""
     bind: str = "127.0.0.1"
-    """--web: the address to listen on."""
+    """--web, --serve: the address to listen on."""
     png: Path | None = None
     """Also write PNG figures (one per seed) and a Figure 5 grid (one row per object) into this directory."""
     json: bool = False

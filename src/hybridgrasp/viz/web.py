@@ -35,28 +35,47 @@ def rerun_binary() -> Path:
 
 
 def check_free(bind: str, port: int) -> None:
-    """A one-line error unless ``port`` can be listened on at ``bind``."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    """A one-line error unless ``port`` can be listened on at ``bind`` (IPv4 or IPv6), naming the real cause: an
+    address that is not one, one that is not this machine's, or a port in use."""
+    import errno
+
+    try:
+        family, *_, address = socket.getaddrinfo(bind, port, type=socket.SOCK_STREAM,
+                                                  flags=socket.AI_NUMERICHOST)[0]
+    except socket.gaierror:
+        raise UserError(f"--bind {bind} is not an IP address (give one of this machine's, such as 127.0.0.1, "
+                        "::1 or 0.0.0.0)") from None
+    with socket.socket(family, socket.SOCK_STREAM) as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # a closed viewer's TIME_WAIT is no obstacle
         try:
-            s.bind((bind, port))
+            s.bind(address)
         except OSError as exc:
-            raise UserError(f"port {port} on {bind} is in use or not allowed ({exc.strerror}): choose another "
-                            "with --port") from None
+            if exc.errno == errno.EADDRNOTAVAIL:
+                raise UserError(f"--bind {bind} is not an address of this machine") from None
+            if exc.errno == errno.EADDRINUSE:
+                raise UserError(f"port {port} on {bind} is in use: choose another with --port") from None
+            raise UserError(f"cannot listen on {bind} port {port}: {exc.strerror}") from None
 
 
 def proxy_url(bind: str, grpc_port: int) -> str:
     """Where an SDK (and the viewer) reach the recording's gRPC proxy."""
-    return f"rerun+http://{_local(bind)}:{grpc_port}/proxy"
+    return f"rerun+http://{_host(bind)}:{grpc_port}/proxy"
 
 
 def viewer_url(bind: str, web_port: int, grpc_port: int) -> str:
     source = urllib.parse.quote(proxy_url(bind, grpc_port), safe="")
-    return f"http://{_local(bind)}:{web_port}/?url={source}"
+    return f"http://{_host(bind)}:{web_port}/?url={source}"
 
 
 def _local(bind: str) -> str:
-    return "127.0.0.1" if bind in ("0.0.0.0", "localhost") else bind
+    """The address to connect to a server listening on ``bind``."""
+    return {"0.0.0.0": "127.0.0.1", "localhost": "127.0.0.1", "::": "::1"}.get(bind, bind)
+
+
+def _host(bind: str) -> str:
+    """``_local`` as a URL's host (an IPv6 address in brackets)."""
+    local = _local(bind)
+    return f"[{local}]" if ":" in local else local
 
 
 def _wait_listening(process: subprocess.Popen, bind: str, ports: tuple[int, ...], log: Path) -> None:
@@ -104,21 +123,40 @@ def start(bind: str, port: int, log: Path) -> tuple[subprocess.Popen, str]:
     return process, viewer_url(bind, port, port + 1)
 
 
+def start_grpc(bind: str, port: int, log: Path) -> tuple[subprocess.Popen, str]:
+    """The rerun binary's gRPC server alone (``--serve``) on ``bind:port``, listening; the process and the URL a
+    native viewer connects to (the SDK's own ``serve_grpc`` listens on every interface, whatever is asked)."""
+    binary = rerun_binary()
+    check_free(bind, port)
+    with open(log, "wb") as out:
+        process = subprocess.Popen([str(binary), "--serve-grpc", "--bind", bind, "--port", str(port)],
+                                   stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                   start_new_session=True)
+    try:
+        _wait_listening(process, bind, (port,), log)
+    except BaseException:
+        stop(process)
+        raise
+    return process, proxy_url(bind, port)
+
+
 def _interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
 
-def serve(send, bind: str, port: int, log: Path) -> dict:
-    """Start the viewer, ``send(proxy_url)`` the recording to it, and serve until Ctrl-C or SIGTERM (or the
-    viewer exits), printing where to point a browser."""
+def serve(send, bind: str, port: int, log: Path, web: bool = True) -> dict:
+    """Start the web viewer (or, ``web=False``, the gRPC server alone), ``send(proxy_url)`` the recording to it,
+    and serve until Ctrl-C or SIGTERM (or the server exits), printing where to connect."""
     previous = signal.signal(signal.SIGTERM, _interrupt)
-    process, url = None, viewer_url(bind, port, port + 1)
+    grpc = port + 1 if web else port
+    process, url = None, viewer_url(bind, port, grpc) if web else proxy_url(bind, port)
     try:  # everything after the viewer starts is inside: an interrupt at any point still stops it
-        process, url = start(bind, port, log)
-        send(proxy_url(bind, port + 1))
-        print(f"viz --web: open {url}\n  from another machine: ssh -L {port}:localhost:{port} -L {port + 1}:"
-              f"localhost:{port + 1} USER@THIS_HOST, then open the same address there\n  Ctrl-C stops the viewer",
-              flush=True)
+        process, url = start(bind, port, log) if web else start_grpc(bind, port, log)
+        send(proxy_url(bind, grpc))
+        tunnel = f"-L {port}:localhost:{port} -L {grpc}:localhost:{grpc}" if web else f"-L {port}:localhost:{port}"
+        what = f"viz --web: open {url}" if web else f"viz --serve: connect a viewer with `rerun {url}`"
+        print(f"{what}\n  from another machine: ssh {tunnel} USER@THIS_HOST, then the same there\n"
+              f"  Ctrl-C stops it", flush=True)
         while process.poll() is None:
             time.sleep(0.5)
     except KeyboardInterrupt:
@@ -127,8 +165,8 @@ def serve(send, bind: str, port: int, log: Path) -> dict:
         if process is not None:
             stop(process)
         signal.signal(signal.SIGTERM, previous)
-    print("viz --web: stopped", file=sys.stderr, flush=True)
-    return {"url": url, "port": port, "grpc_port": port + 1, "bind": bind}
+    print(f"viz --{'web' if web else 'serve'}: stopped", file=sys.stderr, flush=True)
+    return {"url": url, "port": port, "grpc_port": grpc, "bind": bind}
 
 
 def send_rrds(paths: list[Path]):
