@@ -29,12 +29,38 @@ IN_FLIGHT = 4
 CHECKPOINT_FILES = ("config.json", "model.safetensors")
 
 
+MIN_RAY = (2, 52)
+"""The first Ray release with token authentication: before it anyone who reaches a Ray node's ports can run code
+in it (its services move pickled objects)."""
+
+
 def import_ray():
     try:
         import ray
     except ImportError:
         raise UserError("--backend ray needs Ray: pip install -e '.[ray]'") from None
+    version = tuple(int(p) for p in ray.__version__.split(".")[:2] if p.isdigit())
+    if version < MIN_RAY:
+        raise UserError(f"--backend ray needs Ray {'.'.join(map(str, MIN_RAY))} or newer (token authentication); "
+                        f"this is {ray.__version__}: pip install -U 'ray>=2.52'")
     return ray
+
+
+def _speaks_grpc(address: str) -> bool:
+    """Whether an HTTP/2 (gRPC) server answers at ``HOST:PORT``: it sends a SETTINGS frame once it reads the
+    client's preface. Something else listening there (a web server, a database) does not, and Ray would retry
+    it for minutes."""
+    import socket
+
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    with socket.create_connection((host or "127.0.0.1", int(port)), timeout=5) as s:
+        s.settimeout(5)
+        s.sendall(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0]))
+        try:
+            header = s.recv(9)
+        except OSError:
+            return False
+    return len(header) >= 4 and header[3] == 4  # frame type 4: SETTINGS
 
 
 def _reachable(address: str) -> None:
@@ -58,9 +84,14 @@ def connect(address: str | None):
     address = address or os.environ.get("RAY_ADDRESS") or None
     if address not in (None, "auto"):
         _reachable(address)
+        if not address.startswith("ray://") and not _speaks_grpc(address):
+            raise UserError(f"cannot reach a Ray cluster at {address!r}: something listens there, but not Ray's "
+                            "GCS (no gRPC server answered)")
+    # Token authentication for the Ray this command starts, whatever the release's default (docs/scaling.md).
+    os.environ.setdefault("RAY_AUTH_MODE", "token")
     try:
         ray.init(address=address or "local", include_dashboard=False, log_to_driver=False, configure_logging=False,
-                 **({} if address else {"num_cpus": os.cpu_count()}))
+                 **({} if address else {"num_cpus": os.cpu_count(), "_node_ip_address": "127.0.0.1"}))
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise UserError(f"cannot reach a Ray cluster at {address!r}: {str(exc).splitlines()[0]}") from None
     return ray
