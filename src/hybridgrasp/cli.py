@@ -50,7 +50,8 @@ COMMANDS: tuple[Command, ...] = (
             "train the hybrid actor-critic off-policy from logged grasps (every attempt, failures included)",
             "hybridgrasp.train.hac:hac_preset"),
     Command(("train", "equi"), "hybridgrasp.train.equi:TrainEquiConfig", "hybridgrasp.train.equi:run",
-            "train the equivariant hybrid learner online from its own grasps in clutter, from scratch"),
+            "train the equivariant hybrid learner online from its own grasps in clutter, from scratch",
+            "hybridgrasp.train.equi:equi_preset"),
     Command(("train", "curves"), "hybridgrasp.train.curves:CurvesConfig", "hybridgrasp.train.curves:run",
             "Figure 3: evaluation curves of H-PG and Vanilla-PG runs on one plot"),
     Command(("evaluate",), "hybridgrasp.evaluate.stage:EvaluateConfig", "hybridgrasp.evaluate.stage:run",
@@ -227,7 +228,14 @@ def _main(argv: list[str] | None) -> int:
         with deferred_validation():
             config = _config(command, rest)
         validate_tree(config)
+        if getattr(config, "print_config", False):
+            from hybridgrasp.config import to_jsonable
+
+            print(json.dumps({k: v for k, v in to_jsonable(config).items() if k != "print_config"}, indent=2))
+            return 0
         result, text = _load(command.runner)(config)
+    except BrokenPipeError:
+        raise
     except (UserError, ValueError, OSError) as exc:
         print(f"hybridgrasp: error: {error_line(exc)}", file=sys.stderr)
         return 2

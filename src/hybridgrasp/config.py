@@ -12,7 +12,14 @@ import dataclasses
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any, TypeVar
+
+from tyro.conf import Suppress
+
+T = TypeVar("T")
+Hidden = Annotated[T, Suppress]
+"""A setting only recipes change (``--recipe NAME`` or ``--recipe FILE.json``): in the config, its JSON and the
+run's checks, but not a command-line option (``--print-config`` shows it)."""
 
 _DEFERRED = contextvars.ContextVar("hybridgrasp_deferred_validation", default=False)
 
@@ -114,6 +121,8 @@ class RunOptions(ThreadOptions):
     """Show a progress bar on stderr."""
     json: bool = False
     """Print the final figures as one JSON object on stdout."""
+    print_config: bool = False
+    """Print every resolved setting (the recipe's included) as JSON, and stop."""
 
     def validate_run_options(self) -> None:
         if self.stop_after is not None:
@@ -122,3 +131,4 @@ class RunOptions(ThreadOptions):
 
 
 RUN_OPTIONS = tuple(f.name for f in dataclasses.fields(RunOptions))
+"""None of them changes what a run computes: a resumed run may give them anew."""

@@ -12,8 +12,17 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.train.equi import TrainEquiConfig, schedule, train_equi
 from hybridgrasp.train.replay import Transition, augment
 
-TINY = ["--net.pixel-widths", "2", "2", "--net.angle-widths", "2", "--net.crop", "16", "--objects", "builtin",
-        "--train-after", "2", "--checkpoint-every", "4", "--snapshot-every", "6", "--no-progress", "--threads", "1"]
+TINY_RECIPE = {"base": "zhu", "net": {"pixel_widths": [2, 2], "angle_widths": [2], "crop": 16}, "train_after": 2}
+OPTIONS = ["--objects", "builtin", "--checkpoint-every", "4", "--snapshot-every", "6", "--no-progress", "--threads",
+           "1"]
+
+
+@pytest.fixture
+def tiny(tmp_path) -> list[str]:
+    """Options of a tiny run: its networks in a recipe file (what only recipes set is no command-line option)."""
+    path = tmp_path / "tiny.json"
+    path.write_text(json.dumps(TINY_RECIPE))
+    return [*OPTIONS, "--recipe", str(path)]
 
 
 def test_augment_turns_the_image_the_pixel_and_the_jaw_angle_together():
@@ -40,13 +49,13 @@ def test_exploration_decays():
 
 
 @pytest.mark.slow
-def test_a_killed_run_resumes_to_the_weights_of_one_never_stopped(tmp_path):
+def test_a_killed_run_resumes_to_the_weights_of_one_never_stopped(tmp_path, tiny):
     whole, halves = tmp_path / "whole", tmp_path / "halves"
-    assert main(["train", "equi", "--out", str(whole), "--grasps", "12", *TINY]) == 0
-    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--stop-after", "5", *TINY]) == 0
+    assert main(["train", "equi", "--out", str(whole), "--grasps", "12", *tiny]) == 0
+    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--stop-after", "5", *tiny]) == 0
     state = json.loads((halves / "state.json").read_text())
     assert 5 <= state["grasps"] < 12
-    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--resume", *TINY]) == 0
+    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--resume", *tiny]) == 0
     a, b = load_file(str(whole / "model.safetensors")), load_file(str(halves / "model.safetensors"))
     assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
     assert sorted(p.name for p in whole.glob("grasps-*")) == ["grasps-00006", "grasps-00012"]
@@ -60,15 +69,15 @@ def test_a_killed_run_resumes_to_the_weights_of_one_never_stopped(tmp_path):
 
 
 @pytest.mark.slow
-def test_a_corrupt_buffer_or_another_setting_refuses_to_resume_in_one_line(tmp_path, capsys):
+def test_a_corrupt_buffer_or_another_setting_refuses_to_resume_in_one_line(tmp_path, capsys, tiny):
     out = tmp_path / "run"
-    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--stop-after", "5", *TINY]) == 0
+    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--stop-after", "5", *tiny]) == 0
     before = (out / "model.safetensors").read_bytes()
-    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--resume", "--lr", "0.01", *TINY]) == 2
-    assert "--lr" in capsys.readouterr().err
+    assert main(["train", "equi", "--out", str(out), "--grasps", "13", "--resume", *tiny]) == 2
+    assert "--grasps" in capsys.readouterr().err
     chunk = sorted((out / "buffer").glob("*.safetensors"))[0]
     chunk.write_bytes(b"not a safetensors file")
-    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--resume", *TINY]) == 2
+    assert main(["train", "equi", "--out", str(out), "--grasps", "12", "--resume", *tiny]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and chunk.name in err[0] and "Traceback" not in err[0]
     assert (out / "model.safetensors").read_bytes() == before

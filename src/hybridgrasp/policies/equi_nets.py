@@ -31,8 +31,8 @@ INPUT_SCALE = 20.0
 
 
 def e2cnn():
-    """The e2cnn modules ``(gspaces, nn)``, imported on first use (the ``equi`` extra), its import-time
-    warnings about torch's deprecated dtypes silenced."""
+    """The e2cnn modules ``(gspaces, nn)``, imported on first use, its import-time warnings about torch's
+    deprecated dtypes silenced."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -41,7 +41,7 @@ def e2cnn():
     except ImportError:
         from hybridgrasp.errors import UserError
 
-        raise UserError("the equivariant learner needs e2cnn: pip install 'hybridgrasp[equi]'") from None
+        raise UserError("the equivariant learner needs e2cnn: pip install 'e2cnn>=0.2.3'") from None
     return gspaces, enn
 
 

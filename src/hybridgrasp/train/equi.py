@@ -4,12 +4,14 @@ After Zhu et al., "Sample Efficient Grasp Learning Using Equivariant Models" (RS
 action: q1 (where) and q2 (how, a continuous Q(phi)) are C_N-equivariant networks (``policies.equi_nets``).
 Each grasp is drawn from them (epsilon-uniform at first, then Boltzmann at a decaying temperature), executed in
 a pile, stored, and followed by one Adam step on a batch of stored grasps, each turned and mirrored at random:
-the newest grasp and ``batch - 1`` drawn uniformly. The objective (``--objective``):
+the newest grasp and ``batch - 1`` drawn uniformly. The objective (a recipe's ``objective``):
 
-- ``q`` (Zhu's): smooth-L1 of q1 at the grasp's pixel and of q2's Q(phi) at its angle against the binary reward;
-- ``hpg``: the paper's H-PG (Eq. 6) on the same networks: softmax(q1) over the candidates is pi(p|s), Q(phi)
-  the log-density of a von-Mises-like pi(phi|s, p) on a half-degree grid, weighted by the reward standardised
-  over the batch.
+- ``q`` (Zhu's, ``q_loss``): q2's Q(phi) regressed on the binary reward at the grasp's angle; q1 on the reward
+  where the grasp succeeded, else on q2's best value away from the failed angle, and at pixels drawn from its
+  own softmax on q2's best value there;
+- ``reward``: both regressed on the reward alone (``reward_loss``);
+- ``hpg``: the paper's H-PG (Eq. 6) on the same networks: softmax(q1) over the candidates is pi(p|s), softmax
+  of Q(phi) over the planner's angles pi(phi|s, p), weighted by the reward standardised over the batch.
 
 No teacher, no logged demonstrations. Checkpoints come at the end of a round (every ``--checkpoint-every``
 grasps or more), with the buffer's new grasps; every random draw is a function of the seed and the grasp's
@@ -27,16 +29,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from hybridgrasp.config import RUN_OPTIONS, RunOptions, Validated, require_choice, require_int, require_positive
+from hybridgrasp.config import RUN_OPTIONS, Hidden, RunOptions, Validated, require_choice, require_int, require_positive
 from hybridgrasp.policies.equi import EquiModel, EquiNetConfig, EquiPlanner, candidates, crops, model_config
 from hybridgrasp.policies.equi_nets import fourier_q
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.seeds import DEVELOPMENT_CLUTTER
 from hybridgrasp.sim.config import SceneConfig, SimConfig
+from hybridgrasp.train.recipes import Recipe, preset
 from hybridgrasp.train.replay import ReplayBuffer, Transition, random_augment
 from hybridgrasp.train.run import RunDir, SegmentLogs
 
-OBJECTIVES = ("q", "hpg")
+OBJECTIVES = ("q", "reward", "hpg")
 
 
 def _pile() -> SimConfig:
@@ -48,6 +51,9 @@ class TrainEquiConfig(Validated, RunOptions):
     """Train the equivariant learner online in clutter rounds from scratch; --stop-after N stops (checkpointed)
     at the end of the round in which grasp N falls."""
 
+    recipe: str = "zhu"
+    """Named settings (``RECIPES``: zhu, the published ones, or an ablation: plain, plain-noaug, bins8, bins16,
+    hpg), or a FILE.json of settings; --print-config shows them all."""
     out: Path = Path("runs/equi")
     """Run directory: weights, buffer/, rollouts-*.mcap, metrics.jsonl, grasps-NNNNN/ snapshots, curve.png."""
     objects: str = "random-train"
@@ -56,22 +62,29 @@ class TrainEquiConfig(Validated, RunOptions):
     """Own grasps to learn from."""
     seed: int = 0
     """Seed of the initial weights, the training scenes and every draw."""
-    objective: str = "q"
-    """q: smooth-L1 regression of q1 and q2 on the reward (Zhu et al.); hpg: the paper's H-PG (Eq. 6)."""
-    batch: int = 8
+    objective: Hidden[str] = "q"
+    """q: Zhu et al.'s (``q_loss``); reward: q1 and q2 regressed on the reward alone; hpg: the paper's H-PG
+    (Eq. 6)."""
+    pixel_samples: Hidden[int] = 10
+    """q: pixels drawn from softmax(q1) per grasp whose q1 is pulled to q2's best value there (Zhu et al.: 10)."""
+    weight_decay: Hidden[float] = 1e-5
+    """Adam's weight decay (Zhu et al.: 1e-5)."""
+    grad_clip: Hidden[float] = 1.0
+    """Each gradient entry clamped to [-grad_clip, grad_clip] (Zhu et al.: 1; 0: none)."""
+    batch: Hidden[int] = 8
     """Stored grasps per update: the newest and batch - 1 drawn uniformly (Zhu et al.: 8)."""
-    lr: float = 1e-4
+    lr: Hidden[float] = 1e-4
     """Adam learning rate (Zhu et al.: 1e-4)."""
-    train_after: int = 20
+    train_after: Hidden[int] = 20
     """Grasps stored before the first update (Zhu et al.: 20)."""
-    epsilon_grasps: int = 20
+    epsilon_grasps: Hidden[int] = 20
     """Grasps over which epsilon, the chance of a uniform candidate pixel and angle, falls from 1 to 0."""
-    tau: tuple[float, float] = (0.01, 0.002)
+    tau: Hidden[tuple[float, float]] = (0.01, 0.002)
     """Boltzmann temperature at the first and the last grasp, linear between (Zhu et al.: 0.01 training,
     0.002 testing)."""
-    augment: bool = True
+    augment: Hidden[bool] = True
     """Turn (uniform angle) and mirror (even chance) each stored grasp anew whenever it is drawn."""
-    net: EquiNetConfig = field(default_factory=EquiNetConfig)
+    net: Hidden[EquiNetConfig] = field(default_factory=EquiNetConfig)
     """The networks."""
     checkpoint_every: int = 50
     """Checkpoint at the end of the first round after each multiple of this many grasps."""
@@ -104,6 +117,33 @@ class TrainEquiConfig(Validated, RunOptions):
         self.net.validate()
 
 
+PLAIN = EquiNetConfig(group=1, pixel_widths=(23, 45, 91, 91), angle_widths=(23, 45, 91))
+"""No equivariance: C_1 (plain convolutions), each width 2.83 (about sqrt 8) times C_8's regular fields, for about
+the same parameters (q1 230 k against 228 k, q2 32 k against 31 k)."""
+RECIPES = {
+    "zhu": Recipe("zhu", "Zhu et al.'s published settings on our hybrid action: C8 networks, Adam 1e-4, batches of "
+                         "8 from the 20th grasp, epsilon 1 -> 0 over 20 grasps, Boltzmann 0.01 -> 0.002, every "
+                         "stored grasp turned and mirrored"),
+    "plain": Recipe("plain", "the ablation without equivariance: plain convolutions of about the same parameters",
+                    (("net", PLAIN),)),
+    "plain-noaug": Recipe("plain-noaug", "without equivariance and without augmentation",
+                          (("net", PLAIN), ("augment", False))),
+    "bins8": Recipe("bins8", "the jaw angle from 8 bins instead of continuous",
+                    (("net", EquiNetConfig(angle_bins=8)),)),
+    "bins16": Recipe("bins16", "the jaw angle from 16 bins instead of continuous",
+                     (("net", EquiNetConfig(angle_bins=16)),)),
+    "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
+                  (("objective", "hpg"),)),
+    "reward": Recipe("reward", "q1 and q2 regressed on the reward alone, without Zhu's targets from q2 (the first "
+                               "variant screened)", (("objective", "reward"), ("weight_decay", 0.0),
+                                                     ("grad_clip", 0.0))),
+}
+
+
+def equi_preset(cls: type, name: str) -> TrainEquiConfig:
+    return preset(cls, name, RECIPES)
+
+
 def schedule(cfg: TrainEquiConfig, grasp: int) -> tuple[float, float]:
     """(epsilon, tau) for the grasp of index ``grasp``."""
     epsilon = max(0.0, 1.0 - grasp / cfg.epsilon_grasps) if cfg.epsilon_grasps else 0.0
@@ -121,13 +161,52 @@ def _batch(items: list[Transition], crop: int) -> tuple[torch.Tensor, ...]:
     return x, u, v, angle, reward, crops(x, u, v, crop)
 
 
-def q_loss(model: EquiModel, items: list[Transition]) -> dict[str, torch.Tensor]:
-    """Zhu et al.'s objective: smooth-L1 of q1(p) and of q2's Q(phi) against the reward."""
+def reward_loss(model: EquiModel, items: list[Transition]) -> dict[str, torch.Tensor]:
+    """Plain regression: smooth-L1 of q1(p) and of q2's Q(phi) against the reward (the first variant screened)."""
     x, u, v, angle, reward, c = _batch(items, model.net.crop)
     q1 = model.pixel_values(x)[torch.arange(len(items)), v, u]
     q2 = fourier_q(model.angle_coefficients(c), angle)
     pixel = torch.nn.functional.smooth_l1_loss(q1, reward)
     angular = torch.nn.functional.smooth_l1_loss(q2, reward)
+    return {"loss": pixel + angular, "pixel_loss": pixel.detach(), "angle_loss": angular.detach()}
+
+
+FAILED_ANGLE = math.pi / 16
+"""After a failure, the angles within this of the failed one count as tried (half an 8-bin cell, Zhu's angle
+step): q1's target is q2's best angle outside them."""
+
+
+def q_loss(model: EquiModel, items: list[Transition], floor: float, samples: int,
+           generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """Zhu et al.'s objective (their ASR agent's L1' + L1'' + L2) on the continuous angle:
+
+    - L2: smooth-L1 of q2's Q(phi) at the grasp's angle against the reward;
+    - L1': q1 at the grasp's pixel against the reward where it succeeded, and where it failed against q2's best
+      value at that pixel away from the failed angle (a pixel is as good as its best jaw angle);
+    - L1'': q1 at ``samples`` pixels drawn from softmax(q1) over the candidates against q2's best value there
+      (held fixed), so that the map agrees with the angle net everywhere it might act."""
+    x, u, v, angle, reward, c = _batch(items, model.net.crop)
+    n, grid = len(items), model.net.angles()
+    q1_map = model.pixel_values(x)
+    coefficients = model.angle_coefficients(c)
+    angular = torch.nn.functional.smooth_l1_loss(fourier_q(coefficients, angle), reward)
+    with torch.no_grad():
+        q_grid = fourier_q(coefficients, grid)
+        tried = torch.remainder(grid[None] - angle[:, None] + math.pi / 2, math.pi) - math.pi / 2
+        other = q_grid.masked_fill(tried.abs() < FAILED_ANGLE, -math.inf).max(dim=1).values.clamp(0, 1)
+        target = torch.where(reward > 0, reward, other)
+    pixel = torch.nn.functional.smooth_l1_loss(q1_map[torch.arange(n), v, u], target)
+    if samples:
+        width = x.shape[-1]
+        mask = torch.as_tensor(np.stack([candidates(t.depth, floor) for t in items])).reshape(n, -1)
+        logits = q1_map.detach().reshape(n, -1).masked_fill(~mask, -math.inf)
+        drawn = torch.multinomial(torch.softmax(logits, dim=1), samples, replacement=True, generator=generator)
+        su, sv = (drawn % width).reshape(-1), (drawn // width).reshape(-1)
+        with torch.no_grad():
+            at = crops(x.repeat_interleave(samples, 0), su, sv, model.net.crop)
+            best = fourier_q(model.angle_coefficients(at), grid).max(dim=1).values.clamp(0, 1)
+        values = q1_map.reshape(n, -1).gather(1, drawn).reshape(-1).clamp(0, 1)
+        pixel = pixel + torch.nn.functional.smooth_l1_loss(values, best)
     return {"loss": pixel + angular, "pixel_loss": pixel.detach(), "angle_loss": angular.detach()}
 
 
@@ -161,7 +240,7 @@ class EquiTrainer:
         self.run = RunDir(cfg, "equi", "grasps", RUN_OPTIONS)
         torch.manual_seed(cfg.seed)
         self.model = EquiModel(cfg.net)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
         self.env = GraspEnv(cfg.objects, cfg.sim)
         self.planner = EquiPlanner(PlannerContext(self.env.camera, cfg.sim.gripper), model=self.model)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(_jsonable(cfg)), "command": "train equi"})
@@ -198,11 +277,18 @@ class EquiTrainer:
             picked = [random_augment(t, rng) for t in picked]
         self.model.train()
         if cfg.objective == "q":
-            losses = q_loss(self.model, picked)
+            generator = torch.Generator().manual_seed(int(rng.integers(2 ** 62)))
+            losses = q_loss(self.model, picked, self.planner.floor, cfg.pixel_samples, generator)
+        elif cfg.objective == "reward":
+            losses = reward_loss(self.model, picked)
         else:
             losses = hpg_loss(self.model, picked, self.planner.floor)
         self.optimizer.zero_grad()
         losses["loss"].backward()
+        if cfg.grad_clip:
+            for p in self.model.parameters():
+                if p.grad is not None:
+                    p.grad.clamp_(-cfg.grad_clip, cfg.grad_clip)
         self.optimizer.step()
         return losses
 

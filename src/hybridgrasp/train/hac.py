@@ -30,6 +30,7 @@ from tyro.conf import UseAppendAction
 from hybridgrasp.collect.backends import BackendOptions
 from hybridgrasp.config import (
     RUN_OPTIONS,
+    Hidden,
     RunOptions,
     Validated,
     require_choice,
@@ -91,47 +92,47 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Offline gradient steps on the logged rows."""
     online_iterations: int = 0
     """Then this many online iterations: collect --online-episodes rounds, take --updates-per-iteration steps."""
-    online_episodes: int = 16
+    online_episodes: Hidden[int] = 16
     """Episodes (single grasps, or clutter rounds) collected per online iteration."""
-    updates_per_iteration: int = 16
+    updates_per_iteration: Hidden[int] = 16
     """Gradient steps after each online iteration's collection, on the whole replay."""
     batch: int = 32
     """Rows per gradient step."""
-    lr: float = 3e-4
+    lr: Hidden[float] = 3e-4
     """Adam learning rate, for all weights."""
-    gamma: float = 0.5
+    gamma: Hidden[float] = 0.5
     """Discount of the critic's one-step target across a clutter round (a single-object attempt ends its
     episode: no effect there). Below 1 so that Q is bounded by 1 / (1 - gamma); 0.5 rather than 0.9 because a
     success and a failure in a bin of n objects differ by 1 - gamma^n in Q: 0.04 of Q_max at 0.9 (n = 5), 0.48
     of it at 0.5 (docs/hac.md; 60.5 against 49.3 % GSR on development seeds, docs/results.md)."""
-    tau: float = 0.01
+    tau: Hidden[float] = 0.01
     """Polyak rate of the target network: Q' <- (1 - tau) Q' + tau Q after every step."""
-    epsilon: float = 0.2
+    epsilon: Hidden[float] = 0.2
     """Online: the heuristic plans the grasp with this probability."""
-    sigma: float = 0.1
+    sigma: Hidden[float] = 0.1
     """Online: standard deviation (radians) of the noise on the greedy angle."""
-    negatives: float = 1.0
+    negatives: Hidden[float] = 1.0
     """Weight of the random-pixel prior: beside the logged rows, NEGATIVES_PER_IMAGE pixels of each image drawn
     at random are taken as failed grasps (cross-entropy toward Q = 0, at the actor's angle). A critic learnt from
     one planner's logs has never seen the pixels that planner does not choose (the background) and its argmax
     finds them by extrapolation; a pixel drawn at random is a failure almost always (the random planner grasps
     1.2 % of single YCB objects, 3 % of clutter attempts: docs/results.md), so the prior is nearly data.
     docs/hac.md says why CQL's own term was not kept."""
-    angle_target: float = 1.0
+    angle_target: Hidden[float] = 1.0
     """Weight of the actor's angle target: beside ascending Q, 1 - cos 2(x_p - phi) toward the logged angle phi
     at the logged pixels whose attempt grasped (TD3+BC's behaviour term, Fujimoto & Gu 2021, filtered by the
     reward), its gradient reaching the encoder. The critic learns Q's dependence on the angle only from what the
     logs vary, which one planner's logs hardly do; the successes' angles say it directly (docs/hac.md)."""
-    act_with: str = "online"
+    act_with: Hidden[str] = "online"
     """The network the finished run's greedy policy acts with (`evaluate --policy hac=RUN`, `collect`, `viz`) and
     its evaluations while training: 'online', or 'target', the Polyak-averaged target network (a running
     average of the online weights over about 1 / tau steps, steadier from checkpoint to checkpoint;
     docs/results.md). The online rounds act with the online network either way, so a finished run may be
     resumed with another value: it rewrites the run's config.json and nothing else."""
-    successes_only: bool = False
+    successes_only: Hidden[bool] = False
     """Learn from the successes alone, logged and online (as GGCNN does): the measure of what failures teach the
     critic. The online rounds still run whole; their failures are not kept."""
-    upsample: str = "resize"
+    upsample: Hidden[str] = "resize"
     """Encoder upsampling (H-PG's `--upsample`): 'resize' (our default for H-PG too) or 'transposed'."""
     objects: str = "builtin"
     """Object set of the online rounds and the evaluations."""
@@ -141,9 +142,9 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Evaluate the greedy policy every this many iterations (offline steps and online iterations alike)."""
     eval_episodes: int = 32
     """Evaluation episodes each time, on fixed seeds disjoint from the training seeds."""
-    eval_seed: int = 1_000_003
+    eval_seed: Hidden[int] = 1_000_003
     """Base seed of the evaluation scenes."""
-    checkpoint_every: int = 250
+    checkpoint_every: Hidden[int] = 250
     """Checkpoint every this many iterations: a kill loses at most this many."""
     workers: int = 1
     """Worker processes for the online rounds and the evaluations."""

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hybridgrasp.collect.backends import BackendOptions
-from hybridgrasp.config import RunOptions, Validated, require_choice, require_int, require_positive
+from hybridgrasp.config import Hidden, RunOptions, Validated, require_choice, require_int, require_positive
 from hybridgrasp.errors import UserError
 from hybridgrasp.sim.config import SimConfig
 
@@ -31,9 +31,19 @@ class Recipe:
     settings: tuple[tuple[str, Any], ...] = ()
 
     def applied(self, cls: type, **overrides) -> Any:
-        """A ``cls`` config with this recipe's settings (those ``cls`` has), then ``overrides``."""
+        """A ``cls`` config with this recipe's settings (those ``cls`` has), then ``overrides``; a recipe file's
+        setting that is no field of any trainer is an error naming it."""
         names = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{**{k: v for k, v in self.settings if k in names}, "recipe": self.name, **overrides})
+        if self.name.endswith(".json"):
+            unknown = sorted(k for k, _ in self.settings if k not in names and k not in _ALL_SETTINGS)
+            if unknown:
+                raise UserError(f"recipe {self.name}: {', '.join(unknown)} is not a setting (--print-config lists "
+                                "them)")
+        defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+                    for f in dataclasses.fields(cls)
+                    if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+        settings = {k: _coerce(defaults.get(k), v) for k, v in self.settings if k in names}
+        return cls(**{**settings, "recipe": self.name, **overrides})
 
 
 RECIPES = {
@@ -59,12 +69,44 @@ RECIPES["clutter"] = Recipe(
            "first_phase_passes": 4.0}.items()))
 
 
+def _coerce(default: Any, value: Any) -> Any:
+    """A recipe file's JSON value as the setting's type: an object into the nested config it sets (its other
+    fields kept), a list into a tuple."""
+    if dataclasses.is_dataclass(default) and isinstance(value, dict):
+        known = {f.name for f in dataclasses.fields(default)}
+        if unknown := sorted(set(value) - known):
+            raise UserError(f"recipe setting {', '.join(unknown)} is not a field of {type(default).__name__}")
+        return dataclasses.replace(default, **{k: _coerce(getattr(default, k), v) for k, v in value.items()})
+    if isinstance(default, tuple) and isinstance(value, list):
+        return tuple(value)
+    return value
+
+
 def recipe(name: str, registry: dict[str, Recipe] | None = None) -> Recipe:
-    """The recipe ``name`` of ``registry`` (``train hpg|vpg``'s by default)."""
+    """The recipe ``name`` of ``registry`` (``train hpg|vpg``'s by default), or a recipe file: a JSON object of
+    settings (``{"base": "ours", "frozen_lr": 1e-5}``: another recipe's settings, then these)."""
     registry = RECIPES if registry is None else registry
+    if name.endswith(".json"):
+        return recipe_file(Path(name), registry)
     if name not in registry:
-        raise UserError(f"unknown recipe {name!r} (known: {', '.join(registry)})")
+        raise UserError(f"unknown recipe {name!r} (known: {', '.join(registry)}, or a FILE.json of settings)")
     return registry[name]
+
+
+def recipe_file(path: Path, registry: dict[str, Recipe]) -> Recipe:
+    import json
+
+    try:
+        settings = json.loads(path.read_text())
+    except OSError as exc:
+        raise UserError(f"recipe {path}: {exc.strerror.lower() if exc.strerror else exc}") from None
+    except json.JSONDecodeError as exc:
+        raise UserError(f"recipe {path} is not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(settings, dict):
+        raise UserError(f"recipe {path} must be a JSON object of settings")
+    base = settings.pop("base", None)
+    inherited = dict(recipe(base, registry).settings) if base is not None else {}
+    return Recipe(str(path), f"the settings in {path}", tuple({**inherited, **settings}.items()))
 
 
 def preset(cls: type, name: str, registry: dict[str, Recipe] | None = None) -> Any:
@@ -91,45 +133,45 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     batch: int = 16
     """Episodes collected per iteration (the paper does not say; ours): one grasp each on single objects, a
     whole round each with --sim.scene.layout pile|packed."""
-    lr: float = 3e-4
+    lr: Hidden[float] = 3e-4
     """Adam learning rate (the paper does not say; ours)."""
-    gamma: float = 1.0
+    gamma: Hidden[float] = 1.0
     """Discount of the return over a clutter round's remaining attempts: 1 is the paper's undiscounted
     reward-to-go (section 3); below 1 the discounted variant. Single-object episodes have one step: no effect."""
     objects: str = "builtin"
     """Object set: builtin, random-train, random-test (pybullet's procedural objects, split) or a directory laid
     out as <name>/model.urdf."""
-    upsample: str = "transposed"
+    upsample: Hidden[str] = "transposed"
     """Encoder upsampling: 'transposed' (the paper's stride-2 3x3 transposed convolutions) or 'resize'
     (nearest doubling + 3x3 convolution: our deviation, no lattice artefacts; docs/hpg.md)."""
-    angle: str = "tanh"
+    angle: Hidden[str] = "tanh"
     """Angle mean M_phi: 'tanh' ((pi/2) tanh of one channel, the paper's bounded mean) or 'vector' (two
     channels (cos 2phi, sin 2phi), our deviation; docs/hpg.md)."""
-    angle_step: str = "score"
+    angle_step: Hidden[str] = "score"
     """Weight of the angle term in the update: 'score' (Eq. 4 as written: log pi(phi|s, p), whose gradient
     grows as 1/sigma^2) or 'natural' (that term times sigma^2: the natural gradient of the Normal mean)."""
-    angle_target: str = "pixel"
+    angle_target: Hidden[str] = "pixel"
     """Where the update's angle term reads M_phi: 'pixel' (Eq. 4: at the grasp's pixel alone) or 'footprint'
     (averaged over the grasp's jaw footprint, GGCNN's dense angle target; our deviation, docs/hpg.md)."""
     workers: int = 1
     """Worker processes collecting grasps (one: in this process, the weights handed over in memory)."""
     seed: int = 0
     """Seed of initialisation, training scenes and sampling."""
-    explore_fraction: float = 0.3
+    explore_fraction: Hidden[float] = 0.3
     """Epsilon decays linearly from 1 to --epsilon-end over this fraction of iterations (paper: 30 %)."""
-    epsilon_end: float = 0.05
+    epsilon_end: Hidden[float] = 0.05
     """Exploration rate after the decay (paper: 0.05)."""
-    sigma_start: float = 0.4
+    sigma_start: Hidden[float] = 0.4
     """Standard deviation of the angle (radians) at the start; scheduled, not learned."""
-    sigma_end: float = 0.1
+    sigma_end: Hidden[float] = 0.1
     """Standard deviation of the angle once exploration has decayed."""
     eval_every: int = 10
     """Evaluate the greedy policy every this many iterations."""
     eval_episodes: int = 20
     """Evaluation grasps each time, on fixed seeds disjoint from the training seeds."""
-    eval_seed: int = 1_000_003
+    eval_seed: Hidden[int] = 1_000_003
     """Base seed of the evaluation scenes (training scenes use --seed)."""
-    checkpoint_every: int = 10
+    checkpoint_every: Hidden[int] = 10
     """Checkpoint every this many iterations: a kill loses at most this many."""
     branch_from: Path | None = None
     """Start from an H-PG run's first phase (its checkpoint at the switch, kept in RUN/first-phase/) instead of
@@ -174,19 +216,19 @@ class TrainHPGConfig(PGConfig):
     """Train the hybrid policy with H-PG (Eq. 6, then the encoder frozen and Eq. 7); checkpoints, curves and
     MCAP logs in --out."""
 
-    switch_fraction: float = 0.1
+    switch_fraction: Hidden[float] = 0.1
     """After this fraction of iterations the encoder freezes and Eq. 7 replaces Eq. 6 (paper: 150/1500)."""
-    frozen_lr: float | None = None
+    frozen_lr: Hidden[float | None] = None
     """Learning rate of the heads after the switch (default: --lr). The second phase's centred advantages are
     noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
-    frozen_gamma: float | None = None
+    frozen_gamma: Hidden[float | None] = None
     """Discount of the return after the switch (default: --gamma): 0 credits each clutter grasp with its own
     reward only, a per-grasp credit with far less noise than the round's reward-to-go (docs/results.md)."""
-    baseline: str = "batch"
+    baseline: Hidden[str] = "batch"
     """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
     (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the
     same as 'batch' on single objects)."""
-    trust_kl: float | None = None
+    trust_kl: Hidden[float | None] = None
     """After the switch, hold the first phase's heads while the online iterations collect their rounds, then at
     the last iteration move the position head once along the mean gradient of Eq. 5 over all of them (under
     --frozen-gamma and --baseline), as far as this mean KL (nats) of its position map from the first phase's:
@@ -196,9 +238,9 @@ class TrainHPGConfig(PGConfig):
     """Run the first phase (the iterations before the switch: reward-to-go, epsilon near 1) from a `dataset pg`
     directory (a path or a URL) of logged heuristic grasps instead of collecting it; the later iterations collect
     online."""
-    pretrain_batch: int | None = None
+    pretrain_batch: Hidden[int | None] = None
     """Rows per offline iteration of --pretrain-batches (default: --batch)."""
-    first_phase_passes: float | None = None
+    first_phase_passes: Hidden[float | None] = None
     """With --pretrain-batches: the logged first phase lasts at least this many passes over the batches' rows (to
     the nearest multiple of --eval-every), where the switch would come sooner; the online iterations after it and
     the span of the exploration's decay, in iterations, stay as they were. The run records the lengthened
@@ -223,3 +265,6 @@ class TrainHPGConfig(PGConfig):
             raise ValueError("the ours recipe runs its first phase offline: give --pretrain-batches DIR (a "
                              "`dataset pg` directory of heuristic grasps)")
 
+
+
+_ALL_SETTINGS = {f.name for cls in (TrainHPGConfig, TrainVPGConfig) for f in dataclasses.fields(cls)}
