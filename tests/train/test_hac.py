@@ -314,7 +314,7 @@ def test_the_clutter_recipe_sets_the_defaults_options_override_them_and_a_run_re
     assert (plain.recipe, plain.iterations, plain.online_iterations) == ("offline", 2000, 0)
     assert main(["train", "hac", "--recipe", "chef", "--batches", "x", "--out", str(tmp_path / "a")]) == 2
     err = capsys.readouterr().err
-    assert "unknown recipe 'chef' (known: offline, clutter)" in err and err.count("\n") == 1
+    assert "unknown recipe 'chef' (known: offline, clutter, or a FILE.json" in err and err.count("\n") == 1
     assert not (tmp_path / "a").exists()
 
 

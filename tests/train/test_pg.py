@@ -545,9 +545,25 @@ def _help_options(command: list[str]) -> set[str]:
 
 def test_train_vpg_shows_only_what_applies_to_it():
     hpg, vpg = _help_options(["train", "hpg"]), _help_options(["train", "vpg"])
-    h_pg_only = {"--switch-fraction", "--frozen-lr", "--pretrain-batches", "--pretrain-batch"}
-    assert h_pg_only <= hpg and not h_pg_only & vpg
-    assert {"--recipe", "--branch-from", "--angle", "--iterations"} <= vpg
+    assert "--pretrain-batches" in hpg and "--pretrain-batches" not in vpg
+    assert {"--recipe", "--branch-from", "--iterations", "--print-config"} <= vpg
+    recipe_only = {"--switch-fraction", "--frozen-lr", "--pretrain-batch", "--angle", "--angle-step", "--trust-kl"}
+    assert not recipe_only & (hpg | vpg)  # what only recipes set is no option of either
+
+
+def test_print_config_shows_what_only_recipes_set_and_a_recipe_file_sets_it(tmp_path, capsys):
+    from hybridgrasp.cli import main
+
+    assert main(["train", "hpg", "--recipe", "clutter", "--print-config"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    assert shown["trust_kl"] == 10.0 and shown["angle"] == "vector" and shown["recipe"] == "clutter"
+    (tmp_path / "mine.json").write_text(json.dumps({"base": "clutter", "frozen_lr": 1e-6, "iterations": 9}))
+    assert main(["train", "hpg", "--recipe", str(tmp_path / "mine.json"), "--iterations", "11", "--print-config"]) == 0
+    mine = json.loads(capsys.readouterr().out)
+    assert (mine["frozen_lr"], mine["trust_kl"], mine["iterations"]) == (1e-6, 10.0, 11)  # the option wins
+    (tmp_path / "bad.json").write_text(json.dumps({"no_such_setting": 1}))
+    assert main(["train", "hpg", "--recipe", str(tmp_path / "bad.json"), "--print-config"]) == 2
+    assert "no_such_setting is not a setting" in capsys.readouterr().err
 
 
 def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):

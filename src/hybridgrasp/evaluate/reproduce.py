@@ -112,7 +112,7 @@ also trains the equivariant learner (``learners``)."""
 
 
 def learners(cfg) -> tuple[str, ...]:
-    return (*LEARNERS, "equi") if cfg.clutter else LEARNERS
+    return (*LEARNERS, "equi") if cfg.clutter and cfg.sizes().equi_grasps else LEARNERS
 
 HELD_OUT = {"random-train": "random-test"}
 """The evaluation side of an object set that has one (``DIR:train``'s is ``DIR:test``)."""
@@ -245,7 +245,7 @@ def _stages(cfg: ReproduceConfig) -> dict:
                     "sim": sim, "threads": cfg.threads, **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
-    if cfg.clutter:  # from scratch, on its own grasps in the training objects' rounds
+    if "equi" in learners(cfg):  # from scratch, on its own grasps in the training objects' rounds
         from hybridgrasp.train.equi import TrainEquiConfig, train_equi
 
         results["equi"] = run_stage(out, "equi", lambda: train_equi(TrainEquiConfig(

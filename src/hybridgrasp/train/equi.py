@@ -101,6 +101,8 @@ class TrainEquiConfig(Validated, RunOptions):
 
     def validate(self) -> None:
         self.validate_run_options()
+        if not self.recipe.endswith(".json"):
+            require_choice("recipe", self.recipe, tuple(RECIPES))
         require_choice("objective", self.objective, OBJECTIVES)
         require_int("grasps", self.grasps, 1)
         require_int("batch", self.batch, 1, 256)

@@ -154,7 +154,8 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import UPSAMPLING
 
-        require_choice("recipe", self.recipe, tuple(RECIPES))
+        if not self.recipe.endswith(".json"):
+            require_choice("recipe", self.recipe, tuple(RECIPES))
         require_choice("act_with", self.act_with, ACT_WITH)
         if not self.batches:
             raise ValueError("batches must name at least one `dataset pg` directory (--batches DIR)")

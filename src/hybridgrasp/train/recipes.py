@@ -62,7 +62,7 @@ RECIPES["clutter"] = Recipe(
     "clutter", "docs/hpg.md's recipe for clutter rounds (--sim.scene.layout pile|packed): ours, 500 offline "
                "iterations or 4 passes over the rows if longer (1500 on 24 k rows), then 150 online ones of 8 "
                "rounds collected with the heads held, and at the end one step of the position head on each grasp's "
-               "own reward to KL 10 (--trust-kl 10 --frozen-gamma 0; KL 10 chosen over 3, 5, 20 and 40 on "
+               "own reward to KL 10 (trust_kl 10, frozen_gamma 0; KL 10 chosen over 3, 5, 20 and 40 on "
                "development seeds)",
     tuple({**dict(RECIPES["ours"].settings), "iterations": 650, "switch_fraction": 500 / 650, "batch": 8,
            "eval_every": 50, "eval_episodes": 16, "trust_kl": 10.0, "frozen_gamma": 0.0,
@@ -125,7 +125,8 @@ class PGConfig(Validated, BackendOptions, RunOptions):
 
     recipe: str = "paper"
     """Named settings: paper (sections 3-4 as written), ours (docs/hpg.md) or clutter (ours for clutter rounds, with
-    the online phase as one --trust-kl step: docs/hpg.md); the options below override them."""
+    the online phase as one trust_kl step: docs/hpg.md), or a FILE.json of settings; the options below override
+    them, --print-config shows every setting."""
     out: Path = Path("runs/hpg")
     """Run directory."""
     iterations: int = 1500
@@ -183,7 +184,8 @@ class PGConfig(Validated, BackendOptions, RunOptions):
     def validate(self) -> None:
         from hybridgrasp.policies.hpg import ANGLE_MEANS, UPSAMPLING
 
-        require_choice("recipe", self.recipe, tuple(RECIPES))
+        if not self.recipe.endswith(".json"):
+            require_choice("recipe", self.recipe, tuple(RECIPES))
         require_choice("angle", self.angle, ANGLE_MEANS)
         require_choice("angle_step", self.angle_step, ANGLE_STEPS)
         require_choice("angle_target", self.angle_target, ANGLE_TARGETS)
