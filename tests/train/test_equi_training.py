@@ -120,3 +120,24 @@ def test_the_hpg_objective_raises_the_successes_log_probability_and_ignores_equa
         optimizer.step()
     after = log_probs()
     assert after[0] - after[1] > before[0] - before[1]
+
+
+def test_the_learning_curve_is_the_runs_mean_and_band_with_the_baselines_as_lines(tmp_path, capsys):
+    for seed, values in ((0, (0.5, 0.7)), (1, (0.6, 0.9))):
+        run = tmp_path / f"r{seed}"
+        run.mkdir()
+        (run / "state.json").write_text(json.dumps({"algo": "equi", "grasps": 400}))
+        rows = [{"grasps": 200 * (i + 1), "eval_gsr": v, "eval_dr": v} for i, v in enumerate(values)]
+        (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (tmp_path / "ev").mkdir()
+    cells = [{"method": m, "clutter": {"gsr": {"mean": g}}} for m, g in (("heuristic", 0.71), ("search", 1.0))]
+    (tmp_path / "ev" / "results.json").write_text(json.dumps({"cells": cells}))
+    argv = ["train", "curves", str(tmp_path / "r0"), str(tmp_path / "r1"), "--baseline", f"heuristic={tmp_path}/ev",
+            "--baseline", f"search={tmp_path}/ev", "--out", str(tmp_path / "c.png"), "--json"]
+    assert main(argv) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["grasps"] == [200, 400]
+    assert out["mean"] == pytest.approx([55.0, 80.0]) and out["low"] == [50.0, 70.0] and out["high"] == [60.0, 90.0]
+    assert out["baselines"] == {"heuristic": 0.71, "search": 1.0}
+    assert (tmp_path / "c.png").stat().st_size > 10_000
+    assert main([*argv[:5], "--baseline", f"ggcnn={tmp_path}/ev", "--out", str(tmp_path / "d.png")]) == 2

@@ -5,8 +5,9 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
 
-from tyro.conf import Positional
+from tyro.conf import Positional, UseAppendAction
 
 from hybridgrasp.config import Validated
 from hybridgrasp.errors import UserError
@@ -20,9 +21,9 @@ class CurvesConfig(Validated):
     """Run directories (``train equi`` runs: one method's training seeds, drawn as a band)."""
     out: Path = Path("runs/figure3.png")
     """PNG to write."""
-    baseline: tuple[str, ...] = ()
-    """``train equi`` runs: LABEL=EVAL_DIR, repeatable: a method's GSR in an `evaluate` of the same rounds, as a
-    horizontal line (its results.json; the mean over that evaluation's seeds)."""
+    baseline: Annotated[tuple[str, ...], UseAppendAction] = ()
+    """``train equi`` runs: METHOD=EVAL_DIR, repeatable: that method's GSR in an `evaluate` of the same rounds
+    (its results.json, the mean over its seeds), as a horizontal line."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -143,11 +144,13 @@ def _baseline(text: str) -> tuple[str, float]:
     label, _, folder = text.partition("=")
     path = Path(folder) / "results.json"
     if not label or not path.is_file():
-        raise UserError(f"baseline {text!r} is not LABEL=EVAL_DIR with an evaluation's results.json in EVAL_DIR")
-    cell = json.loads(path.read_text())["cells"][0]
-    if "clutter" not in cell:
+        raise UserError(f"baseline {text!r} is not METHOD=EVAL_DIR with an evaluation's results.json in EVAL_DIR")
+    cells = {c["method"]: c for c in json.loads(path.read_text())["cells"]}
+    if label not in cells:
+        raise UserError(f"baseline {text!r}: {path} holds no {label!r} (it holds {', '.join(cells)})")
+    if "clutter" not in cells[label]:
         raise UserError(f"baseline {text!r}: {path} is not a clutter evaluation")
-    return label, float(cell["clutter"]["gsr"]["mean"])
+    return label, float(cells[label]["clutter"]["gsr"]["mean"])
 
 
 def plot_learning_curve(runs: list[Path], baselines: list[tuple[str, float]], path: Path) -> dict:
@@ -176,7 +179,7 @@ def plot_learning_curve(runs: list[Path], baselines: list[tuple[str, float]], pa
     ax.fill_between(shared, table.min(0), table.max(0), color="C0", alpha=0.2, linewidth=0)
     for k, (label, gsr) in enumerate(baselines):
         ax.axhline(100 * gsr, color=f"C{k + 1}", linestyle="--", label=f"{label} ({100 * gsr:.1f})")
-    ax.set(xlabel="own grasps learnt from", ylabel="greedy GSR on held-out objects (%)", ylim=(0, 100),
+    ax.set(xlabel="own grasps learnt from", ylabel="greedy GSR on held-out objects (%)", ylim=(0, 102),
            title="Learning from its own grasps in piles of 5 (development seeds)")
     ax.grid(alpha=0.3)
     ax.legend(loc="lower right", fontsize=8)

@@ -1,0 +1,18 @@
+#!/usr/bin/env bash
+# The equivariant learner on development seeds: three training runs of a recipe, each evaluated greedily every
+# 200 own grasps on 50 random-test piles of 5 (base seed 160000), the baselines on the same rounds, and the curve.
+#   bash experiments/equivariant-learner/run.sh [RECIPE] [OUT]      (default: zhu runs/dev)
+set -euo pipefail
+recipe=${1:-zhu}
+out=${2:-runs/dev}
+for seed in 0 1 2; do
+    hybridgrasp train equi --recipe "$recipe" --seed "$seed" --grasps 1500 --eval-rounds 50 --threads 1 \
+        --out "$out/$recipe-s$seed" --resume --no-progress &
+done
+wait
+# the same 50 rounds (evaluate's column n = 50 plays base seed seed_base + 50000)
+hybridgrasp evaluate --policy heuristic --policy search --sim.scene.layout pile --objects random-test \
+    --trials 50 --seeds 1 --seed-base 110000 --out "$out/curve-baselines" --no-progress
+hybridgrasp train curves "$out/$recipe-s0" "$out/$recipe-s1" "$out/$recipe-s2" \
+    --baseline "heuristic=$out/curve-baselines" --baseline "search=$out/curve-baselines" \
+    --out "experiments/equivariant-learner/curve-$recipe.png"
