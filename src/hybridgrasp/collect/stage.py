@@ -115,7 +115,10 @@ def collect(cfg: CollectConfig) -> dict:
     if cfg.out.exists() and not cfg.resume:
         raise UserError(f"{cfg.out} exists: pass --resume to continue it, or choose another --out")
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
-    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, cfg.checkpoint, sample=cfg.sample,
+    from hybridgrasp.policies.base import shipped_checkpoint
+
+    checkpoint = cfg.checkpoint or shipped_checkpoint(cfg.policy)  # the log names the weights it acted with
+    spec = RolloutSpec(cfg.policy, cfg.objects, cfg.sim, cfg.seed, checkpoint, sample=cfg.sample,
                        avoid_retries=cfg.avoid_retries)
     # Environment and planner are built (and any bad input reported) before a byte of the log is written.
     runner = make_runner(spec, cfg.workers, cfg)

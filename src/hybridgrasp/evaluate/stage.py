@@ -41,7 +41,9 @@ def parse_method(text: str) -> Method:
     policy, _, checkpoint = rest.partition("=")
     if not policy:
         raise ValueError(f"policy {text!r} is not like NAME or NAME=RUN_DIR")
-    return Method(label or policy, policy, Path(checkpoint) if checkpoint else None)
+    from hybridgrasp.policies.base import shipped_checkpoint
+
+    return Method(label or policy, policy, Path(checkpoint) if checkpoint else shipped_checkpoint(policy))
 
 
 @dataclass(frozen=True)

@@ -166,6 +166,17 @@ def planner_names() -> tuple[str, ...]:
     return tuple(sorted(set(_REGISTRY) | set(_BUILTIN) | set(_plugins())))
 
 
+SHIPPED = Path(__file__).parent / "weights"
+"""Trained weights that come with the package, one run directory per planner name (``weights/equi``)."""
+
+
+def shipped_checkpoint(name: str) -> Path | None:
+    """The run directory of the weights shipped for planner ``name``, if there are any: what ``--policy NAME``
+    without ``=RUN`` reads."""
+    folder = SHIPPED / name
+    return folder if (folder / "model.safetensors").is_file() else None
+
+
 def make_planner(name: str, context: PlannerContext) -> Planner:
     """The planner registered as ``name``: built in, registered with ``register``, or from a plugin."""
     if name not in _REGISTRY and name in _BUILTIN:

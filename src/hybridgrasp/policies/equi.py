@@ -20,7 +20,7 @@ from scipy import ndimage
 from torch import nn
 
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, register
+from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, register, shipped_checkpoint
 from hybridgrasp.policies.checkpoint import load_weights, read_config
 from hybridgrasp.policies.equi_nets import ANGLE_GRID, AngleNet, PixelNet, best_angle, export, fourier_q
 from hybridgrasp.policies.nets import preprocess
@@ -187,9 +187,10 @@ class EquiPlanner(Planner):
         self.camera = context.camera
         self.floor = float(context.camera.position[2])
         if model is None:
-            if context.checkpoint is None:
+            checkpoint = context.checkpoint or shipped_checkpoint("equi")
+            if checkpoint is None:
                 raise UserError("the equi policy needs a checkpoint (a `hybridgrasp train equi` run directory)")
-            model, _ = load_equi(context.checkpoint)
+            model, _ = load_equi(checkpoint)
             model.export()
         self.model = model
 
