@@ -77,3 +77,46 @@ def test_the_walk_finds_top_level_and_local_imports(tmp_path, source, expected):
     path = tmp_path / "m.py"
     path.write_text(source)
     assert imports(path) == expected
+
+
+def module_graph() -> dict[str, set[str]]:
+    """Each module of hybridgrasp and the modules of it that it imports, at the top or inside a function (an
+    import of the package a module sits in does not count: that is how it reaches its siblings)."""
+    names = {}
+    for path in SRC.rglob("*.py"):
+        parts = ("hybridgrasp", *path.relative_to(SRC).with_suffix("").parts)
+        names[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+    graph = {}
+    for name, path in names.items():
+        graph[name] = set()
+        for _, module in imports(path):
+            for target in (module, module.rsplit(".", 1)[0]):
+                if target in names and target != name and not name.startswith(target + "."):
+                    graph[name].add(target)
+                    break
+    return graph
+
+
+def test_no_import_circle_between_modules():
+    graph, done, circles = module_graph(), set(), []
+
+    def visit(node, path):
+        if node in path:
+            circles.append(path[path.index(node):] + [node])
+            return
+        if node in done:
+            return
+        for nxt in sorted(graph[node]):
+            visit(nxt, path + [node])
+        done.add(node)
+
+    for node in sorted(graph):
+        visit(node, [])
+    assert not circles, " | ".join(" -> ".join(c) for c in circles[:3])
+
+
+def test_no_function_is_longer_than_sixty_lines():
+    long = [(path.relative_to(SRC), node.name, node.end_lineno - node.lineno + 1)
+            for path in SRC.rglob("*.py") for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno >= 60]
+    assert not long, long

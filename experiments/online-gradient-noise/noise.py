@@ -105,7 +105,7 @@ def next_in_episode(episode: np.ndarray) -> np.ndarray:
 def td_advantages(reward: np.ndarray, episode: np.ndarray, value: np.ndarray, gamma: float) -> np.ndarray:
     """Each grasp's one-step TD error r_t + gamma V(s_t+1) - V(s_t) (V(s_t+1) = 0 at a round's end, as the
     critic's own target), centred on the batch mean as Eq. 7 centres returns."""
-    from hybridgrasp.train.hpg import centred
+    from hybridgrasp.train.objective import centred
 
     value = np.asarray(value, dtype=np.float64)
     nxt = next_in_episode(episode)
@@ -150,7 +150,7 @@ def first_phase(run: Path, config: dict) -> Path:
     """The run's kept checkpoint at the switch: its own, or for a branch its source's."""
     from hybridgrasp.errors import UserError
     from hybridgrasp.policies.checkpoint import WEIGHTS
-    from hybridgrasp.train.hpg import FIRST_PHASE
+    from hybridgrasp.train.schedule import FIRST_PHASE
 
     for source in (run, config.get("branch_from")):
         if source is not None and (Path(source) / FIRST_PHASE / WEIGHTS).is_file():
@@ -182,8 +182,10 @@ def measure(cfg: NoiseConfig) -> dict:
     from hybridgrasp.policies.hpg import load_actor
     from hybridgrasp.sim.config import sim_config_from_dict
     from hybridgrasp.sim.world import make_camera
-    from hybridgrasp.train.hpg import FROZEN, AngleTerm, JawFootprint, advantages, freeze_encoder
+    from hybridgrasp.train.hpg import freeze_encoder
+    from hybridgrasp.train.objective import AngleTerm, JawFootprint, advantages
     from hybridgrasp.train.run import read_metrics
+    from hybridgrasp.train.schedule import FROZEN
     from hybridgrasp.train.trust import batch_gradients, kl_states
 
     critic = None if cfg.critic is None else CriticCredit(cfg.critic)  # before the logs: a bad path fails at once

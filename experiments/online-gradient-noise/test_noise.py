@@ -18,7 +18,7 @@ from safetensors.torch import load_file
 
 from hybridgrasp.cli import script
 from hybridgrasp.policies.nets import preprocess
-from hybridgrasp.train.hpg import Batch
+from hybridgrasp.train.objective import Batch
 from hybridgrasp.train.recipes import TrainHPGConfig
 from tests.train.test_pg import TINY
 
@@ -86,7 +86,9 @@ def test_train_noise_reads_a_runs_online_rounds_and_takes_the_gradient_its_updat
     online batches' gradients, as `train noise` measures them, are the steps a plain SGD update of lr 1 would
     take from the first phase (their cosine, which is the halves' cosine with two batches)."""
     from hybridgrasp.train import hpg
-    from hybridgrasp.train.hpg import FROZEN, AngleTerm, freeze_encoder, pg_step, policy_loss
+    from hybridgrasp.train.hpg import freeze_encoder
+    from hybridgrasp.train.objective import AngleTerm, pg_step, policy_loss
+    from hybridgrasp.train.schedule import FROZEN
 
     real = hpg.Batch.of
     monkeypatch.setattr(hpg.Batch, "of", lambda episodes: dataclasses.replace(

@@ -14,7 +14,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.logs import Episode, LogWriter, Step, reward_to_go
 from hybridgrasp.sim import Grasp, SceneConfig, SimConfig
 from hybridgrasp.sim.jaws import Footprint
-from hybridgrasp.train.hpg import centred
+from hybridgrasp.train.objective import centred
 
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 

@@ -136,8 +136,8 @@ def test_a_clutter_reproduction_trains_on_one_side_of_the_split_and_reports_gsr_
     assert hpg["recipe"] == "clutter" and hpg["trust_kl"] == 10.0 and hpg["frozen_gamma"] == 0.0
     # the clutter scale sets the first phase's length: 2 offline iterations of 3, then one online, held, whose
     # round the last iteration's KL step learns from
-    from hybridgrasp.train.hpg import FROZEN, PRETRAIN
     from hybridgrasp.train.run import read_metrics
+    from hybridgrasp.train.schedule import FROZEN, PRETRAIN
 
     rows = read_metrics(out / "hpg")
     assert [m["phase"] for m in rows] == [PRETRAIN, PRETRAIN, FROZEN]

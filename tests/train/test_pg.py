@@ -11,24 +11,10 @@ from safetensors.torch import load_file
 from hybridgrasp.policies.hpg import HybridActor, angle_mean, hybrid_log_prob, wrap
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import SceneConfig, SimConfig
-from hybridgrasp.train.hpg import (
-    FROZEN,
-    PRETRAIN,
-    AngleTerm,
-    Batch,
-    JawFootprint,
-    advantages,
-    discount,
-    epsilon,
-    footprint_log_prob,
-    freeze_encoder,
-    pg_step,
-    run_hpg,
-    sigma,
-    switch_iteration,
-    train_pg,
-)
+from hybridgrasp.train.hpg import freeze_encoder, run_hpg, train_pg
+from hybridgrasp.train.objective import AngleTerm, Batch, JawFootprint, advantages, footprint_log_prob, pg_step
 from hybridgrasp.train.recipes import TrainHPGConfig, TrainVPGConfig
+from hybridgrasp.train.schedule import FROZEN, PRETRAIN, discount, epsilon, sigma, switch_iteration
 
 TINY = SimConfig(scene=SceneConfig(image_size=32))
 
@@ -364,7 +350,7 @@ def test_first_phase_passes_size_the_logged_first_phase_to_its_rows(tmp_path, ca
     or without logged rows, nothing changes."""
     from hybridgrasp.collect.stage import CollectConfig, collect
     from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
-    from hybridgrasp.train.hpg import sized_first_phase
+    from hybridgrasp.train.schedule import sized_first_phase
 
     collect(CollectConfig(out=tmp_path / "h.mcap", policy="heuristic", episodes=6, seed=3, progress=False, sim=TINY))
     rows = build_pg_dataset(PGDatasetConfig(logs=(tmp_path / "h.mcap",), out=tmp_path / "pg"))["rows"]
@@ -605,7 +591,7 @@ def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_s
     and none of H-PG's own settings."""
     from hybridgrasp.cli import _config, _match
     from hybridgrasp.config import deferred_validation
-    from hybridgrasp.train.hpg import switch_iteration
+    from hybridgrasp.train.schedule import switch_iteration
 
     def resolved(algo, recipe):
         argv = ["train", algo, "--recipe", recipe, "--sim.scene.layout", "pile",
@@ -626,7 +612,7 @@ def test_the_clutter_recipe_is_ours_with_the_final_sets_schedule_and_one_trust_s
 def test_round_level_advantages_and_discounted_returns_by_hand():
     """A round of 4 attempts (fail, success, fail, success) and a single grasp: reward-to-go over the round's
     remaining attempts (Eq. 6), discounted with gamma = 0.5, centred in the frozen phase (Eq. 7)."""
-    from hybridgrasp.train.hpg import episode_returns
+    from hybridgrasp.train.objective import episode_returns
 
     batch = Batch(np.zeros((5, 2, 2), np.float32), np.zeros(5, int), np.zeros(5), np.array([0.0, 1, 0, 1, 1]),
                   np.array([7, 7, 7, 7, 8]))

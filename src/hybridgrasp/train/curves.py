@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -205,3 +206,18 @@ def run(cfg: CurvesConfig) -> tuple[dict, str]:
         raise UserError("--baseline draws lines beside train equi runs only")
     summary = plot_runs(list(cfg.runs), cfg.out)
     return {"out": str(cfg.out), "runs": summary}, f"wrote {cfg.out}"
+
+
+EVAL_COLUMNS = ("iteration", "eval_success", "eval_attempts", "eval_dr", "train_success", "epsilon", "sigma", "phase",
+                "loss")
+
+
+def write_eval_curve(run: Path, rows: list[dict]) -> None:
+    """``eval.csv`` (the rows that carry an evaluation) and ``curve.png`` (Figure 3) of one run."""
+    with open(run / "eval.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(EVAL_COLUMNS)
+        for r in rows:
+            if r.get("eval_success") is not None:
+                w.writerow([r.get(k) for k in EVAL_COLUMNS])
+    plot_runs([run], run / "curve.png")

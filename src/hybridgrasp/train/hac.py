@@ -45,8 +45,9 @@ from hybridgrasp.policies.hac import ACT_WITH, ARCHITECTURE, TARGET_WEIGHTS, Hyb
 from hybridgrasp.policies.hpg import Encoder
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.config import SimConfig
+from hybridgrasp.train.curves import write_eval_curve
 from hybridgrasp.train.recipes import Recipe, preset
-from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream, write_eval_curve
+from hybridgrasp.train.run import RunDir, SegmentLogs, evaluate_greedy, run_loop, training_stream
 
 OFFLINE, ONLINE = "offline", "online"
 RESUME_MAY_CHANGE = ("out", "recipe", "act_with", "workers", "backend", "ray_address", *RUN_OPTIONS)

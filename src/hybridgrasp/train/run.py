@@ -4,7 +4,6 @@ rest JSON."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import os
@@ -375,20 +374,3 @@ def evaluate_greedy(runner, state: dict, it: int, episodes: int, seed: int, logs
     out = {"eval_success": sum(s.success for s in trials) / len(trials), "eval_attempts": len(trials)}
     clutter = clutter_metrics(rounds)
     return out if clutter is None else {**out, "eval_dr": clutter["dr"]}
-
-
-EVAL_COLUMNS = ("iteration", "eval_success", "eval_attempts", "eval_dr", "train_success", "epsilon", "sigma", "phase",
-                "loss")
-
-
-def write_eval_curve(run: Path, rows: list[dict]) -> None:
-    """``eval.csv`` (the rows that carry an evaluation) and ``curve.png`` (Figure 3) of one run."""
-    from hybridgrasp.train.curves import plot_runs
-
-    with open(run / "eval.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(EVAL_COLUMNS)
-        for r in rows:
-            if r.get("eval_success") is not None:
-                w.writerow([r.get(k) for k in EVAL_COLUMNS])
-    plot_runs([run], run / "curve.png")

@@ -47,7 +47,7 @@ def logged_batches(out: Path, planner: str, first: int, stop: int | None = None)
     """The training batches a run logged as ``planner`` for iterations ``first`` up to ``stop`` (all after
     ``first`` where None), iteration by iteration, read from the segments that can hold them."""
     from hybridgrasp.logs.reader import read_episodes
-    from hybridgrasp.train.hpg import Batch
+    from hybridgrasp.train.objective import Batch
     from hybridgrasp.train.run import segments_from
 
     by_iteration: dict[int, list] = {}
@@ -62,7 +62,7 @@ def batch_gradients(model, batch, advantages: dict[str, np.ndarray], sigma: floa
                     heads: tuple[str, ...] = (HEAD,)) -> dict[tuple[str, str], np.ndarray]:
     """The gradient of Eq. 5's loss over one batch for each named advantage, per head, flattened; the encoder's
     features computed once (it is frozen)."""
-    from hybridgrasp.train.hpg import policy_loss
+    from hybridgrasp.train.objective import policy_loss
 
     params = {head: head_parameters(model, head) for head in heads}
     with torch.no_grad():
