@@ -9,7 +9,7 @@ NUMERIC_LIBRARIES = ("numpy", "pybullet", "opencv-python-headless", "opencv-pyth
 def library_versions() -> dict[str, str]:
     """Python's and NUMERIC_LIBRARIES' installed versions (those installed), read from their metadata without
     importing them: what a log and a checkpoint record beside their seed, since the same seed on another release
-    may not give the same bits (docs/results.md, "Is a run reproducible?")."""
+    may not give the same bits (experiments/NOTEBOOK.md, "Is a run reproducible?")."""
     import platform
     from importlib import metadata
 

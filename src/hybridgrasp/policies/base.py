@@ -214,7 +214,7 @@ def normalise(score: np.ndarray) -> np.ndarray:
 AVOID_RADIUS = 0.025
 """Metres round a failed grasp's place within which ``avoid_retry`` plans no grasp next, at any jaw angle: after a
 failure the development rounds' next grasps succeeded 7 % of the time at the same pixel, 31-34 % within 4 px
-(1.5 cm), 40-60 % at 4-6 px and 60-80 % from 6 px (2.3 cm) on (docs/results.md)."""
+(1.5 cm), 40-60 % at 4-6 px and 60-80 % from 6 px (2.3 cm) on (experiments/NOTEBOOK.md)."""
 
 
 def avoid_retry(plan: GraspPlan, failed: Grasp, depth: np.ndarray, camera: Camera,

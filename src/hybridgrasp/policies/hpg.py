@@ -49,7 +49,7 @@ def _up(cin: int, cout: int, upsample: str) -> nn.Sequential:
     our documented deviation) nearest-neighbour doubling then a 3x3 convolution, which has the same kernel
     and parameter count but covers every output pixel with the same number of taps: a stride-2, 3x3
     transposed convolution does not (Odena et al. 2016), and stacked twice it leaves a lattice of bright
-    points in the position map with a period of 8 pixels at 128 px (docs/results.md, Figure 5)."""
+    points in the position map with a period of 8 pixels at 128 px (experiments/NOTEBOOK.md, Figure 5)."""
     if upsample == "resize":
         return nn.Sequential(nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(cin, cout, 3, padding=1),
                              nn.ReLU(inplace=True))
@@ -130,7 +130,7 @@ def angle_mean(raw: torch.Tensor, kind: str) -> torch.Tensor:
     (cos 2phi, sin 2phi) unnormalised and M_phi = atan2(s, c) / 2, so the mean map is continuous where the jaw
     line turns through +-pi/2: a scalar map cannot be, round an object whose grasp line turns a full half-turn
     (GG-CNN's encoding). A third mean, one channel read as an angle on the circle of jaw lines, learnt worse
-    (its unbounded output winds up) and was removed (docs/results.md)."""
+    (its unbounded output winds up) and was removed (experiments/NOTEBOOK.md)."""
     if kind == "vector":
         return 0.5 * torch.atan2(raw[:, 1], raw[:, 0])
     return (math.pi / 2) * torch.tanh(raw[:, 0])

@@ -105,7 +105,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """Discount of the critic's one-step target across a clutter round (a single-object attempt ends its
     episode: no effect there). Below 1 so that Q is bounded by 1 / (1 - gamma); 0.5 rather than 0.9 because a
     success and a failure in a bin of n objects differ by 1 - gamma^n in Q: 0.04 of Q_max at 0.9 (n = 5), 0.48
-    of it at 0.5 (docs/hac.md; 60.5 against 49.3 % GSR on development seeds, docs/results.md)."""
+    of it at 0.5 (docs/hac.md; 60.5 against 49.3 % GSR on development seeds, experiments/NOTEBOOK.md)."""
     tau: Hidden[float] = 0.01
     """Polyak rate of the target network: Q' <- (1 - tau) Q' + tau Q after every step."""
     epsilon: Hidden[float] = 0.2
@@ -117,7 +117,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     at random are taken as failed grasps (cross-entropy toward Q = 0, at the actor's angle). A critic learnt from
     one planner's logs has never seen the pixels that planner does not choose (the background) and its argmax
     finds them by extrapolation; a pixel drawn at random is a failure almost always (the random planner grasps
-    1.2 % of single YCB objects, 3 % of clutter attempts: docs/results.md), so the prior is nearly data.
+    1.2 % of single YCB objects, 3 % of clutter attempts: experiments/NOTEBOOK.md), so the prior is nearly data.
     docs/hac.md says why CQL's own term was not kept."""
     angle_target: Hidden[float] = 1.0
     """Weight of the actor's angle target: beside ascending Q, 1 - cos 2(x_p - phi) toward the logged angle phi
@@ -128,7 +128,7 @@ class TrainHACConfig(Validated, BackendOptions, RunOptions):
     """The network the finished run's greedy policy acts with (`evaluate --policy hac=RUN`, `collect`, `viz`) and
     its evaluations while training: 'online', or 'target', the Polyak-averaged target network (a running
     average of the online weights over about 1 / tau steps, steadier from checkpoint to checkpoint;
-    docs/results.md). The online rounds act with the online network either way, so a finished run may be
+    experiments/NOTEBOOK.md). The online rounds act with the online network either way, so a finished run may be
     resumed with another value: it rewrites the run's config.json and nothing else."""
     successes_only: Hidden[bool] = False
     """Learn from the successes alone, logged and online (as GGCNN does): the measure of what failures teach the

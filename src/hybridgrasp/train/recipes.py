@@ -222,10 +222,10 @@ class TrainHPGConfig(PGConfig):
     """After this fraction of iterations the encoder freezes and Eq. 7 replaces Eq. 6 (paper: 150/1500)."""
     frozen_lr: Hidden[float | None] = None
     """Learning rate of the heads after the switch (default: --lr). The second phase's centred advantages are
-    noisy, and Adam's step does not shrink with the signal (docs/results.md)."""
+    noisy, and Adam's step does not shrink with the signal (experiments/NOTEBOOK.md)."""
     frozen_gamma: Hidden[float | None] = None
     """Discount of the return after the switch (default: --gamma): 0 credits each clutter grasp with its own
-    reward only, a per-grasp credit with far less noise than the round's reward-to-go (docs/results.md)."""
+    reward only, a per-grasp credit with far less noise than the round's reward-to-go (experiments/NOTEBOOK.md)."""
     baseline: Hidden[str] = "batch"
     """What Eq. 7 subtracts from each return after the switch: 'batch' (the batch's mean, as written) or 'step'
     (the batch's mean at the same attempt number of a round: a time-dependent baseline for clutter rounds; the

@@ -1,7 +1,7 @@
 """One trust-region step of H-PG's position head on a whole online phase's rounds.
 
 After the switch, H-PG's recipe steps the heads once per online batch, and each batch's gradient is mostly noise
-(`train noise`, docs/results.md). ``train hpg --trust-kl K`` instead holds the first phase's heads while the
+(`train noise`, experiments/NOTEBOOK.md). ``train hpg --trust-kl K`` instead holds the first phase's heads while the
 online iterations collect their rounds, then, at the last iteration, moves the position head once along the
 mean gradient of Eq. 5 over all of those batches, as far as a mean KL divergence of K nats between its position
 map before and after, over up to ``STATES`` of the online states. ``train noise --step-out`` takes the same step
