@@ -12,9 +12,17 @@ import hybridgrasp
 DOC = Path(__file__).resolve().parents[1] / "docs" / "api.md"
 
 
-def test_every_exported_name_resolves_and_nothing_heavy_loads_on_import():
-    for name in hybridgrasp.__all__:
-        assert getattr(hybridgrasp, name) is not None, name
+def test_every_exported_name_is_the_object_its_module_defines_and_nothing_heavy_loads_on_import():
+    import importlib
+
+    from hybridgrasp._version import __version__
+
+    assert hybridgrasp.__version__ == __version__ and __version__.count(".") == 2
+    for name, module in hybridgrasp._EXPORTS.items():
+        value = getattr(hybridgrasp, name)
+        assert value is getattr(importlib.import_module(module), name), name  # the same object, not a copy
+        assert getattr(value, "__module__", module) == module, name  # defined there, not re-exported from elsewhere
+    assert set(hybridgrasp.__all__) == {"__version__", *hybridgrasp._EXPORTS}
     code = "import sys, hybridgrasp; print('torch' in sys.modules, 'pybullet' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["False", "False"]

@@ -20,13 +20,16 @@ _EXPORTS = {
     "make_planner": "hybridgrasp.policies.base", "planner_names": "hybridgrasp.policies.base",
     "register": "hybridgrasp.policies.base", "Probing": "hybridgrasp.policies.base",
     "RolloutSpec": "hybridgrasp.collect.rollout", "run_episodes": "hybridgrasp.collect.rollout",
-    "CollectConfig": "hybridgrasp.collect.stage", "collect": "hybridgrasp.collect.stage",
+    "CollectConfig": "hybridgrasp.collect.stage", "collect_episodes": "hybridgrasp.collect.stage",
     "GGCNNDatasetConfig": "hybridgrasp.datasets.ggcnn", "build_ggcnn_dataset": "hybridgrasp.datasets.ggcnn",
     "read_ggcnn_split": "hybridgrasp.datasets.ggcnn",
     "PGDatasetConfig": "hybridgrasp.datasets.pg", "build_pg_dataset": "hybridgrasp.datasets.pg",
     "read_pg_rows": "hybridgrasp.datasets.pg",
-    "EvaluateConfig": "hybridgrasp.evaluate.stage", "evaluate": "hybridgrasp.evaluate.stage",
+    "EvaluateConfig": "hybridgrasp.evaluate.stage", "evaluate_methods": "hybridgrasp.evaluate.stage",
 }
+"""Name -> defining module. ``collect`` and ``evaluate`` are exported as ``collect_episodes`` and
+``evaluate_methods``: a package attribute cannot share its name with a subpackage (importing
+``hybridgrasp.collect.…`` anywhere would replace it with the module)."""
 
 __all__ = ["__version__", *sorted(_EXPORTS)]
 

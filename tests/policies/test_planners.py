@@ -44,20 +44,30 @@ def make(name, scene, checkpoints, sample=False):
     return planner
 
 
+MAPLESS = {"random", "oracle", "highest", "search"}
+"""The planners whose plans carry no maps (a draw, the segmentation, the highest point, probes)."""
+
+
 @pytest.mark.parametrize("name", planner_names())
 def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
+    """A grasp inside the image with a jaw angle in range; every planner with maps gives both, normalised, and a
+    greedy one grasps at its map's best pixel with its map's angle there (what --avoid-retries relies on)."""
     env, depth, info = scene
     planner = make(name, scene, checkpoints)
     plan = planner.plan(depth, np.random.default_rng(0), segmentation=info["segmentation"])
     assert isinstance(plan, GraspPlan)
     plan.grasp.check_inside(depth.shape)
     assert -math.pi / 2 <= plan.grasp.angle <= math.pi / 2
-    if plan.position_probability is not None:
-        assert plan.position_probability.shape == depth.shape
-        assert plan.position_probability.sum() == pytest.approx(1.0, abs=1e-4)
-        assert (plan.position_probability >= 0).all()
-    if plan.angle is not None:
-        assert plan.angle.shape == depth.shape
+    if name in MAPLESS:
+        return
+    probability, angle = plan.position_probability, plan.angle
+    assert probability is not None and angle is not None, f"{name} gave no maps"
+    assert probability.shape == angle.shape == depth.shape
+    assert probability.sum() == pytest.approx(1.0, abs=1e-4) and (probability >= 0).all()
+    at = plan.grasp.index(depth.shape[1])
+    if not plan.sampled and plan.source == "policy" and probability.reshape(-1)[at] > 0:
+        assert probability.reshape(-1)[at] == pytest.approx(probability.max()), name
+        assert float(angle.reshape(-1)[at]) == pytest.approx(plan.grasp.angle, abs=1e-6), name
 
 
 @pytest.mark.parametrize("name", planner_names())

@@ -32,9 +32,13 @@ def test_deferred_validation_then_tree_validation_finds_nested_error():
 
 
 def test_defaults_follow_the_paper_and_the_datasheet():
+    """The values docs/simulator.md gives, exactly: a change to any is a change to every benchmark."""
     scene, gripper, motion = SceneConfig(), GripperConfig(), MotionConfig()
-    assert scene.image_size == 128 and scene.camera_height == pytest.approx(0.625)
+    assert (scene.image_size, scene.camera_height, scene.fov_deg, scene.bin_size) == (128, 0.625, 43.0, 0.50)
     assert scene.grasp_half_extent == pytest.approx(0.15)
-    assert gripper.max_opening >= 0.085
-    assert 20.0 <= gripper.grip_force <= 235.0  # Robotiq 2F-85 datasheet range
-    assert motion.lift_height >= 0.15
+    assert (gripper.max_opening, gripper.grip_force, gripper.closing_speed) == (0.085, 60.0, 0.150)  # Robotiq 2F-85
+    assert (motion.lift_height, motion.success_height, motion.hold_time) == (0.20, 0.06, 0.5)
+    # the camera sees the bin edge to edge at the floor: 2 h tan(fov / 2) within 2 cm of the bin's side
+    import math
+
+    assert abs(2 * scene.camera_height * math.tan(math.radians(scene.fov_deg) / 2) - scene.bin_size) < 0.02

@@ -187,3 +187,7 @@ def format_summary(result: dict) -> str:
 def run(cfg: CollectConfig) -> tuple[dict, str]:
     result = collect(cfg)
     return result, format_summary(result)
+
+
+collect_episodes = collect
+"""``collect`` under the name ``hybridgrasp`` exports it by."""

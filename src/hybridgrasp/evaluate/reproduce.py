@@ -96,7 +96,8 @@ CLUTTER_SIZES = {
     # The equivariant learner's 500 own grasps take about 7 minutes on 2 cores (`hybridgrasp bench equi`).
     "quick": {"collect_episodes": 300, "pg_iterations": 100, "pg_batch": 4, "eval_every": 25, "eval_episodes": 8,
               "trials": (50,), "seeds": 2, "equi_grasps": 500},
-    # A first phase of 500 offline iterations (200 scored 8 points less GSR: experiments/NOTEBOOK.md), 150 online on top.
+    # A first phase of 500 offline iterations (200 scored 8 points less GSR: experiments/NOTEBOOK.md), then 150
+    # online on top.
     "paper": {"collect_episodes": 1200, "pg_iterations": 650, "pretrain_iterations": 500, "pg_batch": 8,
               "eval_every": 50, "eval_episodes": 16, "trials": (100,), "seeds": 5, "equi_grasps": 1500},
 }

@@ -439,3 +439,7 @@ def _report(cfg: EvaluateConfig, methods: list[Method], cells: dict) -> dict:
 def run(cfg: EvaluateConfig) -> tuple[dict, str]:
     results = evaluate(cfg)
     return results, results["table_markdown"] + f"\n(report in {cfg.out / 'table.md'})"
+
+
+evaluate_methods = evaluate
+"""``evaluate`` under the name ``hybridgrasp`` exports it by."""

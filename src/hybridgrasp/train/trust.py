@@ -1,11 +1,11 @@
 """One trust-region step of H-PG's position head on a whole online phase's rounds.
 
 After the switch, H-PG's recipe steps the heads once per online batch, and each batch's gradient is mostly noise
-(`train noise`, experiments/NOTEBOOK.md). ``train hpg --trust-kl K`` instead holds the first phase's heads while the
+(experiments/online-gradient-noise). The ``trust_kl`` K setting instead holds the first phase's heads while the
 online iterations collect their rounds, then, at the last iteration, moves the position head once along the
 mean gradient of Eq. 5 over all of those batches, as far as a mean KL divergence of K nats between its position
-map before and after, over up to ``STATES`` of the online states. ``train noise --step-out`` takes the same step
-from a run's kept first phase, to measure what a noiseless online phase would do. Only the position head moves:
+map before and after, over up to ``STATES`` of the online states. That experiment's ``--step-out`` takes the same
+step from a run's kept first phase, to measure what a noiseless online phase would do. Only the position head moves:
 the angle head's mean gradient is mostly its last bias (a turn of every jaw angle at once).
 """
 
