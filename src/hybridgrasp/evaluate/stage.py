@@ -42,8 +42,9 @@ def parse_method(text: str) -> Method:
     if not policy:
         raise ValueError(f"policy {text!r} is not like NAME or NAME=RUN_DIR")
     from hybridgrasp.policies.base import shipped_checkpoint
+    from hybridgrasp.policies.checkpoint import resolve_checkpoint
 
-    return Method(label or policy, policy, Path(checkpoint) if checkpoint else shipped_checkpoint(policy))
+    return Method(label or policy, policy, resolve_checkpoint(checkpoint) if checkpoint else shipped_checkpoint(policy))
 
 
 @dataclass(frozen=True)
@@ -52,7 +53,7 @@ class EvaluateConfig(Validated, BackendOptions):
 
     policy: Annotated[tuple[str, ...], UseAppendAction] = ()
     """A method, repeatable: --policy heuristic --policy ggcnn=runs/ggcnn (NAME, NAME=RUN_DIR or
-    LABEL:NAME=RUN_DIR); default heuristic."""
+    LABEL:NAME=RUN_DIR; RUN_DIR may be a URL, cached locally, pinned with #sha256=HEX); default heuristic."""
     trials: Annotated[tuple[int, ...], UseAppendAction] = ()
     """Grasps per seed, repeatable, one table column each: --trials 50 --trials 100 (the default, the paper's);
     with --sim.scene.layout pile|packed, rounds per seed (default 100)."""
