@@ -71,14 +71,28 @@ def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
 
 
 @pytest.mark.parametrize("name", planner_names())
-def test_every_planner_rejects_bad_depth(scene, checkpoints, name):
+def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, name):
+    """NaN is a hole (nothing seen), filled before planning: the plan is the one on the filled image. inf, an
+    image of holes alone, another shape or dtype are refused."""
+    from hybridgrasp.policies.base import fill_holes
+
     env, depth, info = scene
     planner = make(name, scene, checkpoints)
     rng = np.random.default_rng(0)
+    holed = depth.copy()
+    holed[20:24, 30:33] = np.nan
+    filled = fill_holes(holed)
+    assert np.isfinite(filled).all() and np.array_equal(filled[~np.isnan(holed)], depth[~np.isnan(holed)])
+    assert np.abs(filled[20:24, 30:33] - depth[20:24, 30:33]).max() < 0.05  # from the surroundings
+    a = planner.plan(holed, np.random.default_rng(1), segmentation=info["segmentation"])
+    b = planner.plan(filled, np.random.default_rng(1), segmentation=info["segmentation"])
+    assert a.grasp == b.grasp
     bad = depth.copy()
-    bad[3, 3] = np.nan
+    bad[3, 3] = np.inf
     with pytest.raises(ValueError, match="finite"):
         planner.plan(bad, rng, segmentation=info["segmentation"])
+    with pytest.raises(ValueError, match="no measurement"):
+        planner.plan(np.full_like(depth, np.nan), rng, segmentation=info["segmentation"])
     with pytest.raises(ValueError, match="shape"):
         planner.plan(depth[:10], rng, segmentation=info["segmentation"])
     with pytest.raises(ValueError, match="float32"):

@@ -194,14 +194,34 @@ def make_planner(name: str, context: PlannerContext) -> Planner:
     return _REGISTRY[name](context)
 
 
-def check_depth(depth: np.ndarray, camera: Camera) -> None:
-    """Raise ValueError unless ``depth`` is a finite float32 image of the camera's shape."""
+def check_depth(depth: np.ndarray, camera: Camera) -> np.ndarray:
+    """``depth`` as the planners read it: a float32 image of the camera's shape (else ValueError), its holes (NaN:
+    nothing seen there, as a real camera reports) filled from their surroundings (``fill_holes``); inf and an
+    image of holes alone are refused."""
     if not isinstance(depth, np.ndarray) or depth.dtype != np.float32:
         raise ValueError(f"depth must be a float32 numpy array, got {getattr(depth, 'dtype', type(depth))}")
     if depth.shape != camera.shape:
         raise ValueError(f"depth must have shape {camera.shape}, got {depth.shape}")
-    if not np.isfinite(depth).all():
-        raise ValueError("depth must be finite (it holds NaN or inf)")
+    if np.isinf(depth).any():
+        raise ValueError("depth must be finite, or NaN where nothing was seen (it holds inf)")
+    holes = np.isnan(depth)
+    if holes.all():
+        raise ValueError("depth holds no measurement (every pixel is NaN)")
+    return fill_holes(depth, holes) if holes.any() else depth
+
+
+def fill_holes(depth: np.ndarray, holes: np.ndarray | None = None) -> np.ndarray:
+    """The image with its NaN pixels filled by OpenCV's inpainting (Telea 2004) from the pixels around them; the
+    other pixels unchanged. (Inpainted as 16-bit over the image's own depth range: OpenCV 5.1's float32 inpainting
+    returns values far outside its input's.)"""
+    import cv2
+
+    holes = np.isnan(depth) if holes is None else holes
+    low, high = float(np.nanmin(depth)), float(np.nanmax(depth))
+    span = high - low if high > low else 1.0
+    scaled = np.where(holes, 0.0, (depth - low) / span * 65535.0).round().astype(np.uint16)
+    filled = cv2.inpaint(scaled, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA).astype(np.float64) / 65535.0 * span + low
+    return np.where(holes, filled, depth).astype(np.float32)
 
 
 def normalise(score: np.ndarray) -> np.ndarray:

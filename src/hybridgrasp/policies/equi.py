@@ -231,7 +231,7 @@ class EquiPlanner(Planner):
         return (score / score.sum()).astype(np.float32), nearest_fill(angles, known)
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         probability, angles = self.maps(depth)
         index = int(probability.reshape(-1).argmax())
         return GraspPlan(Grasp.from_index(index, float(angles.reshape(-1)[index]), depth.shape[1]),
@@ -240,7 +240,7 @@ class EquiPlanner(Planner):
     def act(self, depth: np.ndarray, rng: np.random.Generator, epsilon: float, tau: float) -> GraspPlan:
         """A training grasp, drawn (the class docstring); its maps are q1's Boltzmann distribution and the greedy
         angle map."""
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         q = self.values(depth)
         w = depth.shape[1]
         if rng.random() < epsilon:

@@ -95,7 +95,7 @@ class GGCNNPlanner(Planner):
         return self._outputs(depth)[0]
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         probability, angles = self.maps(depth)
         flat = probability.reshape(-1)
         index = int(rng.choice(flat.size, p=flat / flat.sum())) if self.sample else int(flat.argmax())

@@ -168,7 +168,7 @@ class ActorCriticPlanner(Planner):
         return self.maps(depth)[0]
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         if self.epsilon > 0 and rng.random() < self.epsilon:
             plan = self.explorer.plan(depth, rng)
             return GraspPlan(plan.grasp, plan.position_probability, plan.angle, source="exploration")

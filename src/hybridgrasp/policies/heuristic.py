@@ -104,7 +104,7 @@ class HeuristicPlanner(Planner):
         return heuristic_maps(self.camera.position[2] - depth, self.shift, self.blur)
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         return self.choose(depth, *self.maps(depth))
 
     def choose(self, depth: np.ndarray, score: np.ndarray, angles: np.ndarray) -> GraspPlan:

@@ -189,7 +189,7 @@ class HybridPlanner(Planner):
         return self.maps(depth)[0]
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         probability, angles = self.maps(depth)
         flat = probability.reshape(-1).astype(np.float64)
         if self.greedy:

@@ -20,7 +20,7 @@ class RandomPlanner(Planner):
         self.camera = context.camera
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         h, w = depth.shape
         index = int(rng.integers(h * w))
         grasp = Grasp.from_index(index, float(rng.uniform(ANGLE_LOW, ANGLE_HIGH)), w)
@@ -78,7 +78,7 @@ class OraclePlanner(Planner):
         self.camera = context.camera
 
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         if segmentation is None or segmentation.shape != depth.shape:
             raise ValueError("the oracle planner needs the segmentation mask of the depth image")
         order = least_occluded_first(segmentation, depth)
@@ -117,7 +117,7 @@ class HighestPointPlanner(Planner):
     def plan(self, depth, rng, *, segmentation=None) -> GraspPlan:
         import cv2
 
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         smooth = cv2.medianBlur(depth, 5)
         v, u = np.unravel_index(int(np.argmin(smooth)), depth.shape)
         band = (smooth <= smooth[v, u] + TOP_BAND).astype(np.uint8)

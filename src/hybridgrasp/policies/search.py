@@ -93,7 +93,7 @@ class SearchPlanner(Planner):
         return list(dict.fromkeys([first, *ridges, *object_grasps(depth, segmentation)]))[:MAX_PROBES]
 
     def check(self, depth: np.ndarray, segmentation: np.ndarray | None) -> None:
-        check_depth(depth, self.camera)
+        depth = check_depth(depth, self.camera)
         if segmentation is None or segmentation.shape != depth.shape:
             raise ValueError(f"the {self.name} planner needs the segmentation mask of the depth image")
         if self.probe is None:
