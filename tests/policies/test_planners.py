@@ -74,7 +74,7 @@ def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
 def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, name):
     """NaN is a hole (nothing seen), filled before planning: the plan is the one on the filled image. inf, an
     image of holes alone, another shape or dtype are refused."""
-    from hybridgrasp.policies.base import fill_holes
+    from hybridgrasp.sim.views import fill_holes
 
     env, depth, info = scene
     planner = make(name, scene, checkpoints)

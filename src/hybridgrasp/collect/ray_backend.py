@@ -19,10 +19,10 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from hybridgrasp.collect.rollout import Roller, RolloutSpec
-from hybridgrasp.config import to_jsonable
 from hybridgrasp.errors import UserError
 from hybridgrasp.logs.records import Episode
 from hybridgrasp.policies.base import PlannerSettings, Weights
+from hybridgrasp.sim.config import logged_sim
 
 IN_FLIGHT = 4
 """Episodes queued on each actor, so that it never waits for the driver between two."""
@@ -121,7 +121,7 @@ def pack(spec: RolloutSpec) -> dict:
         files["checkpoint"] = _tar(Path(spec.checkpoint), CHECKPOINT_FILES)
     return {"spec": spec, "files": files, "object_set": load_object_set(spec.objects).source,
             "checkpoint": str(spec.checkpoint) if spec.checkpoint is not None else None,
-            "env": to_jsonable(spec.config)}
+            "env": logged_sim(spec.config)}
 
 
 def unpack(payload: dict, root: Path) -> RolloutSpec:

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from hybridgrasp.config import to_jsonable
 from hybridgrasp.logs.records import WORLD_KEYS, Episode, Step
 from hybridgrasp.policies.base import (
     Planner,
@@ -29,7 +28,7 @@ from hybridgrasp.policies.base import (
     avoid_retry,
     make_planner,
 )
-from hybridgrasp.sim.config import SimConfig
+from hybridgrasp.sim.config import SimConfig, logged_sim
 from hybridgrasp.sim.env import GraspEnv
 
 
@@ -83,7 +82,7 @@ class Roller:
         self.planner: Planner = make_planner(spec.policy, context)
         if isinstance(self.planner, Probing):
             self.planner.bind_probe(self.env.probe)
-        self._env = to_jsonable(spec.config)
+        self._env = logged_sim(spec.config)
         self._checkpoint = str(spec.checkpoint) if spec.checkpoint is not None else None
 
     @one_thread()

@@ -1,4 +1,4 @@
-"""``hybridgrasp logs digest``: per topic, a SHA-256 of every message's log time and payload, in file order.
+"""``hybridgrasp logs info --digest``: per topic, a SHA-256 of every message's log time and payload, in file order.
 
 Two logs with equal digests hold the same messages: what a change of backend, worker count or code must
 leave alone (the same seed gives the same scene, depth and outcome). Metadata (the command's config) is not
@@ -7,26 +7,7 @@ part of it."""
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
 from pathlib import Path
-
-from tyro.conf import Positional
-
-from hybridgrasp.config import Validated
-
-
-@dataclass(frozen=True)
-class LogsDigestConfig(Validated):
-    """Per-topic payload digests of MCAP logs (equal digests: the same messages, whatever wrote them)."""
-
-    paths: Positional[tuple[str, ...]]
-    """Log files: paths or URLs (anything fsspec opens), globs expanded."""
-    json: bool = False
-    """Print the digests as one JSON object on stdout."""
-
-    def validate(self) -> None:
-        if not self.paths:
-            raise ValueError("paths must name at least one log file")
 
 
 def topic_digests(path: str | Path) -> dict[str, dict]:
@@ -53,10 +34,11 @@ def topic_digests(path: str | Path) -> dict[str, dict]:
     return {topic: {"messages": n, "sha256": h.hexdigest()} for topic, (h, n) in sorted(hashes.items())}
 
 
-def run(cfg: LogsDigestConfig) -> tuple[dict, str]:
+def digests(paths) -> tuple[dict, str]:
+    """``logs info --digest``: each file's topic digests, as JSON and as text."""
     from hybridgrasp.storage import expand
 
-    result = {str(p): topic_digests(p) for p in expand(cfg.paths)}
+    result = {str(p): topic_digests(p) for p in expand(paths)}
     lines = []
     for path, topics in result.items():
         lines.append(path)

@@ -22,6 +22,9 @@ class LogsInfoConfig(Validated):
 
     paths: Positional[tuple[str, ...]]
     """Log files to summarise: paths or URLs (anything fsspec opens), globs expanded."""
+    digest: bool = False
+    """Print per-topic SHA-256 digests of every message's log time and payload instead (metadata left out): two
+    logs with equal digests hold the same messages, whatever wrote them."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -99,5 +102,9 @@ def format_info(result: dict) -> str:
 
 
 def run(cfg: LogsInfoConfig) -> tuple[dict, str]:
+    if cfg.digest:
+        from hybridgrasp.logs.digest import digests
+
+        return digests(cfg.paths)
     result = logs_info(cfg)
     return result, format_info(result)

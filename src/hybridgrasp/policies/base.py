@@ -15,6 +15,7 @@ from hybridgrasp.errors import UserError
 from hybridgrasp.sim.camera import Camera
 from hybridgrasp.sim.config import GripperConfig
 from hybridgrasp.sim.grasp import Grasp, GraspOutcome, Tried, wrap_angle
+from hybridgrasp.sim.views import fill_holes
 
 
 @dataclass(frozen=True)
@@ -208,20 +209,6 @@ def check_depth(depth: np.ndarray, camera: Camera) -> np.ndarray:
     if holes.all():
         raise ValueError("depth holds no measurement (every pixel is NaN)")
     return fill_holes(depth, holes) if holes.any() else depth
-
-
-def fill_holes(depth: np.ndarray, holes: np.ndarray | None = None) -> np.ndarray:
-    """The image with its NaN pixels filled by OpenCV's inpainting (Telea 2004) from the pixels around them; the
-    other pixels unchanged. (Inpainted as 16-bit over the image's own depth range: OpenCV 5.1's float32 inpainting
-    returns values far outside its input's.)"""
-    import cv2
-
-    holes = np.isnan(depth) if holes is None else holes
-    low, high = float(np.nanmin(depth)), float(np.nanmax(depth))
-    span = high - low if high > low else 1.0
-    scaled = np.where(holes, 0.0, (depth - low) / span * 65535.0).round().astype(np.uint16)
-    filled = cv2.inpaint(scaled, holes.astype(np.uint8), 3, cv2.INPAINT_TELEA).astype(np.float64) / 65535.0 * span + low
-    return np.where(holes, filled, depth).astype(np.float32)
 
 
 def normalise(score: np.ndarray) -> np.ndarray:

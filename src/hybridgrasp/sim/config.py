@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
@@ -126,6 +127,36 @@ class DepthNoise(Validated):
         return self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
 
 
+@dataclass(frozen=True)
+class ViewConfig(Validated):
+    """Where the camera whose image the planners get stands. Unset (the default), it is the top-down camera itself,
+    as it always was; set, the scene is rendered from there and reprojected into the top-down view
+    (``sim.views.reproject``), NaN where that camera saw nothing, which the planners fill before planning."""
+
+    position: tuple[float, float, float] | None = None
+    """The camera's position in the bin frame (metres; origin at the floor's centre, z up); None: top-down."""
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """The point it looks at."""
+    width: int = 640
+    """Its image width in pixels."""
+    height: int = 480
+    """Its image height in pixels."""
+    fov_deg: float = 60.0
+    """Its vertical field of view in degrees."""
+
+    def validate(self) -> None:
+        require_int("width", self.width, 16, 4096)
+        require_int("height", self.height, 16, 4096)
+        if not 1.0 < self.fov_deg < 170.0:
+            raise ValueError(f"fov_deg must be in (1, 170), got {self.fov_deg}")
+        if self.position is not None and any(not math.isfinite(c) for c in (*self.position, *self.target)):
+            raise ValueError("view position and target must be finite")
+
+    @property
+    def enabled(self) -> bool:
+        return self.position is not None
+
+
 LAYOUTS = ("single", "pile", "packed")
 
 
@@ -164,6 +195,8 @@ class SceneConfig(Validated):
     """Height above the floor from which objects are dropped, in metres."""
     depth_noise: DepthNoise = field(default_factory=DepthNoise)
     """Optional depth-noise model (off by default)."""
+    view: ViewConfig = field(default_factory=ViewConfig)
+    """Another camera's view, reprojected to the top-down one (off by default)."""
 
     def __post_init__(self) -> None:
         if self.num_objects is None:
@@ -237,12 +270,28 @@ class SimConfig(Validated):
         require_choice("robot", self.robot, ROBOTS)
 
 
+def logged_sim(config: SimConfig) -> dict:
+    """The config as logs and outputs record it: its JSON form, without the settings that are off and came later
+    than the log format (an unset ``view``), so that a log of the same seeds is the same, message for message,
+    whichever release wrote it."""
+    from hybridgrasp.config import to_jsonable
+
+    data = to_jsonable(config)
+    if not config.scene.view.enabled:
+        data["scene"].pop("view")
+    return data
+
+
 def sim_config_from_dict(data: dict) -> SimConfig:
     """Rebuild a SimConfig from its JSON form (as logged in /episode and written beside every output)."""
     try:
         scene = dict(data.get("scene", {}))
         noise = DepthNoise(**scene.pop("depth_noise", {}))
-        return SimConfig(scene=SceneConfig(**scene, depth_noise=noise),
+        view = dict(scene.pop("view", {}))
+        for key in ("position", "target"):
+            if view.get(key) is not None:
+                view[key] = tuple(view[key])
+        return SimConfig(scene=SceneConfig(**scene, depth_noise=noise, view=ViewConfig(**view)),
                          gripper=GripperConfig(**data.get("gripper", {})),
                          motion=MotionConfig(**data.get("motion", {})),
                          physics=PhysicsConfig(**data.get("physics", {})),

@@ -22,6 +22,7 @@ from gymnasium import spaces
 from hybridgrasp.sim.config import SimConfig
 from hybridgrasp.sim.grasp import Grasp, GraspOutcome
 from hybridgrasp.sim.objects import ObjectSet, load_object_set
+from hybridgrasp.sim.views import fill_holes
 from hybridgrasp.sim.world import BinWorld, Frame
 
 
@@ -102,7 +103,8 @@ class GraspEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         h, w = self.camera.shape
         grasp = action_to_grasp(action, w, h)
-        outcome = self.world.execute(grasp, self.frame.depth)
+        seen = self.frame.depth
+        outcome = self.world.execute(grasp, fill_holes(seen) if np.isnan(seen).any() else seen)  # as planners read it
         self.steps += 1
         scene = self.config.scene
         if outcome.success and scene.num_objects > 1:

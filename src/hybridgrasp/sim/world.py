@@ -230,6 +230,10 @@ class BinWorld:
             w, h, cam.view_matrix(), cam.projection_matrix(), renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
         depth = cam.linearize(np.reshape(zbuf, (h, w)))
+        if self.config.scene.view.enabled:  # another camera's view, reprojected: holes (NaN) where it saw nothing
+            from hybridgrasp.sim.views import reproject
+
+            depth = reproject(self.render_view(self.view), self.view, cam)
         seg = np.reshape(seg, (h, w)).astype(np.int64)
         body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
         index = np.full((h, w), BACKGROUND, dtype=np.int32)
@@ -237,8 +241,27 @@ class BinWorld:
             index[body == b] = i
         noise = self.config.scene.depth_noise
         if noise.enabled and rng is not None:
-            depth = self._add_noise(depth, rng)
+            holes = np.isnan(depth)
+            depth = np.where(holes, np.nan, self._add_noise(np.where(holes, cam.far, depth), rng)).astype(np.float32)
         return Frame(depth=depth, segmentation=index)
+
+    @property
+    def view(self):
+        """The configured camera (``scene.view``) as a ``views.CameraModel``."""
+        from hybridgrasp.sim.views import CameraModel
+
+        v = self.config.scene.view
+        return CameraModel.looking_at(CameraIntrinsics.from_fov(v.width, v.height, v.fov_deg), v.position, v.target)
+
+    def render_view(self, view, near: float = 0.1, far: float = 3.0) -> np.ndarray:
+        """Depth (float32 metres along its optical axis, NaN where nothing is closer than ``far``) of the scene as
+        the camera ``view`` (a ``views.CameraModel``, without distortion) sees it."""
+        k = view.intrinsics
+        lens = Camera(k, tuple(view.pose[:3, 3]), near, far)  # its projection and depth scale
+        _, _, _, zbuf, _ = self.p.getCameraImage(k.width, k.height, view.view_matrix(), lens.projection_matrix(),
+                                                 renderer=pb.ER_TINY_RENDERER)
+        depth = lens.linearize(np.reshape(zbuf, (k.height, k.width)))
+        return np.where(depth < far * 0.999, depth, np.nan).astype(np.float32)
 
     def _add_noise(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         n = self.config.scene.depth_noise
