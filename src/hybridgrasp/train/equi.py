@@ -254,6 +254,9 @@ class EquiTrainer:
         self.buffer = ReplayBuffer.load(cfg.out, shape, self.grasps) if start is not None else ReplayBuffer(shape)
         self.pending: list[Path] = []
         """Snapshots not yet evaluated."""
+        from hybridgrasp.sim.config import logged_sim
+
+        self.logged_env = logged_sim(cfg.sim)
         if start is None:
             self.run.prepare()
 
@@ -314,7 +317,7 @@ class EquiTrainer:
             depth, info, done = next_depth, after, terminated or truncated
             self.snapshot_if_due()
         episode = Episode(self.rounds, scene, self.env.episode_objects, tuple(steps), planner="equi",
-                          object_set=self.env.object_set.source, iteration=self.grasps,
+                          object_set=self.env.object_set.source, iteration=self.grasps, env=self.logged_env,
                           cleared=info.get("cleared", ()), lost=info.get("lost", ()),
                           left_out=info.get("left_out", ()), outside=info.get("outside", ()))
         self.rounds += 1
