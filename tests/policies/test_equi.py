@@ -168,3 +168,17 @@ def test_with_angle_bins_every_angle_is_one_of_the_bins(pile):
     drawn = planner.act(depth, np.random.default_rng(1), epsilon=0.0, tau=0.01)
     for angle in (plan.grasp.angle, drawn.grasp.angle, *np.unique(plan.angle)):
         assert np.min(np.abs(bins - angle)) < 1e-6
+
+
+def test_the_shipped_weights_plan_without_training_and_are_small(pile):
+    """`--policy equi` alone reads the weights that come with the package (a `train equi` run of 1500 grasps):
+    under 10 MB, the architecture its config names, and a grasp on an object of a held-out pile."""
+    from hybridgrasp.policies.base import make_planner, shipped_checkpoint
+
+    env, depth = pile
+    folder = shipped_checkpoint("equi")
+    assert folder is not None and (folder / "model.safetensors").stat().st_size < 10 * 2 ** 20
+    model, config = load_equi(folder)
+    assert config["grasps"] == 1500 and model.net.group == 8
+    plan = make_planner("equi", PlannerContext(env.camera, env.config.gripper)).plan(depth, np.random.default_rng(0))
+    assert env.camera.position[2] - depth[plan.grasp.v, plan.grasp.u] > 0.01  # on an object, not the floor

@@ -6,10 +6,11 @@ Each grasp is drawn from them (epsilon-uniform at first, then Boltzmann at a dec
 a pile, stored, and followed by one Adam step on a batch of stored grasps, each turned and mirrored at random:
 the newest grasp and ``batch - 1`` drawn uniformly. The objective (a recipe's ``objective``):
 
-- ``q`` (Zhu's, ``q_loss``): q2's Q(phi) regressed on the binary reward at the grasp's angle; q1 on the reward
-  where the grasp succeeded, else on q2's best value away from the failed angle, and at pixels drawn from its
-  own softmax on q2's best value there;
-- ``reward``: both regressed on the reward alone (``reward_loss``);
+- ``reward`` (the learner's, ``reward_loss``): q1 at the grasp's pixel and q2's Q(phi) at its angle regressed on
+  the binary reward (smooth-L1);
+- ``q`` (Zhu et al.'s whole objective, ``q_loss``): q2 as above; q1 on the reward where the grasp succeeded,
+  else on q2's best value away from the failed angle, and at pixels drawn from its own softmax on q2's best value
+  there;
 - ``hpg``: the paper's H-PG (Eq. 6) on the same networks: softmax(q1) over the candidates is pi(p|s), softmax
   of Q(phi) over the planner's angles pi(phi|s, p), weighted by the reward standardised over the batch.
 
@@ -51,9 +52,9 @@ class TrainEquiConfig(Validated, RunOptions):
     """Train the equivariant learner online in clutter rounds from scratch; --stop-after N stops (checkpointed)
     at the end of the round in which grasp N falls."""
 
-    recipe: str = "zhu"
-    """Named settings (``RECIPES``: zhu, the published ones, or an ablation: plain, plain-noaug, bins8, bins16,
-    hpg), or a FILE.json of settings; --print-config shows them all."""
+    recipe: str = "equi"
+    """Named settings (``RECIPES``: equi, the learner's; zhu, with Zhu et al.'s whole objective; or an ablation:
+    plain, plain-noaug, bins8, bins16, hpg), or a FILE.json of settings; --print-config shows them all."""
     out: Path = Path("runs/equi")
     """Run directory: weights, buffer/, rollouts-*.mcap, metrics.jsonl, grasps-NNNNN/ snapshots, curve.png."""
     objects: str = "random-train"
@@ -62,14 +63,14 @@ class TrainEquiConfig(Validated, RunOptions):
     """Own grasps to learn from."""
     seed: int = 0
     """Seed of the initial weights, the training scenes and every draw."""
-    objective: Hidden[str] = "q"
-    """q: Zhu et al.'s (``q_loss``); reward: q1 and q2 regressed on the reward alone; hpg: the paper's H-PG
-    (Eq. 6)."""
+    objective: Hidden[str] = "reward"
+    """reward: q1 and q2 regressed on the reward (``reward_loss``); q: Zhu et al.'s whole objective (``q_loss``);
+    hpg: the paper's H-PG (Eq. 6)."""
     pixel_samples: Hidden[int] = 10
     """q: pixels drawn from softmax(q1) per grasp whose q1 is pulled to q2's best value there (Zhu et al.: 10)."""
-    weight_decay: Hidden[float] = 1e-5
+    weight_decay: Hidden[float] = 0.0
     """Adam's weight decay (Zhu et al.: 1e-5)."""
-    grad_clip: Hidden[float] = 1.0
+    grad_clip: Hidden[float] = 0.0
     """Each gradient entry clamped to [-grad_clip, grad_clip] (Zhu et al.: 1; 0: none)."""
     batch: Hidden[int] = 8
     """Stored grasps per update: the newest and batch - 1 drawn uniformly (Zhu et al.: 8)."""
@@ -123,9 +124,13 @@ PLAIN = EquiNetConfig(group=1, pixel_widths=(23, 45, 91, 91), angle_widths=(23, 
 """No equivariance: C_1 (plain convolutions), each width 2.83 (about sqrt 8) times C_8's regular fields, for about
 the same parameters (q1 230 k against 228 k, q2 32 k against 31 k)."""
 RECIPES = {
-    "zhu": Recipe("zhu", "Zhu et al.'s published settings on our hybrid action: C8 networks, Adam 1e-4, batches of "
-                         "8 from the 20th grasp, epsilon 1 -> 0 over 20 grasps, Boltzmann 0.01 -> 0.002, every "
-                         "stored grasp turned and mirrored"),
+    "equi": Recipe("equi", "the learner's: Zhu et al.'s published settings on our hybrid action (C8 networks, Adam "
+                           "1e-4, batches of 8 from the 20th grasp, epsilon 1 -> 0 over 20 grasps, Boltzmann 0.01 -> "
+                           "0.002, every stored grasp turned and mirrored), q1 and q2 regressed on the reward; chosen "
+                           "over zhu on development seeds (experiments/equivariant-learner)"),
+    "zhu": Recipe("zhu", "Zhu et al.'s whole objective besides: q1's targets from q2 after a failure and at pixels "
+                         "drawn from its softmax, weight decay 1e-5, gradients clamped to 1",
+                  (("objective", "q"), ("weight_decay", 1e-5), ("grad_clip", 1.0))),
     "plain": Recipe("plain", "the ablation without equivariance: plain convolutions of about the same parameters",
                     (("net", PLAIN),)),
     "plain-noaug": Recipe("plain-noaug", "without equivariance and without augmentation",
@@ -136,9 +141,7 @@ RECIPES = {
                      (("net", EquiNetConfig(angle_bins=16)),)),
     "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
                   (("objective", "hpg"),)),
-    "reward": Recipe("reward", "q1 and q2 regressed on the reward alone, without Zhu's targets from q2 (the first "
-                               "variant screened)", (("objective", "reward"), ("weight_decay", 0.0),
-                                                     ("grad_clip", 0.0))),
+
 }
 
 
@@ -164,7 +167,8 @@ def _batch(items: list[Transition], crop: int) -> tuple[torch.Tensor, ...]:
 
 
 def reward_loss(model: EquiModel, items: list[Transition]) -> dict[str, torch.Tensor]:
-    """Plain regression: smooth-L1 of q1(p) and of q2's Q(phi) against the reward (the first variant screened)."""
+    """The learner's objective: smooth-L1 of q1 at the grasp's pixel and of q2's Q(phi) at its angle against the
+    binary reward."""
     x, u, v, angle, reward, c = _batch(items, model.net.crop)
     q1 = model.pixel_values(x)[torch.arange(len(items)), v, u]
     q2 = fourier_q(model.angle_coefficients(c), angle)
