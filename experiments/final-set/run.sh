@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The headline tables on the final seeds, each configuration once (`evaluate --final` appends to docs/ledger.jsonl):
+# the equivariant learner's three development runs (chosen on development seeds: experiments/equivariant-learner)
+# and the baselines that need no training. Outcomes (what `evaluate paired` reads) under experiments/final-set/;
+# the MCAP logs stay out of the repository (.gitignore).
+#   bash experiments/final-set/run.sh RUNS      (RUNS: the folder of the equi-s0, equi-s1, equi-s2 runs)
+set -euo pipefail
+runs=${1:-runs/dev}
+out=experiments/final-set
+piles=(--sim.scene.layout pile --trials 100 --seeds 5 --no-progress)
+single=(--objects ../shared/ycb --no-progress)   # Table 1 protocol: n = 50 and 100, 5 seeds
+
+# random-test piles of 5 (held-out objects)
+hybridgrasp evaluate --final --policy heuristic --policy random --policy oracle "${piles[@]}" --objects random-test \
+    --out "$out/clutter-random-test/baselines"
+for s in 0 1 2; do
+    hybridgrasp evaluate --final --policy "equi-s$s:equi=$runs/equi-s$s" "${piles[@]}" --objects random-test \
+        --out "$out/clutter-random-test/equi-s$s"
+done
+hybridgrasp evaluate --final --policy search "${piles[@]}" --objects random-test --out "$out/clutter-random-test/search"
+# Table 1: single YCB-8 objects (transfer for the learner: it never saw them)
+hybridgrasp evaluate --final --policy heuristic --policy random --policy oracle "${single[@]}" \
+    --out "$out/table1-ycb/baselines"
+for s in 0 1 2; do
+    hybridgrasp evaluate --final --policy "equi-s$s:equi=$runs/equi-s$s" "${single[@]}" --out "$out/table1-ycb/equi-s$s"
+done
+# YCB-8 piles of 5 (transfer)
+hybridgrasp evaluate --final --policy heuristic "${piles[@]}" --objects ../shared/ycb \
+    --out "$out/clutter-ycb/heuristic"
+for s in 0 1 2; do
+    hybridgrasp evaluate --final --policy "equi-s$s:equi=$runs/equi-s$s" "${piles[@]}" --objects ../shared/ycb \
+        --out "$out/clutter-ycb/equi-s$s"
+done
+python experiments/headline-tables/tables.py docs/ledger.jsonl
