@@ -48,7 +48,7 @@ MAPLESS = {"random", "oracle", "highest", "search"}
 """The planners whose plans carry no maps (a draw, the segmentation, the highest point, probes)."""
 
 
-@pytest.mark.parametrize("name", planner_names())
+@pytest.mark.parametrize("name", planner_names(internal=True))
 def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
     """A grasp inside the image with a jaw angle in range; every planner with maps gives both, normalised, and a
     greedy one grasps at its map's best pixel with its map's angle there (what --avoid-retries relies on)."""
@@ -70,7 +70,7 @@ def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
         assert float(angle.reshape(-1)[at]) == pytest.approx(plan.grasp.angle, abs=1e-6), name
 
 
-@pytest.mark.parametrize("name", planner_names())
+@pytest.mark.parametrize("name", planner_names(internal=True))
 def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, name):
     """NaN is a hole (nothing seen), filled before planning: the plan is the one on the filled image. inf, an
     image of holes alone, another shape or dtype are refused."""
@@ -99,7 +99,7 @@ def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, nam
         planner.plan(depth.astype(np.float64), rng, segmentation=info["segmentation"])
 
 
-@pytest.mark.parametrize("name", planner_names())
+@pytest.mark.parametrize("name", planner_names(internal=True))
 def test_every_planner_is_deterministic_given_its_rng(scene, checkpoints, name):
     env, depth, info = scene
     planner = make(name, scene, checkpoints)
@@ -123,7 +123,7 @@ def test_sampling_planners_repeat_their_draws_and_only_those(scene, checkpoints,
     assert len(set(grasps(range(6)))) > 1
 
 
-@pytest.mark.parametrize("name", planner_names())
+@pytest.mark.parametrize("name", planner_names(internal=True))
 def test_the_list_of_sampling_planners_is_the_planners_that_read_sample(scene, checkpoints, name):
     """policies.base.SAMPLING_PLANNERS is kept by hand (it is checked before any planner's module loads): a
     planner on it plans otherwise with sample=True for some seed, one off it the same grasp for every seed."""

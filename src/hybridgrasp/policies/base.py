@@ -163,8 +163,15 @@ def _plugins() -> dict:
     return {ep.name: ep for ep in entry_points(group=PLUGIN_GROUP) if ep.name not in _BUILTIN}
 
 
-def planner_names() -> tuple[str, ...]:
-    return tuple(sorted(set(_REGISTRY) | set(_BUILTIN) | set(_plugins())))
+INTERNAL = ("hpg-explore",)
+"""Planners the trainers build by name in their worker processes (H-PG's epsilon-greedy rollouts), not listed
+among those a user picks."""
+
+
+def planner_names(internal: bool = False) -> tuple[str, ...]:
+    """The planners ``--policy`` takes (with ``internal``: the trainers' own too)."""
+    names = set(_REGISTRY) | set(_BUILTIN) | set(_plugins())
+    return tuple(sorted(names if internal else names - set(INTERNAL)))
 
 
 SHIPPED = Path(__file__).parent / "weights"
