@@ -66,5 +66,43 @@ def _mean(entries, clutter: bool) -> float:
     return statistics.mean(e["results"]["gsr" if clutter else "success"]["mean"] for _, e in entries)
 
 
+def readme(ledger: Path) -> str:
+    """The README's two tables: clutter (random-test and YCB-8 piles side by side) and Table 1 (n = 100)."""
+    rows = defaultdict(list)
+    for number, line in enumerate(ledger.read_text().splitlines(), 1):
+        if line.strip():
+            entry = json.loads(line)
+            if entry["protocol"]["layout"] == "single" and entry["protocol"]["per_seed"] != 100:
+                continue
+            rows[(benchmark(entry["protocol"]), family(entry["method"]))].append((number, entry))
+
+    def fmt(key, method, metric):
+        entries = rows.get((key, method))
+        if not entries:
+            return "–"
+        values = [e["results"][metric]["mean"] for _, e in entries]
+        return cell(values, entries[0][1]["results"][metric]["std"] if len(values) == 1 else None)
+
+    def links(method, keys):
+        found = [n for k in keys for n, _ in rows.get((k, method), [])]
+        return ", ".join(f"[{n}](docs/ledger.jsonl#L{n})" for n in found)
+
+    pile, ycb, single = ("random-test", "pile"), ("ycb", "pile"), ("ycb", "single")
+    clutter = sorted({m for (k, m) in rows if k in (pile, ycb)},
+                     key=lambda m: -_mean(rows.get((pile, m), rows.get((ycb, m))), True))
+    out = ["| planner | runs | random-test piles GSR | DR | YCB-8 piles GSR | DR | ledger |",
+           "| --- | --- | --- | --- | --- | --- | --- |"]
+    for m in clutter:
+        runs = max(len(rows.get((pile, m), [])), len(rows.get((ycb, m), [])))
+        out.append(f"| {m} | {runs} | {fmt(pile, m, 'gsr')} | {fmt(pile, m, 'dr')} | {fmt(ycb, m, 'gsr')} | "
+                   f"{fmt(ycb, m, 'dr')} | {links(m, (pile, ycb))} |")
+    out += ["", "| planner | runs | single YCB-8 objects, success % (n = 100) | ledger |", "| --- | --- | --- | --- |"]
+    for m in sorted({m for (k, m) in rows if k == single}, key=lambda m: -_mean(rows[(single, m)], False)):
+        out.append(f"| {m} | {len(rows[(single, m)])} | {fmt(single, m, 'success')} | {links(m, (single,))} |")
+    return "\n".join(out)
+
+
 if __name__ == "__main__":
-    print(tables(Path(sys.argv[1] if len(sys.argv) > 1 else "docs/ledger.jsonl")))
+    args = [a for a in sys.argv[1:] if a != "--readme"]
+    ledger = Path(args[0] if args else "docs/ledger.jsonl")
+    print(readme(ledger) if "--readme" in sys.argv else tables(ledger))

@@ -1,0 +1,25 @@
+"""The headline tables are the ledger's numbers: runs of one method pooled as mean ± std, each row linked to its
+ledger lines."""
+
+import json
+
+from tables import readme, tables
+
+
+def test_the_tables_pool_a_methods_runs_and_link_their_ledger_lines(tmp_path):
+    def entry(method, objects, layout, **results):
+        return {"method": method, "policy": method.split("-")[0], "digest": method, "results": results,
+                "protocol": {"objects": objects, "layout": layout, "per_seed": 100, "seeds": [7100000]}}
+
+    lines = [entry("heuristic", "random-test", "pile", gsr={"mean": 0.7, "std": 0.01}, dr={"mean": 0.72, "std": 0.02}),
+             entry("equi-s0", "random-test", "pile", gsr={"mean": 0.85, "std": 0.0}, dr={"mean": 0.9, "std": 0.0}),
+             entry("equi-s1", "random-test", "pile", gsr={"mean": 0.83, "std": 0.0}, dr={"mean": 0.88, "std": 0.0}),
+             entry("equi-s0", "/x/ycb", "single", success={"mean": 0.8, "std": 0.03})]
+    ledger = tmp_path / "ledger.jsonl"
+    ledger.write_text("".join(json.dumps(e) + "\n" for e in lines))
+    text = tables(ledger)
+    assert "| equi | 2 | 84.0 ± 1.4 | 89.0 ± 1.4 | [2](docs/ledger.jsonl#L2), [3](docs/ledger.jsonl#L3) |" in text
+    assert "| heuristic | 1 | 70.0 ± 1.0 | 72.0 ± 2.0 | [1](docs/ledger.jsonl#L1) |" in text  # one run: its seeds' std
+    assert text.index("| equi |") < text.index("| heuristic |")  # best first
+    short = readme(ledger)
+    assert "| equi | 1 | 80.0 ± 3.0 | [4](docs/ledger.jsonl#L4) |" in short
