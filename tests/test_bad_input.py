@@ -94,3 +94,12 @@ def test_a_corrupt_resume_state_is_one_line_naming_the_file(trained, tmp_path, c
 def test_an_existing_dataset_is_not_replaced_silently(trained, capsys):
     refused(["dataset", "ggcnn", str(trained / "h.mcap"), "--out", str(trained / "data"), "--no-progress"], capsys,
             trained, "--overwrite")
+
+
+@pytest.mark.slow
+def test_a_refused_resume_leaves_the_log_and_nothing_beside_it(tmp_path, capsys):
+    log = tmp_path / "h.mcap"
+    assert main(["collect", "--episodes", "2", "--out", str(log), "--no-progress", "--sim.scene.image-size", "32"]) == 0
+    refused(["collect", "--episodes", "3", "--seed", "9", "--resume", "--out", str(log), "--no-progress",
+             "--sim.scene.image-size", "32"], capsys, tmp_path, "seed")
+    assert not list(tmp_path.glob("*.resume"))

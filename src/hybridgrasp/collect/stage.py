@@ -136,7 +136,13 @@ def _collect(cfg: CollectConfig, object_set, runner) -> dict:
     metadata = {"config": json.dumps(to_jsonable(cfg), sort_keys=True), "command": "collect"}
     tmp = cfg.out.with_suffix(".mcap.resume") if cfg.resume and cfg.out.exists() else cfg.out
     writer = LogWriter(tmp, cfg.sim, metadata, flush_seconds=cfg.flush_seconds)
-    done = _resume_from(cfg.out, writer, cfg) if tmp != cfg.out else set()
+    try:
+        done = _resume_from(cfg.out, writer, cfg) if tmp != cfg.out else set()
+    except BaseException:  # a refused resume leaves the log as it was, and no half copy beside it
+        writer.close()
+        if tmp != cfg.out:
+            tmp.unlink(missing_ok=True)
+        raise
     if tmp != cfg.out:
         os.replace(tmp, cfg.out)  # the copy now holds every finished episode; keep writing into it
     write_config(cfg, cfg.out.with_suffix(".config.json"))
