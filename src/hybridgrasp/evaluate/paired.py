@@ -106,7 +106,7 @@ def read_outcomes(spec: str, n: int) -> Outcomes:
     logs, kept = Path(directory) / "logs", Path(directory) / "outcomes"
     if not logs.is_dir() and not kept.is_dir():
         raise UserError(f"{directory} is not an `evaluate --out` directory (no logs/ or outcomes/ inside)")
-    if not logs.is_dir():
+    if not logs.is_dir() or not any(logs.glob("*.mcap")):  # the logs are gone (the configs beside them may stay)
         files = sorted(kept.glob(f"{label or '*'}-n{n}.json"))
         method = one_method(spec, n, {f.name.rsplit(f"-n{n}.json", 1)[0] for f in files}, "outcomes")
         return load_outcomes(kept / f"{method}-n{n}.json", Path(directory))
