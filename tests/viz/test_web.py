@@ -195,3 +195,65 @@ def test_viz_compare_serves_its_recording_too(log):
     assert not _free(port + 1)  # the recording's gRPC proxy
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=20) == 0 and _free(port) and _free(port + 1)
+
+
+def _listening(pids: set[int]) -> set[tuple[str, int]]:
+    """(address, port) of the TCP sockets the processes ``pids`` listen on, IPv4 and IPv6, from /proc."""
+    import ipaddress
+    import os
+
+    inodes = set()
+    for pid in pids:
+        for fd in os.listdir(f"/proc/{pid}/fd"):
+            try:
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+            except OSError:
+                continue
+            if target.startswith("socket:["):
+                inodes.add(target[8:-1])
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in open(table).read().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A" and fields[9] in inodes:  # LISTEN
+                host, port = fields[1].split(":")
+                raw = bytes.fromhex(host)
+                packed = b"".join(raw[i:i + 4][::-1] for i in range(0, len(raw), 4))
+                found.add((str(ipaddress.ip_address(packed)), int(port, 16)))
+    return found
+
+
+def _family(pid: int) -> set[int]:
+    import subprocess as sp
+
+    out = sp.run(["ps", "-e", "-o", "pid=,ppid="], capture_output=True, text=True).stdout.split()
+    children, family = {}, {pid}
+    for child, parent in zip(out[::2], out[1::2], strict=True):
+        children.setdefault(int(parent), []).append(int(child))
+    todo = [pid]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            family.add(c)
+            todo.append(c)
+    return family
+
+
+@pytest.mark.parametrize("mode", ["--serve", "--web"])
+def test_each_serving_mode_listens_on_loopback_only_and_stays_up_until_stopped(log, mode):
+    import signal
+    import time
+
+    port = free_port_pair()
+    proc = subprocess.Popen([sys.executable, "-m", "hybridgrasp.cli", "viz", str(log), mode, "--port", str(port)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()
+        assert "127.0.0.1" in line, line + proc.stderr.read()
+        time.sleep(2)
+        assert proc.poll() is None  # still serving
+        sockets = _listening(_family(proc.pid))
+        assert sockets and all(address == "127.0.0.1" for address, _ in sockets), sockets
+        assert port in {p for _, p in sockets}
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
