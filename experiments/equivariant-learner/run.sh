@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # The equivariant learner on development seeds: three training runs of a recipe, each evaluated greedily every
 # 200 own grasps on 50 random-test piles of 5 (base seed 160000), the baselines on the same rounds, and the curve.
-#   bash experiments/equivariant-learner/run.sh [RECIPE] [OUT]      (default: zhu runs/dev)
+#   bash experiments/equivariant-learner/run.sh [RECIPE] [OUT]      (default: equi runs/dev)
 set -euo pipefail
-recipe=${1:-zhu}
+recipe=${1:-equi}
 out=${2:-runs/dev}
 for seed in 0 1 2; do
     hybridgrasp train equi --recipe "$recipe" --seed "$seed" --grasps 1500 --eval-rounds 50 --threads 1 \

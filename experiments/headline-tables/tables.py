@@ -1,6 +1,7 @@
 """The README's and docs/results.md's headline tables, from the final-seed ledger alone.
 
-    python experiments/headline-tables/tables.py [docs/ledger.jsonl]
+    python experiments/headline-tables/tables.py [docs/ledger.jsonl]            (docs/results.md's, links from docs/)
+    python experiments/headline-tables/tables.py [docs/ledger.jsonl] --readme   (the README's, links from the root)
 
 Each row: a method's final evaluations on one benchmark (its training runs, labelled METHOD-sN), GSR and DR (or
 Table 1's success) as mean ± std over the runs (one run: its value, std over its seeds), and the ledger lines it
@@ -25,6 +26,13 @@ def benchmark(protocol: dict) -> tuple[str, str]:
     return objects, protocol["layout"]
 
 
+def _key(entry: dict) -> tuple:
+    """Table 1 keeps its two columns (n = 50, 100 grasps a seed) apart: they are two evaluations of one run."""
+    protocol = entry["protocol"]
+    n = protocol["per_seed"] if protocol["layout"] == "single" else None
+    return benchmark(protocol), family(entry["method"]), n
+
+
 def family(label: str) -> str:
     head, _, tail = label.rpartition("-s")
     return head if head and tail.isdigit() else label
@@ -36,37 +44,44 @@ def cell(values: list[float], per_seed_std: float | None) -> str:
     return f"{100 * statistics.mean(values):.1f} ± {100 * statistics.stdev(values):.1f}"
 
 
-def tables(ledger: Path) -> str:
+def tables(ledger: Path, link: str = "ledger.jsonl") -> str:
     rows = defaultdict(list)
     for number, line in enumerate(ledger.read_text().splitlines(), 1):
         if line.strip():
             entry = json.loads(line)
-            rows[(benchmark(entry["protocol"]), family(entry["method"]))].append((number, entry))
+            rows[_key(entry)].append((number, entry))
     out = []
     for key, title in BENCHMARKS.items():
-        methods = [(m, es) for (b, m), es in rows.items() if b == key]
-        if not methods:
-            continue
         clutter = key[1] != "single"
-        out += [f"### {title}", "", "| method | runs | " + ("GSR % | DR % |" if clutter else "success % |")
-                + " ledger |", "| --- | --- | " + ("--- | --- |" if clutter else "--- |") + " --- |"]
-        for method, entries in sorted(methods, key=lambda me: -_mean(me[1], clutter)):
-            metrics = ("gsr", "dr") if clutter else ("success",)
-            cells = []
-            for k in metrics:
-                values = [e["results"][k]["mean"] for _, e in entries]
-                cells.append(cell(values, entries[0][1]["results"][k]["std"] if len(values) == 1 else None))
-            lines = ", ".join(f"[{n}](docs/ledger.jsonl#L{n})" for n, _ in entries)
-            out.append(f"| {method} | {len(entries)} | " + " | ".join(cells) + f" | {lines} |")
-        out.append("")
+        for n in (None,) if clutter else (50, 100):
+            methods = [(m, es) for (b, m, k), es in rows.items() if b == key and k == n]
+            if not methods:
+                continue
+            heading = title if clutter else f"{title}, n = {n} grasps a seed"
+            out += [f"### {heading}", "", "| method | runs | " + ("GSR % | DR % |" if clutter else "success % |")
+                    + " ledger |", "| --- | --- | " + ("--- | --- |" if clutter else "--- |") + " --- |"]
+            out += _rows(methods, clutter, link) + [""]
     return "\n".join(out)
+
+
+def _rows(methods, clutter: bool, link: str) -> list[str]:
+    out = []
+    for method, entries in sorted(methods, key=lambda me: -_mean(me[1], clutter)):
+        metrics = ("gsr", "dr") if clutter else ("success",)
+        cells = []
+        for k in metrics:
+            values = [e["results"][k]["mean"] for _, e in entries]
+            cells.append(cell(values, entries[0][1]["results"][k]["std"] if len(values) == 1 else None))
+        lines = ", ".join(f"[{n}]({link}#L{n})" for n, _ in entries)
+        out.append(f"| {method} | {len(entries)} | " + " | ".join(cells) + f" | {lines} |")
+    return out
 
 
 def _mean(entries, clutter: bool) -> float:
     return statistics.mean(e["results"]["gsr" if clutter else "success"]["mean"] for _, e in entries)
 
 
-def readme(ledger: Path) -> str:
+def readme(ledger: Path, link: str = "docs/ledger.jsonl") -> str:
     """The README's two tables: clutter (random-test and YCB-8 piles side by side) and Table 1 (n = 100)."""
     rows = defaultdict(list)
     for number, line in enumerate(ledger.read_text().splitlines(), 1):
@@ -85,7 +100,7 @@ def readme(ledger: Path) -> str:
 
     def links(method, keys):
         found = [n for k in keys for n, _ in rows.get((k, method), [])]
-        return ", ".join(f"[{n}](docs/ledger.jsonl#L{n})" for n in found)
+        return ", ".join(f"[{n}]({link}#L{n})" for n in found)
 
     pile, ycb, single = ("random-test", "pile"), ("ycb", "pile"), ("ycb", "single")
     clutter = sorted({m for (k, m) in rows if k in (pile, ycb)},

@@ -17,7 +17,7 @@ def test_the_tables_pool_a_methods_runs_and_link_their_ledger_lines(tmp_path):
              entry("equi-s0", "/x/ycb", "single", success={"mean": 0.8, "std": 0.03})]
     ledger = tmp_path / "ledger.jsonl"
     ledger.write_text("".join(json.dumps(e) + "\n" for e in lines))
-    text = tables(ledger)
+    text = tables(ledger, link="docs/ledger.jsonl")
     assert "| equi | 2 | 84.0 ± 1.4 | 89.0 ± 1.4 | [2](docs/ledger.jsonl#L2), [3](docs/ledger.jsonl#L3) |" in text
     assert "| heuristic | 1 | 70.0 ± 1.0 | 72.0 ± 2.0 | [1](docs/ledger.jsonl#L1) |" in text  # one run: its seeds' std
     assert text.index("| equi |") < text.index("| heuristic |")  # best first
