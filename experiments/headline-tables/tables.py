@@ -2,6 +2,10 @@
 
     python experiments/headline-tables/tables.py [docs/ledger.jsonl]            (docs/results.md's, links from docs/)
     python experiments/headline-tables/tables.py [docs/ledger.jsonl] --readme   (the README's, links from the root)
+    python experiments/headline-tables/tables.py --write                        (both, into the two documents)
+
+--write replaces what lies between the lines `<!-- tables -->` and `<!-- /tables -->` of README.md and
+docs/results.md with their tables, so the documents never hold a number the ledger does not.
 
 Each row: a method's final evaluations on one benchmark (its training runs, labelled METHOD-sN), GSR and DR (or
 Table 1's success) as mean ± std over the runs (one run: its value, std over its seeds), and the ledger lines it
@@ -58,7 +62,7 @@ def tables(ledger: Path, link: str = "ledger.jsonl") -> str:
             if not methods:
                 continue
             heading = title if clutter else f"{title}, n = {n} grasps a seed"
-            out += [f"### {heading}", "", "| method | runs | " + ("GSR % | DR % |" if clutter else "success % |")
+            out += [f"## {heading}", "", "| method | runs | " + ("GSR % | DR % |" if clutter else "success % |")
                     + " ledger |", "| --- | --- | " + ("--- | --- |" if clutter else "--- |") + " --- |"]
             out += _rows(methods, clutter, link) + [""]
     return "\n".join(out)
@@ -117,7 +121,20 @@ def readme(ledger: Path, link: str = "docs/ledger.jsonl") -> str:
     return "\n".join(out)
 
 
+def write_between_markers(document: Path, text: str) -> None:
+    start, end = "<!-- tables -->", "<!-- /tables -->"
+    old = document.read_text()
+    if old.count(start) != 1 or old.count(end) != 1 or old.index(start) > old.index(end):
+        raise SystemExit(f"{document}: needs one line {start} and, after it, one line {end}")
+    head, rest = old.split(start)
+    document.write_text(f"{head}{start}\n{text.strip()}\n{end}{rest.split(end, 1)[1]}")
+
+
 if __name__ == "__main__":
-    args = [a for a in sys.argv[1:] if a != "--readme"]
+    args = [a for a in sys.argv[1:] if not a.startswith("--")]
     ledger = Path(args[0] if args else "docs/ledger.jsonl")
-    print(readme(ledger) if "--readme" in sys.argv else tables(ledger))
+    if "--write" in sys.argv:
+        write_between_markers(Path("README.md"), readme(ledger))
+        write_between_markers(Path("docs/results.md"), tables(ledger))
+    else:
+        print(readme(ledger) if "--readme" in sys.argv else tables(ledger))

@@ -23,3 +23,20 @@ def test_the_tables_pool_a_methods_runs_and_link_their_ledger_lines(tmp_path):
     assert text.index("| equi |") < text.index("| heuristic |")  # best first
     short = readme(ledger)
     assert "| equi | 1 | 80.0 ± 3.0 | [4](docs/ledger.jsonl#L4) |" in short
+
+
+def test_write_replaces_only_what_lies_between_the_markers(tmp_path):
+    from tables import write_between_markers
+
+    doc = tmp_path / "doc.md"
+    doc.write_text("# Title\n\n<!-- tables -->\nold table\n<!-- /tables -->\n\nafter\n")
+    write_between_markers(doc, "| new |\n")
+    assert doc.read_text() == "# Title\n\n<!-- tables -->\n| new |\n<!-- /tables -->\n\nafter\n"
+    doc.write_text("no markers\n")
+    try:
+        write_between_markers(doc, "x")
+    except SystemExit as exc:
+        assert "needs one line" in str(exc)
+    else:
+        raise AssertionError("a document without the markers was written")
+    assert doc.read_text() == "no markers\n"
