@@ -1,4 +1,4 @@
-"""`objects prepare-ycb` against a local HTTP server (never the internet): download, resume, corrupt, 404."""
+"""`objects import ycb:SET` against a local HTTP server (never the internet): download, resume, corrupt, 404."""
 
 import http.server
 import io
@@ -136,10 +136,10 @@ def test_corrupt_archive_is_one_line_error_and_writes_nothing(server, tmp_path):
 
 def test_unknown_object_id_is_an_error(server, tmp_path, capsys):
     srv = server({})
-    assert main(["objects", "prepare-ycb", "--out", str(tmp_path / "y"), "--set", "999_unicorn", "--from", srv.url,
+    assert main(["objects", "import", "ycb:999_unicorn", "--out", str(tmp_path / "y"), "--from", srv.url,
                  "--no-progress"]) == 2
     assert "404" in capsys.readouterr().err
-    assert main(["objects", "prepare-ycb", "--out", str(tmp_path / "y"), "--set", "unicorn"]) == 2
+    assert main(["objects", "import", "ycb:unicorn", "--out", str(tmp_path / "y")]) == 2
     assert "not a YCB object id" in capsys.readouterr().err
 
 

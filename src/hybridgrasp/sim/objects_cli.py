@@ -1,4 +1,4 @@
-"""``hybridgrasp objects``: prepare the YCB objects, list an object set, show one object in the bin."""
+"""``hybridgrasp objects``: import meshes or the YCB objects as an object set, list a set, show one object."""
 
 from __future__ import annotations
 
@@ -14,18 +14,32 @@ from hybridgrasp.sim.config import SimConfig
 
 
 @dataclass(frozen=True)
-class PrepareYcbConfig(Validated):
-    """Make <out>/<name>/model.urdf for YCB objects from the official 16k laser scans."""
+class ImportConfig(Validated):
+    """Make <out>/<name>/model.urdf (V-HACD collision mesh, mass, inertia) for your own meshes or the YCB objects:
+    the layout every --objects DIR reads. Each mesh is checked (closed, its units, that it fits the bin and the
+    open jaws) before anything is written; objects already in --out are never overwritten."""
 
-    out: Path = Path("ycb")
-    """Folder to write (the layout --objects reads)."""
-    set: str = "paper"
-    """paper (the paper's eight), all (every object in the site's objects.json) or YCB ids, comma-separated
-    (e.g. 011_banana,025_mug)."""
+    sources: Positional[tuple[str, ...]]
+    """Mesh files (.obj .stl .ply .glb .gltf .off), folders of them (one object a mesh, named by its file), or
+    ycb:SET for the YCB objects from the official 16k laser scans, SET being paper (the paper's eight), all, or
+    YCB ids, comma-separated (ycb:011_banana,025_mug)."""
+    out: Path = Path("objects")
+    """Folder to write."""
+    units: str = "auto"
+    """Unit of the meshes' coordinates: m, cm, mm or in; auto: the unit the file declares (glTF: metres), else
+    told from the size (0.02-0.5 units: metres; 20-500: millimetres), else refused."""
+    scale: float | None = None
+    """Factor applied after the unit (with --units auto and no declared unit, the mesh is taken as metres)."""
+    density: float = 500.0
+    """kg/m^3: the mass of a closed mesh is its volume times this."""
+    mass: float | None = None
+    """The mass in kg instead (needed for a mesh that is not closed: its inertia is then its convex hull's)."""
+    name: str | None = None
+    """The object's name, for one mesh (default: its file name)."""
     from_: Annotated[str | None, tyro.conf.arg(name="from")] = None
-    """Where the <id>_google_16k.tgz archives are: a URL folder, or a local folder (default: the YCB site)."""
+    """ycb: where the <id>_google_16k.tgz archives are: a URL folder, or a local folder (default: the YCB site)."""
     progress: bool = True
-    """Show download progress."""
+    """Show download progress (ycb:)."""
     json: bool = False
     """Print the result as one JSON object on stdout."""
 
@@ -58,12 +72,24 @@ class ShowConfig(Validated):
     """Simulator parameters."""
 
 
-def run_prepare(cfg: PrepareYcbConfig) -> tuple[dict, str]:
+def run_import(cfg: ImportConfig) -> tuple[dict, str]:
+    from hybridgrasp.errors import UserError
+    from hybridgrasp.sim.mesh_import import import_meshes
     from hybridgrasp.sim.ycb import prepare
 
-    done = prepare(cfg.out, cfg.set, cfg.from_, cfg.progress)
-    return {"out": str(cfg.out), "objects": done}, "\n".join(f"{d['name']:<14} {d['id']:<20} {d['status']}"
-                                                             for d in done)
+    ycb = [s for s in cfg.sources if s.startswith("ycb:")]
+    meshes = [s for s in cfg.sources if not s.startswith("ycb:")]
+    if len(ycb) > 1 or (ycb and meshes):
+        raise UserError("give either one ycb:SET or mesh files and folders, not both (run objects import twice)")
+    if ycb:
+        done = prepare(cfg.out, ycb[0].removeprefix("ycb:") or "paper", cfg.from_, cfg.progress)
+        text = "\n".join(f"{d['name']:<14} {d['id']:<20} {d['status']}" for d in done)
+        return {"out": str(cfg.out), "objects": done}, text
+    rows = import_meshes(list(meshes), cfg.out, units=cfg.units, scale=cfg.scale, density=cfg.density,
+                         mass=cfg.mass, name=cfg.name)
+    text = "\n".join(f"{r['name']:<14} {r['mass']:7.3f} kg  {' x '.join(f'{100 * x:.1f}' for x in r['size'])} cm  "
+                     f"({r['units']}, scale {r['scale']:g}; mass {r['mass_source']})" for r in rows)
+    return {"out": str(cfg.out), "objects": rows}, text + f"\nwrote {len(rows)} object(s) to {cfg.out}"
 
 
 def object_rows(objects: str) -> list[dict]:

@@ -1,4 +1,4 @@
-"""``hybridgrasp objects prepare-ycb``: the paper's YCB objects (Calli et al. 2015, CC BY 4.0) from the
+"""``hybridgrasp objects import ycb:SET``: the paper's YCB objects (Calli et al. 2015, CC BY 4.0) from the
 official 16k laser scans: download (resumable, checked), extract, V-HACD collision mesh, URDF."""
 
 from __future__ import annotations
@@ -138,7 +138,7 @@ def urdf_text(name: str, mass: float, inertia: tuple[float, float, float], com: 
     ixx, iyy, izz = inertia
     x, y, z = com
     return f"""<?xml version="1.0"?>
-<!-- YCB object "{name}" (Calli et al. 2015, CC BY 4.0), made by hybridgrasp objects prepare-ycb.
+<!-- YCB object "{name}" (Calli et al. 2015, CC BY 4.0), made by hybridgrasp objects import.
      Mass: {mass_source}. -->
 <robot name="{name}">
   <link name="baseLink">
