@@ -351,8 +351,8 @@ def _report(cfg: ReproduceConfig, results: dict, seconds: float) -> str:
     lines = _table_lines(results["evaluate"], s, beside_paper)
     if not beside_paper:
         lines.append(f"\nThe paper's Table 1 is for its eight YCB objects, not `{cfg.objects}`, so it is not beside "
-                     "these; `--objects` with a folder of the YCB objects (`hybridgrasp objects import ycb:paper`) puts it "
-                     "there.")
+                     "these; `--objects` with a folder of the YCB objects (`hybridgrasp objects import ycb:paper`) "
+                     "puts it there.")
     stage_times = _stage_times(results)
     return f"""# hybridgrasp reproduction ({cfg.scale} scale)
 

@@ -201,7 +201,8 @@ def urdf_text(obj: ImportedObject) -> str:
     <inertial>
       <origin rpy="0 0 0" xyz="0 0 0"/>
       <mass value="{obj.mass:.5f}"/>
-      <inertia ixx="{i[0, 0]:.4e}" ixy="{i[0, 1]:.4e}" ixz="{i[0, 2]:.4e}" iyy="{i[1, 1]:.4e}" iyz="{i[1, 2]:.4e}" izz="{i[2, 2]:.4e}"/>
+      <inertia ixx="{i[0, 0]:.4e}" ixy="{i[0, 1]:.4e}" ixz="{i[0, 2]:.4e}"
+               iyy="{i[1, 1]:.4e}" iyz="{i[1, 2]:.4e}" izz="{i[2, 2]:.4e}"/>
     </inertial>
     <visual>
       <geometry><mesh filename="visual.obj" scale="1 1 1"/></geometry>
