@@ -107,8 +107,14 @@ class PhysicsConfig(Validated):
 
 @dataclass(frozen=True)
 class DepthNoise(Validated):
-    """Optional camera imperfection: Gaussian noise growing with depth, plus dropped pixels (off by default)."""
+    """Optional camera imperfection (off by default): a structured-light sensor's model, and/or Gaussian noise
+    growing with depth plus dropped pixels."""
 
+    sensor: str = "none"
+    """none, or kinect: a Kinect-v1-class structured-light camera (docs/simulator.md, ``sim.sensor``): axial and
+    lateral noise growing with range and surface angle (Nguyen et al. 2012), depth quantised by 1/8 px of
+    disparity, nothing returned in the projector's shadow at depth edges or from steep surfaces (holes, which the
+    planners fill). With --sim.scene.view, it acts in that camera, before the reprojection."""
     sigma_base: float = 0.0
     """Noise standard deviation at zero range, in metres."""
     sigma_per_m2: float = 0.0
@@ -117,6 +123,9 @@ class DepthNoise(Validated):
     """Fraction of pixels that read the far plane, as missing returns do."""
 
     def validate(self) -> None:
+        from hybridgrasp.sim.sensor import SENSORS
+
+        require_choice("sensor", self.sensor, SENSORS)
         if self.sigma_base < 0 or self.sigma_per_m2 < 0:
             raise ValueError("depth noise sigmas must be non-negative")
         if not 0.0 <= self.dropout < 1.0:
@@ -124,7 +133,7 @@ class DepthNoise(Validated):
 
     @property
     def enabled(self) -> bool:
-        return self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
+        return self.sensor != "none" or self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
 
 
 @dataclass(frozen=True)

@@ -230,17 +230,22 @@ class BinWorld:
             w, h, cam.view_matrix(), cam.projection_matrix(), renderer=pb.ER_TINY_RENDERER,
             flags=pb.ER_SEGMENTATION_MASK_OBJECT_AND_LINKINDEX)
         depth = cam.linearize(np.reshape(zbuf, (h, w)))
+        noise = self.config.scene.depth_noise
+        sensor = noise.sensor != "none" and rng is not None
         if self.config.scene.view.enabled:  # another camera's view, reprojected: holes (NaN) where it saw nothing
             from hybridgrasp.sim.views import reproject
 
-            depth = reproject(self.render_view(self.view), self.view, cam)
+            view = self.view
+            seen = self.render_view(view)
+            depth = reproject(self._sense(seen, view.intrinsics.fx, rng) if sensor else seen, view, cam)
+        elif sensor:
+            depth = self._sense(depth, cam.intrinsics.fx, rng)
         seg = np.reshape(seg, (h, w)).astype(np.int64)
         body = np.where(seg >= 0, seg & ((1 << 24) - 1), -1)
         index = np.full((h, w), BACKGROUND, dtype=np.int32)
         for i, b in enumerate(self.bodies):
             index[body == b] = i
-        noise = self.config.scene.depth_noise
-        if noise.enabled and rng is not None:
+        if (noise.sigma_base > 0 or noise.sigma_per_m2 > 0 or noise.dropout > 0) and rng is not None:
             holes = np.isnan(depth)
             depth = np.where(holes, np.nan, self._add_noise(np.where(holes, cam.far, depth), rng)).astype(np.float32)
         return Frame(depth=depth, segmentation=index)
@@ -262,6 +267,11 @@ class BinWorld:
                                                  renderer=pb.ER_TINY_RENDERER)
         depth = lens.linearize(np.reshape(zbuf, (k.height, k.width)))
         return np.where(depth < far * 0.999, depth, np.nan).astype(np.float32)
+
+    def _sense(self, depth: np.ndarray, fx: float, rng: np.random.Generator) -> np.ndarray:
+        from hybridgrasp.sim import sensor
+
+        return {"kinect": sensor.kinect}[self.config.scene.depth_noise.sensor](depth, fx, rng)
 
     def _add_noise(self, depth: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         n = self.config.scene.depth_noise
