@@ -63,6 +63,17 @@ def test_bench_sim_on_clutter_reports_rounds_and_the_cost_against_single_trials(
     assert result["attempt_cost_over_single"] == pytest.approx(result["single_trials_per_second"] / attempts)
 
 
+def test_bench_sim_with_a_placed_camera_times_its_reprojection(capsys):
+    assert main(["bench", "sim", "--episodes", "1", "--repeats", "1", "--workers", "1", "--no-writer", "--json",
+                 "--sim.scene.view.position", "0", "-0.4", "0.69", "--sim.scene.view.width", "160",
+                 "--sim.scene.view.height", "120"]) == 0
+    r = json.loads(capsys.readouterr().out)["reprojection_ms"]
+    assert r["image"] == "160x120" and r["samples"] == 100 and 0 < r["median"] <= r["p90"]
+    assert main(["bench", "sim", "--episodes", "1", "--repeats", "1", "--workers", "1", "--no-writer",
+                 "--json"]) == 0
+    assert "reprojection_ms" not in json.loads(capsys.readouterr().out)  # the top-down camera reprojects nothing
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [

@@ -1,5 +1,6 @@
 """``hybridgrasp bench sim``: complete grasp trials per second (reset, settle, render, execute, judge); for a
-clutter layout, attempts and rounds per second and what an attempt costs against a single-object trial."""
+clutter layout, attempts and rounds per second and what an attempt costs against a single-object trial; with a
+camera placed by ``--sim.scene.view.*``, what reprojecting its image into the top-down view costs."""
 
 from __future__ import annotations
 
@@ -128,7 +129,42 @@ def bench_sim(cfg: BenchSimConfig) -> dict:
         result |= _clutter_figures(cfg, spec, rounds, medians)
     if cfg.writer:
         result["writer_episodes_per_second"] = writer_rate(cfg, spec)
+    if cfg.sim.scene.view.enabled:
+        result["reprojection_ms"] = reprojection_ms(cfg, object_set)
     return result
+
+
+def reprojection_ms(cfg: BenchSimConfig, object_set, images: int = 5, repeats: int = 20) -> dict:
+    """With ``--sim.scene.view.*``: milliseconds to reproject that camera's image into the top-down view (what
+    every render then does), median and 90th percentile over ``repeats`` reprojections of each of ``images``
+    scenes (seeds ``seed`` ...), after one untimed call for the camera's cached rays."""
+    import time
+
+    import numpy as np
+
+    from hybridgrasp.sim.views import reproject
+    from hybridgrasp.sim.world import BinWorld
+
+    world = BinWorld(cfg.sim, object_set)
+    times = []
+    try:
+        view = world.view
+        for k in range(images):
+            rng = np.random.default_rng(cfg.seed + k)
+            names = [object_set.names[int(i)] for i in rng.integers(len(object_set.names),
+                                                                    size=cfg.sim.scene.num_objects)]
+            world.reset(rng, tuple(names))
+            seen = world.render_view(view)
+            reproject(seen, view, world.camera)
+            for _ in range(repeats):
+                start = time.perf_counter()
+                reproject(seen, view, world.camera)
+                times.append(1000 * (time.perf_counter() - start))
+    finally:
+        world.close()
+    k = view.intrinsics
+    return {"median": statistics.median(times), "p90": float(np.percentile(times, 90)),
+            "image": f"{k.width}x{k.height}", "samples": len(times)}
 
 
 def _clutter_figures(cfg: BenchSimConfig, spec, rounds: dict, attempts: dict) -> dict:
@@ -169,4 +205,8 @@ def format_bench_sim(result: dict) -> str:
     if "writer_episodes_per_second" in result:
         lines.append(f"  the driver's MCAP writer: {result['writer_episodes_per_second']:.0f} episodes/s (images "
                      "included): the ceiling of one collect, however many workers")
+    if "reprojection_ms" in result:
+        r = result["reprojection_ms"]
+        lines.append(f"  reprojecting the {r['image']} view to the top-down one: {r['median']:.1f} ms median, "
+                     f"{r['p90']:.1f} ms p90 ({r['samples']} reprojections)")
     return "\n".join(lines)

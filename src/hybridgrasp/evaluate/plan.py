@@ -79,11 +79,12 @@ def plan_grasp(depth: np.ndarray, camera=None, policy: str = "equi", sim: SimCon
     sim = sim or SimConfig()
     top = make_camera(sim)
     camera = camera or CameraModel.from_camera(top)
+    method = parse_method(policy)
+    loading = time.perf_counter()
+    planner = make_planner(method.policy, PlannerContext(top, sim.gripper, method.checkpoint))
     start = time.perf_counter()
     view = reproject(depth, camera, top)
     holes = float(np.isnan(view).mean())
-    method = parse_method(policy)
-    planner = make_planner(method.policy, PlannerContext(top, sim.gripper, method.checkpoint))
     if holes == 1.0:
         raise UserError("nothing the camera saw falls in the planners' view of the bin (check its pose)")
     plan = planner.plan(view, np.random.default_rng(seed))
@@ -94,7 +95,8 @@ def plan_grasp(depth: np.ndarray, camera=None, policy: str = "equi", sim: SimCon
     return {"planner": method.policy, "checkpoint": str(method.checkpoint) if method.checkpoint else None,
             "pixel": {"u": g.u, "v": g.v}, "angle": g.angle, "score": score, "holes": holes,
             "bin": poses["bin"].as_dict(), "camera": poses["camera"].as_dict(),
-            "seconds": time.perf_counter() - start, "_view": (filled, plan, top, sim.gripper)}
+            "seconds": time.perf_counter() - start, "load_seconds": start - loading,
+            "_view": (filled, plan, top, sim.gripper)}
 
 
 def draw(view: np.ndarray, plan, camera, gripper, path: Path) -> None:

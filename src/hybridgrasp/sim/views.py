@@ -101,18 +101,56 @@ class CameraModel:
 
 def reproject(depth: np.ndarray, source: CameraModel, target: Camera) -> np.ndarray:
     """``source``'s depth image as ``target`` (the top-down training camera) would see it: float32 metres along
-    ``target``'s optical axis, NaN where ``source`` saw nothing that lands there."""
-    if depth.shape != (source.intrinsics.height, source.intrinsics.width):
+    ``target``'s optical axis, NaN where ``source`` saw nothing that lands there (the nearest surface where several
+    land on one pixel). About 3 ms for a 640 x 480 image (``hybridgrasp bench sim`` with a view)."""
+    k = source.intrinsics
+    if depth.shape != (k.height, k.width):
         raise ValueError(f"depth image is {depth.shape[1]} x {depth.shape[0]}, but the camera is "
-                         f"{source.intrinsics.width} x {source.intrinsics.height}")
-    points, _ = source.camera_points(depth)
-    u, v, d = target.world_to_pixel(source.to_world(points))
+                         f"{k.width} x {k.height}")
+    rays, offset = _rays_in(source, target)
+    z = np.asarray(depth, dtype=np.float32)
+    valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, np.float32(0))
+    q = rays * z + offset  # (3, H, W): each pixel's point in the target's optical frame
+    t = target.intrinsics
     h, w = target.shape
-    iu, iv = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
-    inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h) & (d > 0)
-    nearest = np.full(h * w, np.inf)
-    np.minimum.at(nearest, iv[inside] * w + iu[inside], d[inside])
-    return np.where(np.isfinite(nearest), nearest, np.nan).reshape(h, w).astype(np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        iu = np.rint(t.cx + t.fx * q[0] / q[2])
+        iv = np.rint(t.cy + t.fy * q[1] / q[2])
+    inside = valid & (q[2] > 0) & (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+    nearest = np.full(h * w, np.inf, dtype=np.float32)
+    np.minimum.at(nearest, (iv[inside] * w + iu[inside]).astype(np.intp), q[2][inside])
+    return np.where(np.isfinite(nearest), nearest, np.nan).reshape(h, w)
+
+
+_RAYS: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _rays_in(source: CameraModel, target: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel of ``source``, the direction (3, H, W; float32) of its unit-depth point in ``target``'s optical
+    frame, and the offset of ``source``'s centre there: a point at depth z is ``rays * z + offset``. The lens
+    is undone once per camera (OpenCV); the last few camera pairs are kept."""
+    k = source.intrinsics
+    key = (k, source.distortion, source.pose.tobytes(), target.intrinsics, tuple(target.position))
+    if key not in _RAYS:
+        v, u = np.mgrid[0:k.height, 0:k.width].astype(np.float64)
+        if source.distortion:
+            import cv2
+
+            matrix = np.array([[k.fx, 0, k.cx], [0, k.fy, k.cy], [0, 0, 1]])
+            pixels = np.stack([u.ravel(), v.ravel()], axis=1)[:, None]
+            xn, yn = cv2.undistortPoints(pixels, matrix, np.array(source.distortion))[:, 0].T
+            xn, yn = xn.reshape(u.shape), yn.reshape(u.shape)
+        else:
+            xn, yn = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+        flip = np.diag([1.0, -1.0, -1.0])  # the top-down camera's optical axes in the bin frame (its own inverse)
+        rotation = flip @ source.pose[:3, :3]
+        rays = np.einsum("ij,jhw->ihw", rotation, np.stack([xn, yn, np.ones_like(xn)]))
+        offset = flip @ (source.pose[:3, 3] - np.asarray(target.position, dtype=np.float64))
+        if len(_RAYS) >= 8:
+            _RAYS.pop(next(iter(_RAYS)))
+        _RAYS[key] = (rays.astype(np.float32), offset.astype(np.float32)[:, None, None])
+    return _RAYS[key]
 
 
 @dataclass(frozen=True)
