@@ -7,7 +7,7 @@ import pytest
 
 from hybridgrasp.collect.rollout import RolloutSpec, run_episodes
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.base import GraspPlan, PlannerContext, Probing, make_planner, planner_names
+from hybridgrasp.policies.base import _BUILTIN, GraspPlan, PlannerContext, Probing, make_planner, planner_names
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
 
 
@@ -32,7 +32,7 @@ def checkpoints(tmp_path_factory):
     tiny = equi.EquiModel(equi.EquiNetConfig(pixel_widths=(2, 2), angle_widths=(2,), crop=16))
     save_weights(root / "equi", tiny.state_dict(), equi.model_config(tiny))
     return {"equi": root / "equi", "ggcnn": root / "ggcnn", "hpg": root / "hpg", "vpg": root / "hpg",
-            "hpg-explore": root / "hpg", "hpg-ridge": root / "hpg", "hac": root / "hac", "dagger": root / "hpg"}
+            "hpg-explore": root / "hpg", "hac": root / "hac", "dagger": root / "hpg"}
 
 
 def make(name, scene, checkpoints, sample=False):
@@ -44,11 +44,13 @@ def make(name, scene, checkpoints, sample=False):
     return planner
 
 
+BUILT_IN = [n for n in planner_names(internal=True) if n in _BUILTIN]
+"""The package's planners (an experiment's tests, collected in the same run, may register their own)."""
 MAPLESS = {"random", "oracle", "highest", "search"}
 """The planners whose plans carry no maps (a draw, the segmentation, the highest point, probes)."""
 
 
-@pytest.mark.parametrize("name", planner_names(internal=True))
+@pytest.mark.parametrize("name", BUILT_IN)
 def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
     """A grasp inside the image with a jaw angle in range; every planner with maps gives both, normalised, and a
     greedy one grasps at its map's best pixel with its map's angle there (what --avoid-retries relies on)."""
@@ -70,7 +72,7 @@ def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
         assert float(angle.reshape(-1)[at]) == pytest.approx(plan.grasp.angle, abs=1e-6), name
 
 
-@pytest.mark.parametrize("name", planner_names(internal=True))
+@pytest.mark.parametrize("name", BUILT_IN)
 def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, name):
     """NaN is a hole (nothing seen), filled before planning: the plan is the one on the filled image. inf, an
     image of holes alone, another shape or dtype are refused."""
@@ -99,7 +101,7 @@ def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, nam
         planner.plan(depth.astype(np.float64), rng, segmentation=info["segmentation"])
 
 
-@pytest.mark.parametrize("name", planner_names(internal=True))
+@pytest.mark.parametrize("name", BUILT_IN)
 def test_every_planner_is_deterministic_given_its_rng(scene, checkpoints, name):
     env, depth, info = scene
     planner = make(name, scene, checkpoints)
@@ -123,7 +125,7 @@ def test_sampling_planners_repeat_their_draws_and_only_those(scene, checkpoints,
     assert len(set(grasps(range(6)))) > 1
 
 
-@pytest.mark.parametrize("name", planner_names(internal=True))
+@pytest.mark.parametrize("name", BUILT_IN)
 def test_the_list_of_sampling_planners_is_the_planners_that_read_sample(scene, checkpoints, name):
     """policies.base.SAMPLING_PLANNERS is kept by hand (it is checked before any planner's module loads): a
     planner on it plans otherwise with sample=True for some seed, one off it the same grasp for every seed."""
@@ -203,20 +205,3 @@ def test_the_clutter_oracle_takes_the_object_on_top_not_the_largest():
     seg[50:70, 80:90], depth[50:70, 80:90] = 0, 0.58
     plan = oracle.plan(depth, np.random.default_rng(0), segmentation=seg)
     assert seg[plan.grasp.v, plan.grasp.u] == 0
-
-
-def test_hpg_ridge_takes_hpgs_pixel_and_the_heuristics_jaw_line_where_it_has_a_ridge(scene, checkpoints):
-    """hpg-ridge grasps at H-PG's greedy pixel; its angle map is the heuristic's on the ridge pixels and H-PG's
-    off them, both checked pixel by pixel against the two planners run alone."""
-    env, depth, info = scene
-    rng = np.random.default_rng(0)
-    ridge = make("hpg-ridge", scene, checkpoints).plan(depth, rng)
-    alone = make("hpg", scene, checkpoints).plan(depth, rng)
-    score, ridge_angles = make("heuristic", scene, checkpoints).maps(depth)
-    on = score > 0
-    assert on.any() and (~on).any()  # the scene has both kinds of pixel, so both branches are checked
-    assert (ridge.grasp.u, ridge.grasp.v) == (alone.grasp.u, alone.grasp.v)
-    np.testing.assert_array_equal(ridge.position_probability, alone.position_probability)
-    np.testing.assert_array_equal(ridge.angle[on], ridge_angles[on])
-    np.testing.assert_array_equal(ridge.angle[~on], alone.angle[~on])
-    assert ridge.grasp.angle == pytest.approx(float(ridge.angle[ridge.grasp.v, ridge.grasp.u]))

@@ -137,7 +137,6 @@ _BUILTIN: dict[str, str] = {
     "hpg": "hybridgrasp.policies.hpg",
     "vpg": "hybridgrasp.policies.hpg",
     "hpg-explore": "hybridgrasp.policies.hpg",
-    "hpg-ridge": "hybridgrasp.policies.hpg",
     "hac": "hybridgrasp.policies.hac",
     "equi": "hybridgrasp.policies.equi",
 }

@@ -8,7 +8,6 @@ planner that samples from it. See docs/hpg.md for the choices the paper leaves o
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from pathlib import Path
 
@@ -208,29 +207,6 @@ def _hpg(context: PlannerContext) -> HybridPlanner:
 @register("vpg")
 def _vpg(context: PlannerContext) -> HybridPlanner:
     return HybridPlanner(context, "vpg")
-
-
-class RidgeAnglePlanner(HybridPlanner):
-    """H-PG's pixel (its map's best, greedy) with the heuristic's jaw line there: where the heuristic finds a
-    ridge at that pixel its best rotation's angle, elsewhere H-PG's own. Both maps are passed on, the angle map
-    merged the same way, so that ``--avoid-retries`` chooses again from them (docs/clutter.md)."""
-
-    def __init__(self, context: PlannerContext) -> None:
-        from hybridgrasp.policies.heuristic import HeuristicPlanner
-
-        super().__init__(dataclasses.replace(context, sample=False), "hpg-ridge")  # greedy: it has no sampled angle
-        self.ridges = HeuristicPlanner(context)
-
-    def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """H-PG's position map, and the heuristic's angle where it has a ridge, H-PG's elsewhere."""
-        probability, angles = super().maps(depth)
-        score, ridge_angles = self.ridges.maps(depth)
-        return probability, np.where(score > 0, ridge_angles, angles).astype(np.float32)
-
-
-@register("hpg-ridge")
-def _hpg_ridge(context: PlannerContext) -> RidgeAnglePlanner:
-    return RidgeAnglePlanner(context)
 
 
 class EpsilonGreedyPlanner(Planner):
