@@ -4,6 +4,8 @@ naming what was wrong, no traceback, and leaves existing files as they were."""
 import json
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 
 from hybridgrasp.cli import main
@@ -46,6 +48,26 @@ FAST_CASES = {
     "an unknown planner": (["collect", "--policy", "no-such", "--out", "{root}/x.mcap"], ["no-such"]),
     # surface: logs
     "a corrupt log": (["logs", "info", "{root}/corrupt.mcap"], ["corrupt.mcap"]),
+    # surface: object sets and meshes
+    "an object set that is a file": (["collect", "--objects", "{root}/file", "--out", "{root}/x.mcap"],
+                                     ["is a file"]),
+    "an object set with no objects": (["collect", "--objects", "{root}/emptyset", "--out", "{root}/x.mcap"],
+                                      ["holds no objects"]),
+    "a mesh with no triangles": (["objects", "import", "{root}/empty.obj", "--out", "{root}/set"], ["empty"]),
+    "a mesh of no unit that can be told": (["objects", "import", "{root}/crate.obj", "--out", "{root}/set"],
+                                           ["cannot tell its units", "--units"]),
+    "a 10 m mesh": (["objects", "import", "{root}/crate.obj", "--units", "m", "--out", "{root}/set"],
+                    ["longer than the bin"]),
+    # surface: plan, camera files, weights by URL
+    "a depth image that is not there": (["plan", "{root}/none.png"], ["none.png", "does not exist"]),
+    "an 8-bit depth image": (["plan", "{root}/d8.png"], ["16-bit"]),
+    "a camera file that is not JSON": (["plan", "{root}/d16.png", "--camera", "{root}/file"], ["not valid JSON"]),
+    "a camera whose K is short": (["plan", "{root}/d16.png", "--camera", "{root}/short-k.json"],
+                                  ["K must be 9 finite numbers"]),
+    "weights at a URL nothing listens at": (["plan", "{root}/d16.png", "--policy", "equi=http://127.0.0.1:9/w"],
+                                            ["refused", "127.0.0.1:9"]),
+    "weights whose SHA-256 is not the pinned one": (["plan", "{root}/d16.png", "--policy",
+                                                     "equi={shipped}#sha256=" + "a" * 64], ["not the pinned"]),
 }
 
 
@@ -56,13 +78,27 @@ def root(tmp_path):
     (tmp_path / "ggcnn-like").mkdir()
     (tmp_path / "ggcnn-like" / "config.json").write_text(json.dumps({"architecture": "ggcnn"}))
     (tmp_path / "ggcnn-like" / "model.safetensors").write_bytes(b"")
+    (tmp_path / "emptyset").mkdir()
+    (tmp_path / "empty.obj").write_text("v 0 0 0\n")
+    corners = [(x, y, z) for x in (0, 10) for y in (0, 1) for z in (0, 1)]  # a closed box 10 units long
+    faces = [(1, 2, 4), (1, 4, 3), (5, 7, 8), (5, 8, 6), (1, 5, 6), (1, 6, 2), (3, 4, 8), (3, 8, 7), (1, 3, 7),
+             (1, 7, 5), (2, 6, 8), (2, 8, 4)]
+    (tmp_path / "crate.obj").write_text("".join(f"v {x} {y} {z}\n" for x, y, z in corners)
+                                        + "".join(f"f {a} {b} {c}\n" for a, b, c in faces))
+    cv2.imwrite(str(tmp_path / "d8.png"), np.zeros((16, 16), np.uint8))
+    cv2.imwrite(str(tmp_path / "d16.png"), np.full((128, 128), 625, np.uint16))
+    (tmp_path / "short-k.json").write_text(json.dumps({"width": 640, "height": 480, "K": [1, 2, 3],
+                                                       "pose": np.eye(4).ravel().tolist()}))
     return tmp_path
 
 
 @pytest.mark.parametrize("case", FAST_CASES, ids=list(FAST_CASES))
 def test_bad_input_is_one_line_and_changes_nothing(root, capsys, case):
+    from hybridgrasp.policies.base import shipped_checkpoint
+
     argv, expect = FAST_CASES[case]
-    refused([a.format(root=root) for a in argv], capsys, root, *(e.format(root=root) for e in expect))
+    names = {"root": root, "shipped": shipped_checkpoint("equi")}
+    refused([a.format(**names) for a in argv], capsys, root, *(e.format(**names) for e in expect))
 
 
 @pytest.fixture(scope="module")

@@ -95,7 +95,8 @@ SPLIT_FILE = "split.json"
 
 def _directory_set(root: Path) -> ObjectSet:
     if not root.is_dir():
-        raise UserError(f"object directory {root} does not exist (expected builtin or a folder laid out as {LAYOUT})")
+        what = "is a file, not a folder" if root.exists() else "does not exist"
+        raise UserError(f"object directory {root} {what} (expected builtin or a folder laid out as {LAYOUT})")
     specs = []
     for sub in sorted(p for p in root.iterdir() if p.is_dir()):
         urdf = sub / "model.urdf"

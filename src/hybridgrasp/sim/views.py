@@ -193,8 +193,16 @@ def load_camera(path: Path) -> CameraModel:
         raise UserError(f"camera file {path}: {exc.strerror.lower() if exc.strerror else exc}") from None
     except json.JSONDecodeError as exc:
         raise UserError(f"camera file {path} is not valid JSON ({exc.msg}, line {exc.lineno})") from None
+    def matrix(name: str, n: int) -> np.ndarray:
+        values = np.asarray(data[name], dtype=np.float64)
+        if values.size != n * n or not np.isfinite(values).all():
+            raise ValueError(f"{name} must be {n * n} finite numbers (row-major {n} x {n}), got {values.size}")
+        return values.reshape(n, n)
+
+    if not isinstance(data, dict):
+        raise UserError(f"camera file {path} is not a JSON object of CameraInfo's fields and a pose")
     try:
-        k = np.asarray(data["K"], dtype=np.float64).reshape(3, 3)
+        k = matrix("K", 3)
         intrinsics = CameraIntrinsics(int(data["width"]), int(data["height"]), k[0, 0], k[1, 1], k[0, 2], k[1, 2])
         model = data.get("distortion_model", "plumb_bob") or "plumb_bob"
         if model != "plumb_bob":
@@ -202,8 +210,7 @@ def load_camera(path: Path) -> CameraModel:
         distortion = tuple(float(d) for d in data.get("D", ()) or ())
         if any(distortion) and len(distortion) not in (4, 5, 8):
             raise ValueError(f"D has {len(distortion)} coefficients (plumb_bob: 5)")
-        return CameraModel(intrinsics, np.asarray(data["pose"], dtype=np.float64).reshape(4, 4),
-                           distortion if any(distortion) else ())
+        return CameraModel(intrinsics, matrix("pose", 4), distortion if any(distortion) else ())
     except KeyError as exc:
         raise UserError(f"camera file {path} has no {exc.args[0]!r}") from None
     except (TypeError, ValueError) as exc:
