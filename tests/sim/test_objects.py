@@ -47,7 +47,7 @@ def test_unknown_object_name_is_an_error():
 def test_file_instead_of_directory_is_an_error(tmp_path: Path):
     f = tmp_path / "file.txt"
     f.write_text("x")
-    with pytest.raises(UserError, match="does not exist"):
+    with pytest.raises(UserError, match="is a file, not a folder"):
         load_object_set(f)
 
 
