@@ -437,7 +437,8 @@ def run(cfg: TrainEquiConfig) -> tuple[dict, str]:
     result = train_equi(cfg)
     lines = [f"train equi: {result['grasps']} grasps in {result['rounds']} rounds, "
              f"{result['train_seconds'] / 60:.1f} min of training (evaluation excluded) -> {result['out']}",
-             f"  success of the last 200 training grasps: {100 * result['train_success_last_200']:.1f} %"]
+             f"  success of the last {min(200, result['grasps'])} training grasps: "
+             f"{100 * result['train_success_last_200']:.1f} %"]
     lines += [f"  after {e['grasps']} grasps: greedy GSR {100 * e['eval_gsr']:.1f} %, DR {100 * e['eval_dr']:.1f} %"
               for e in result["evaluations"]]
     return result, "\n".join(lines)
