@@ -17,7 +17,8 @@ for s in 0 1 2; do
     hybridgrasp evaluate --final --policy "equi-s$s:equi=$runs/equi-s$s" "${piles[@]}" --objects random-test \
         --out "$out/clutter-random-test/equi-s$s"
 done
-hybridgrasp evaluate --final --policy search "${piles[@]}" --objects random-test --out "$out/clutter-random-test/search"
+# not yet run (the ceiling; hours of probing on 2 cores):
+# hybridgrasp evaluate --final --policy search "${piles[@]}" --objects random-test --out "$out/clutter-random-test/search"
 # Table 1: single YCB-8 objects (transfer for the learner: it never saw them)
 hybridgrasp evaluate --final --policy heuristic --policy random --policy oracle "${single[@]}" \
     --out "$out/table1-ycb/baselines"
