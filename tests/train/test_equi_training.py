@@ -141,3 +141,15 @@ def test_the_learning_curve_is_the_runs_mean_and_band_with_the_baselines_as_line
     assert out["baselines"] == {"heuristic": 0.71, "search": 1.0}
     assert (tmp_path / "c.png").stat().st_size > 10_000
     assert main([*argv[:5], "--baseline", f"ggcnn={tmp_path}/ev", "--out", str(tmp_path / "d.png")]) == 2
+
+
+@pytest.mark.slow
+def test_a_run_under_the_sensor_model_learns_from_filled_images(tmp_path, tiny):
+    """The sensor's holes are filled before a grasp is planned and stored, so the weights stay finite."""
+    run = tmp_path / "kinect"
+    assert main(["train", "equi", "--out", str(run), "--grasps", "8", "--sim.scene.layout", "pile",
+                 "--sim.scene.depth-noise.sensor", "kinect", *tiny]) == 0
+    weights = load_file(str(run / "model.safetensors"))
+    assert all(np.isfinite(w).all() for w in weights.values())
+    stored = [load_file(str(p))["depth"] for p in sorted((run / "buffer").glob("*.safetensors"))]
+    assert sum(len(d) for d in stored) == 8 and all(np.isfinite(d).all() for d in stored)

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from hybridgrasp.config import RUN_OPTIONS, Hidden, RunOptions, Validated, require_choice, require_int, require_positive
+from hybridgrasp.policies.base import check_depth
 from hybridgrasp.policies.equi import EquiModel, EquiNetConfig, EquiPlanner, candidates, crops, model_config
 from hybridgrasp.policies.equi_nets import fourier_q
 from hybridgrasp.policies.nets import preprocess
@@ -269,10 +270,11 @@ class EquiTrainer:
         cfg, g = self.cfg, self.grasps
         epsilon, tau = schedule(cfg, g)
         self.model.eval()
-        plan = self.planner.act(depth, np.random.default_rng([cfg.seed, g, 1]), epsilon, tau)
+        seen = check_depth(depth, self.planner.camera)  # holes (a sensor's, a reprojection's) filled, as planned on
+        plan = self.planner.act(seen, np.random.default_rng([cfg.seed, g, 1]), epsilon, tau)
         action = {"position": plan.grasp.index(depth.shape[1]), "angle": np.array([plan.grasp.angle], np.float32)}
         step = self.env.step(action)
-        self.buffer.add(Transition(depth, plan.grasp.u, plan.grasp.v, plan.grasp.angle, float(step[1] > 0)))
+        self.buffer.add(Transition(seen, plan.grasp.u, plan.grasp.v, plan.grasp.angle, float(step[1] > 0)))
         self.grasps += 1
         losses = self.update() if len(self.buffer) >= cfg.train_after else {}
         return step, plan, {"epsilon": epsilon, "tau": tau, **{k: float(v.detach()) for k, v in losses.items()}}
