@@ -220,3 +220,22 @@ def test_probe_labels_on_logs_without_probes_say_they_changed_nothing(logs, tmp_
     card, text = run(GGCNNDatasetConfig(logs=(logs / "h.mcap",), out=tmp_path / "g", probe_labels=True,
                                         progress=False))
     assert card["probe_labelled"] == 0 and "relabelled nothing" in text
+
+
+@pytest.mark.slow
+def test_a_sensors_holes_are_filled_in_both_datasets(tmp_path):
+    """Logs collected under the sensor model hold NaN holes; the datasets hold them filled, as planners see them."""
+    import pyarrow.parquet as pq
+
+    from hybridgrasp.cli import main
+    from hybridgrasp.logs.reader import read_episodes
+
+    log = tmp_path / "k.mcap"
+    assert main(["collect", "--policy", "heuristic", "--episodes", "4", "--sim.scene.layout", "pile",
+                 "--sim.scene.depth-noise.sensor", "kinect", "--out", str(log), "--no-progress"]) == 0
+    assert any(np.isnan(s.depth).any() for e in read_episodes(log) for s in e.steps)  # the log keeps what was seen
+    for kind in ("ggcnn", "pg"):
+        assert main(["dataset", kind, str(log), "--out", str(tmp_path / kind), "--no-progress"]) == 0
+        for part in sorted((tmp_path / kind).glob("*.parquet")):
+            depth = pq.read_table(part, columns=["depth"]).column("depth").to_pylist()
+            assert depth and all(np.isfinite(np.asarray(d, dtype=np.float32)).all() for d in depth), part

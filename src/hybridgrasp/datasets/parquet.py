@@ -128,7 +128,26 @@ def logged_episodes(sources: list[dict], progress: bool, desc: str, seen: dict[s
                     seen.setdefault(episode.object_set, set()).update(episode.objects)
                 if probe_labels:
                     episode = probe_labelled(episode)
-                yield source, episode
+                yield source, holes_filled(episode)
+
+
+def holes_filled(episode):
+    """The episode with each depth image's holes (NaN: a depth sensor's, a reprojected view's) filled as the
+    planners fill them before they plan (``sim.views.fill_holes``), so that a learner trains on what it will see;
+    an episode without holes is returned as it is."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from hybridgrasp.sim.views import fill_holes
+
+    def holed(step) -> bool:
+        return step.depth is not None and bool(np.isnan(step.depth).any())
+
+    if not any(holed(s) for s in episode.steps):
+        return episode
+    return replace(episode, steps=tuple(replace(s, depth=fill_holes(s.depth)) if holed(s) else s
+                                        for s in episode.steps))
 
 
 def sources_of(logs) -> list[dict]:
