@@ -9,6 +9,7 @@ import pytest
 from hybridgrasp.cli import COMMANDS, main
 
 
+@pytest.mark.slow
 def test_bench_model_json_reports_each_variant(capsys):
     assert main(["bench", "model", "--image-size", "32", "--batch", "2", "--repeats", "1", "--threads", "1",
                  "--variants", "relu_first", "channels_last", "--json"]) == 0
@@ -20,6 +21,7 @@ def test_bench_model_json_reports_each_variant(capsys):
         assert v["inference_images_per_second"] == pytest.approx(2 / v["inference_runs_s"][0])
 
 
+@pytest.mark.slow
 def test_bench_model_times_ggcnn_in_both_layouts(capsys):
     assert main(["bench", "model", "--network", "ggcnn", "--image-size", "32", "--batch", "2", "--repeats", "1",
                  "--threads", "1", "--variants", "baseline", "channels_last", "--json"]) == 0

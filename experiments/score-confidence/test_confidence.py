@@ -25,6 +25,7 @@ def test_auc_by_hand():
         auc(np.array([1.0]), np.array([]))
 
 
+@pytest.mark.slow
 def test_confidence_scores_each_logged_grasp_with_the_named_checkpoint(tmp_path, untrained_hpg, capsys):
     """The heuristic's grasps (successes and failures) scored by an untrained H-PG actor: each score is the
     actor's pi(p|s) at the logged pixel, the AUC the pairwise count over them; a planner without a score, and

@@ -66,6 +66,7 @@ def test_existing_output_is_not_overwritten(tmp_path):
         run_collect(out, episodes=1, policy="random")
 
 
+@pytest.mark.slow
 def test_resume_after_a_kill_keeps_finished_episodes_and_matches_an_uninterrupted_run(tmp_path):
     full, cut = tmp_path / "full.mcap", tmp_path / "cut.mcap"
     run_collect(full, episodes=5, policy="random", seed=3)

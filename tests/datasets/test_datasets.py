@@ -55,6 +55,7 @@ def test_split_is_fixed_and_near_the_fraction():
     assert 0.17 < np.mean(picks) < 0.23
 
 
+@pytest.mark.slow
 def test_ggcnn_dataset_from_logs(logs, tmp_path):
     card = build_ggcnn_dataset(GGCNNDatasetConfig(logs=(logs / "h.mcap", logs / "r.mcap"), out=tmp_path / "d",
                                                   rows_per_file=4))

@@ -16,6 +16,7 @@ from hybridgrasp.sim import SceneConfig, SimConfig
 SMALL = SimConfig(scene=SceneConfig(image_size=48))
 
 
+@pytest.mark.slow
 def test_stats_by_hand():
     assert mean_std([0.2, 0.4]) == pytest.approx((0.3, 0.1))
     lo, hi = wilson(8, 10)
@@ -77,6 +78,7 @@ def test_evaluation_seeds_used_in_training_are_refused(tmp_path):
         evaluate(cfg)
 
 
+@pytest.mark.slow
 def test_paired_comparison_counts_the_scenes_only_one_method_won(tmp_path):
     from hybridgrasp.cli import main
     from hybridgrasp.evaluate.paired import compare, read_outcomes
@@ -311,6 +313,7 @@ def test_evaluate_runs_gives_the_mean_and_sample_std_over_training_runs(tmp_path
     assert main(["evaluate", "runs", specs[0], f"{tmp_path / 'd'}:hpg-s0"]) == 2  # clutter beside single objects
 
 
+@pytest.mark.slow
 def test_sampled_evaluation_draws_from_the_map_reproducibly_and_is_refused_where_nothing_samples(tmp_path,
                                                                                                 untrained_hpg):
     """`evaluate --sample`: the learned planner's grasps are drawn from its map, not taken at its best pixel, and

@@ -67,6 +67,7 @@ def test_plans_that_are_no_retry_or_that_their_maps_do_not_explain_are_kept(case
     assert avoid_retry(plan, failed, DEPTH, CAMERA) is plan
 
 
+@pytest.mark.slow
 def test_a_sampled_plan_draws_again_outside_the_disc_keeping_its_angle_noise():
     failed = Grasp(60, 60, 0.3)
     cells = {(60, 60): (0.4, 0.3), (62, 60): (0.2, 0.0), (80, 60): (0.3, 1.4), (20, 90): (0.1, -0.5)}
@@ -98,6 +99,7 @@ def test_a_sampled_plan_draws_again_outside_the_disc_keeping_its_angle_noise():
     assert (best.u, best.v, best.angle) == (80, 60, pytest.approx(1.4))
 
 
+@pytest.mark.slow
 def test_sampled_rounds_draw_each_grasp_after_a_failure_through_the_rule(tmp_path, monkeypatch):
     """collect --sample --avoid-retries: every grasp after a failure goes through avoid_retry as a sampled plan,
     with the round's rng, and none of those lands in the failed grasp's disc; without the flag none does."""

@@ -32,6 +32,7 @@ def blob(phi: float, size: int = 32) -> np.ndarray:
     return (0.05 * np.exp(-(along / 7) ** 2 - (across / 2.5) ** 2)).astype(np.float32)
 
 
+@pytest.mark.slow
 def test_q1_turns_with_the_image_under_quarter_turns():
     torch.manual_seed(0)
     net = PixelNet(8, (2, 4, 4)).eval()
@@ -116,6 +117,7 @@ def pile():
     env.close()
 
 
+@pytest.mark.slow
 def test_exported_planner_plans_as_the_e2cnn_model_and_only_on_candidates(pile, tmp_path):
     env, depth = pile
     torch.manual_seed(0)
@@ -170,6 +172,7 @@ def test_with_angle_bins_every_angle_is_one_of_the_bins(pile):
         assert np.min(np.abs(bins - angle)) < 1e-6
 
 
+@pytest.mark.slow
 def test_the_shipped_weights_plan_without_training_and_are_small(pile):
     """`--policy equi` alone reads the weights that come with the package (a `train equi` run of 1500 grasps):
     under 10 MB, the architecture its config names, and a grasp on an object of a held-out pile."""

@@ -72,6 +72,7 @@ def test_every_planner_returns_a_valid_plan(scene, checkpoints, name):
         assert float(angle.reshape(-1)[at]) == pytest.approx(plan.grasp.angle, abs=1e-6), name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", BUILT_IN)
 def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, name):
     """NaN is a hole (nothing seen), filled before planning: the plan is the one on the filled image. inf, an
@@ -101,6 +102,7 @@ def test_every_planner_fills_holes_and_rejects_bad_depth(scene, checkpoints, nam
         planner.plan(depth.astype(np.float64), rng, segmentation=info["segmentation"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", BUILT_IN)
 def test_every_planner_is_deterministic_given_its_rng(scene, checkpoints, name):
     env, depth, info = scene
@@ -125,6 +127,7 @@ def test_sampling_planners_repeat_their_draws_and_only_those(scene, checkpoints,
     assert len(set(grasps(range(6)))) > 1
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", BUILT_IN)
 def test_the_list_of_sampling_planners_is_the_planners_that_read_sample(scene, checkpoints, name):
     """policies.base.SAMPLING_PLANNERS is kept by hand (it is checked before any planner's module loads): a

@@ -32,6 +32,7 @@ def pile():
     env.close()
 
 
+@pytest.mark.slow
 def test_a_probe_puts_the_bin_back_and_foresees_the_grasp(pile):
     env = pile
     env.reset(seed=11)
@@ -64,6 +65,7 @@ def test_search_proposes_the_heuristics_grasp_first_without_repeats(pile):
         search.plan(depth, np.random.default_rng(0), segmentation=seg)
 
 
+@pytest.mark.slow
 def test_search_executes_its_first_try_that_lifted_an_object_and_reports_its_tries(pile):
     env = pile
     for seed in (11, 12, 13):
@@ -81,6 +83,7 @@ def test_search_executes_its_first_try_that_lifted_an_object_and_reports_its_tri
             assert plan.grasp == candidates[0] and len(plan.tried) == len(candidates)
 
 
+@pytest.mark.slow
 def test_dagger_executes_the_learners_grasp_and_records_searchs_probes_of_that_scene(pile, tmp_path):
     """The learner (an untrained H-PG actor) chooses the grasp; the probes are those ``search`` makes of the same
     image, the bin put back after each; the learner's maps come through as they were."""

@@ -34,6 +34,7 @@ def served(tmp_path, monkeypatch):
     server.server_close()
 
 
+@pytest.mark.slow
 def test_a_pinned_url_is_fetched_then_read_from_the_cache_offline(served, tmp_path):
     url, digest, server = served
     local = resolve_checkpoint(f"{url}#sha256={digest}")

@@ -34,6 +34,7 @@ def empty_arm_world():
     world.close()
 
 
+@pytest.mark.slow
 @needs_arm
 def test_ik_reaches_every_corner_of_the_grasp_area_within_2_mm(empty_arm_world):
     world = empty_arm_world
@@ -67,6 +68,7 @@ def test_tool_down_quaternion_points_z_down_with_x_at_yaw():
         np.testing.assert_allclose(m[:, 0], [math.cos(yaw), math.sin(yaw), 0], atol=1e-12)
 
 
+@pytest.mark.slow
 @needs_arm
 def test_the_arm_never_appears_in_the_depth_image(objects):
     seed = 5

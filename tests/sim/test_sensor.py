@@ -54,6 +54,7 @@ def test_steep_surfaces_return_nothing_and_gentle_ones_do():
     assert not np.isnan(gentle).any()
 
 
+@pytest.mark.slow
 def test_one_seed_one_image_and_the_env_renders_holes_the_planners_fill():
     from hybridgrasp.policies.base import PlannerContext, make_planner
     from hybridgrasp.sim.env import GraspEnv

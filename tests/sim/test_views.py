@@ -77,6 +77,7 @@ def test_a_grasp_comes_back_in_the_bin_and_the_camera_frame(pile):
     assert np.allclose(view.pose[:3, :3] @ rc, rb)
 
 
+@pytest.mark.slow
 def test_the_simulator_places_its_camera_anywhere_and_the_planners_see_the_reprojection():
     env = GraspEnv("random-test", SimConfig(scene=SceneConfig(layout="pile", view=ViewConfig(position=EYE))))
     depth, _ = env.reset(seed=160000)
@@ -89,6 +90,7 @@ def test_the_simulator_places_its_camera_anywhere_and_the_planners_see_the_repro
     env.close()
 
 
+@pytest.mark.slow
 def test_plan_reads_a_depth_png_and_a_camera_file_and_answers_in_both_frames(pile, tmp_path, capsys):
     env, depth, view, tilted = pile
     k = view.intrinsics

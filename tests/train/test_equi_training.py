@@ -83,6 +83,7 @@ def test_a_corrupt_buffer_or_another_setting_refuses_to_resume_in_one_line(tmp_p
     assert (out / "model.safetensors").read_bytes() == before
 
 
+@pytest.mark.slow
 def test_single_objects_are_refused():
     from hybridgrasp.sim import SimConfig
 

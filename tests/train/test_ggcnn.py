@@ -88,6 +88,7 @@ def test_resume_gives_the_weights_of_an_uninterrupted_run(data, tmp_path):
     assert len((tmp_path / "part" / "metrics.jsonl").read_text().splitlines()) == 3
 
 
+@pytest.mark.slow
 def test_the_thread_count_is_recorded_and_a_resume_with_another_warns(data, tmp_path, capsys):
     """Weights depend on how many threads summed them: each checkpoint says how many; a resume on another
     count goes on, saying it will not be the uninterrupted run bit for bit."""
@@ -152,6 +153,7 @@ def test_a_dataset_loads_sparse_and_matches_its_parquet(data):
     assert len(depth) == len(targets) and targets.values.nbytes + targets.pixels.nbytes < dense.nbytes / 20
 
 
+@pytest.mark.slow
 def test_a_checkpoint_records_its_library_releases_and_a_resume_on_others_warns(data, tmp_path, capsys):
     """Weights depend on the releases that computed them too: a resume on another says so, and goes on."""
     train_ggcnn(config(data, tmp_path, 1))

@@ -137,6 +137,7 @@ def test_the_target_network_follows_by_polyak_averaging_only():
         assert torch.allclose(v, 0.75 * old[k] + 0.25 * new[k], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_tried():
     """--negatives: cross-entropy toward Q = 0 at random feature-grid pixels, by hand; steps that weigh it lower
     the critic on the pixels the logs never tried and keep the logged success high; the pixels are a function of
@@ -176,6 +177,7 @@ def test_the_random_pixel_prior_by_hand_and_it_lowers_the_pixels_the_logs_never_
     assert grid_with < grid_without - 0.2 and success_with > 0.8
 
 
+@pytest.mark.slow
 def test_the_angle_target_by_hand_and_it_turns_the_actor_toward_the_successes_angles_alone():
     """--angle-target: 1 - cos 2(x - phi) over the logged successes, by hand (the failure's angle counts for
     nothing), its gradient reaching the encoder; steps that weigh it turn the actor's angle at the successes'
@@ -294,6 +296,7 @@ def test_a_run_extended_to_more_steps_is_the_longer_run_and_one_gone_online_keep
     assert_same_run(tmp_path / "a", tmp_path / "c", 6)
 
 
+@pytest.mark.slow
 def test_the_clutter_recipe_sets_the_defaults_options_override_them_and_a_run_records_it(tmp_path, capsys):
     """--recipe clutter: its settings are the defaults, an option beside it wins, the scene's sizes follow the
     layout given beside it; without a recipe the options' own defaults (offline); an unknown one is one line."""

@@ -37,6 +37,7 @@ def test_angle_density_respects_jaw_symmetry():
     assert float(wrap(torch.tensor(math.pi / 2))) == pytest.approx(-math.pi / 2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("start, target", [(1.2, -1.2), (-1.0, 1.2), (0.3, -0.4)])
 def test_the_circular_angle_means_learn_across_the_seam_and_tanh_does_not(start, target):
     """Maximising log pi(phi|s, p) for one target jaw angle: the vector mean reaches it the short way, also
@@ -529,6 +530,7 @@ def _help_options(command: list[str]) -> set[str]:
     return set(re.findall(r"(--[a-z0-9][a-z0-9.-]*)", text))
 
 
+@pytest.mark.slow
 def test_train_vpg_shows_only_what_applies_to_it():
     hpg, vpg = _help_options(["train", "hpg"]), _help_options(["train", "vpg"])
     assert "--pretrain-batches" in hpg and "--pretrain-batches" not in vpg
@@ -552,6 +554,7 @@ def test_print_config_shows_what_only_recipes_set_and_a_recipe_file_sets_it(tmp_
     assert "no_such_setting is not a setting" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_a_recipe_sets_the_defaults_and_options_override_them(tmp_path, capsys):
     """--recipe ours: its settings are the defaults (shown in --help), an option given beside it wins, the
     run's config names the recipe; an unknown recipe, or ours without its logged first phase, is one line."""

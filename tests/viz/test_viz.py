@@ -121,6 +121,7 @@ def test_the_depth_colour_range_runs_from_the_tallest_object_to_the_floor():
     assert depth_range(depth) == pytest.approx((0.575, 0.625))  # without the config: the median floor
 
 
+@pytest.mark.slow
 def test_a_clutter_round_replays_attempt_by_attempt_and_draws_as_a_strip(tmp_path):
     """Rerun: each attempt on the step timeline (and its place in the round on ``attempt``), the grasp labelled
     with the object it took, the objects left as a curve; --png: one strip per round."""
@@ -144,6 +145,7 @@ def test_a_clutter_round_replays_attempt_by_attempt_and_draws_as_a_strip(tmp_pat
     assert labels == [s.object_name or "nothing" for e in rounds for s in e.steps]
 
 
+@pytest.mark.slow
 def test_a_search_round_logs_its_tries_and_draws_them(tmp_path):
     """The grasps ``search`` probed come back from the log as they were planned, and Rerun shows them."""
     sim = SimConfig(scene=SceneConfig(image_size=48, layout="pile", num_objects=3))
