@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hybridgrasp.errors import UserError
-from hybridgrasp.sim.ycb import DENSITY, FRICTION
+from hybridgrasp.sim.ycb import DENSITY, object_urdf
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply", ".glb", ".gltf", ".off")
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
@@ -187,32 +187,9 @@ def prepare_object(path: Path, units: str, scale: float | None, density: float, 
 
 
 def urdf_text(obj: ImportedObject) -> str:
-    i = obj.inertia
-    return f"""<?xml version="1.0"?>
-<!-- "{obj.name}" from {obj.source.name}, made by hybridgrasp objects import ({obj.units}, scale {obj.scale:g}).
-     Mass: {obj.mass_source}. -->
-<robot name="{obj.name}">
-  <link name="baseLink">
-    <contact>
-      <lateral_friction value="{FRICTION}"/>
-      <rolling_friction value="0.001"/>
-      <spinning_friction value="0.001"/>
-    </contact>
-    <inertial>
-      <origin rpy="0 0 0" xyz="0 0 0"/>
-      <mass value="{obj.mass:.5f}"/>
-      <inertia ixx="{i[0, 0]:.4e}" ixy="{i[0, 1]:.4e}" ixz="{i[0, 2]:.4e}"
-               iyy="{i[1, 1]:.4e}" iyz="{i[1, 2]:.4e}" izz="{i[2, 2]:.4e}"/>
-    </inertial>
-    <visual>
-      <geometry><mesh filename="visual.obj" scale="1 1 1"/></geometry>
-    </visual>
-    <collision>
-      <geometry><mesh filename="collision_vhacd.obj" scale="1 1 1"/></geometry>
-    </collision>
-  </link>
-</robot>
-"""
+    comment = (f'"{obj.name}" from {obj.source.name}, made by hybridgrasp objects import ({obj.units}, scale '
+               f"{obj.scale:g}).\n     Mass: {obj.mass_source}.")
+    return object_urdf(obj.name, comment, obj.mass, (0.0, 0.0, 0.0), obj.inertia, "visual.obj")
 
 
 def build(obj: ImportedObject, folder: Path) -> None:

@@ -11,6 +11,8 @@ import urllib.request
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from hybridgrasp.errors import UserError
 
 YCB_DATA = "http://ycb-benchmarks.s3-website-us-east-1.amazonaws.com/data/google/"
@@ -133,13 +135,14 @@ def extract_mesh(archive: Path, ycb_id: str, into: Path) -> Path:
     return into / "textured.obj"
 
 
-def urdf_text(name: str, mass: float, inertia: tuple[float, float, float], com: tuple[float, float, float],
-              mass_source: str = "published") -> str:
-    ixx, iyy, izz = inertia
+def object_urdf(name: str, comment: str, mass: float, com, inertia, visual: str) -> str:
+    """One rigid object's URDF: its visual mesh, ``collision_vhacd.obj`` beside it, the YCB objects' contact
+    friction, ``mass`` (kg) at ``com`` with the 3 x 3 ``inertia`` about it (kg m^2), and ``comment`` saying where
+    it came from."""
     x, y, z = com
+    i = np.asarray(inertia, dtype=np.float64)
     return f"""<?xml version="1.0"?>
-<!-- YCB object "{name}" (Calli et al. 2015, CC BY 4.0), made by hybridgrasp objects import.
-     Mass: {mass_source}. -->
+<!-- {comment} -->
 <robot name="{name}">
   <link name="baseLink">
     <contact>
@@ -150,10 +153,11 @@ def urdf_text(name: str, mass: float, inertia: tuple[float, float, float], com: 
     <inertial>
       <origin rpy="0 0 0" xyz="{x:.5f} {y:.5f} {z:.5f}"/>
       <mass value="{mass:.4f}"/>
-      <inertia ixx="{ixx:.3e}" ixy="0" ixz="0" iyy="{iyy:.3e}" iyz="0" izz="{izz:.3e}"/>
+      <inertia ixx="{i[0, 0]:.4e}" ixy="{i[0, 1]:.4e}" ixz="{i[0, 2]:.4e}"
+               iyy="{i[1, 1]:.4e}" iyz="{i[1, 2]:.4e}" izz="{i[2, 2]:.4e}"/>
     </inertial>
     <visual>
-      <geometry><mesh filename="textured.obj" scale="1 1 1"/></geometry>
+      <geometry><mesh filename="{visual}" scale="1 1 1"/></geometry>
     </visual>
     <collision>
       <geometry><mesh filename="collision_vhacd.obj" scale="1 1 1"/></geometry>
@@ -200,7 +204,9 @@ def build_object(obj: YcbObject, archive: Path, out: Path) -> Path:
                    mass * (size[0] ** 2 + size[1] ** 2) / 12)
         com = tuple((low + h) / 2 for low, h in zip(lo, hi, strict=True))
         source = "published (YCB)" if obj.mass is not None else f"estimated, {DENSITY:.0f} kg/m^3 x half the hull box"
-        (work / "model.urdf").write_text(urdf_text(obj.name, mass, inertia, com, source))
+        comment = (f'YCB object "{obj.name}" (Calli et al. 2015, CC BY 4.0), made by hybridgrasp objects import.\n'
+                   f"     Mass: {source}.")
+        (work / "model.urdf").write_text(object_urdf(obj.name, comment, mass, com, np.diag(inertia), "textured.obj"))
         os.replace(work, final)
         work.mkdir()  # the context manager removes what it made
     return final
