@@ -132,8 +132,13 @@ class DepthNoise(Validated):
             raise ValueError(f"dropout must be in [0, 1), got {self.dropout}")
 
     @property
+    def gaussian(self) -> bool:
+        """Whether the Gaussian noise or the dropped pixels are on."""
+        return self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
+
+    @property
     def enabled(self) -> bool:
-        return self.sensor != "none" or self.sigma_base > 0 or self.sigma_per_m2 > 0 or self.dropout > 0
+        return self.sensor != "none" or self.gaussian
 
 
 @dataclass(frozen=True)

@@ -75,6 +75,7 @@ def kinect(depth: np.ndarray, fx: float, rng: np.random.Generator) -> np.ndarray
     rendered image's focal length in its pixels (the sensor's noise is scaled from its own resolution)."""
     z = depth.astype(np.float64)
     theta = surface_angle(z, fx)
+    missing = projector_shadow(depth, fx) | (theta > np.radians(STEEP_DEG))  # where the true surface returns nothing
     h, w = z.shape
     # lateral: each pixel reads the surface a little beside it (nearest neighbour: edges jump, they do not blur)
     shift = lateral_sigma_px(theta) * fx / FOCAL_PX
@@ -86,7 +87,6 @@ def kinect(depth: np.ndarray, fx: float, rng: np.random.Generator) -> np.ndarray
     # disparity quantisation: d = f b / z, resolved to SUBPIXEL of the sensor's pixels
     disparity = np.rint(FOCAL_PX * BASELINE / z / SUBPIXEL) * SUBPIXEL
     z = FOCAL_PX * BASELINE / disparity
-    missing = projector_shadow(depth, fx) | (surface_angle(depth.astype(np.float64), fx) > np.radians(STEEP_DEG))
     return np.where(missing, np.nan, z).astype(np.float32)
 
 

@@ -245,7 +245,7 @@ class BinWorld:
         index = np.full((h, w), BACKGROUND, dtype=np.int32)
         for i, b in enumerate(self.bodies):
             index[body == b] = i
-        if (noise.sigma_base > 0 or noise.sigma_per_m2 > 0 or noise.dropout > 0) and rng is not None:
+        if noise.gaussian and rng is not None:
             holes = np.isnan(depth)
             depth = np.where(holes, np.nan, self._add_noise(np.where(holes, cam.far, depth), rng)).astype(np.float32)
         return Frame(depth=depth, segmentation=index)
