@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -66,6 +67,30 @@ def test_a_killed_run_resumes_to_the_weights_of_one_never_stopped(tmp_path, tiny
     assert (whole / "curve.png").stat().st_size > 0
     buffers = sorted((halves / "buffer").glob("*.safetensors"))
     assert sum(len(load_file(str(p))["reward"]) for p in buffers) == 12
+
+
+def _same(a: Path, b: Path) -> bool:
+    x, y = load_file(str(a)), load_file(str(b))
+    return set(x) == set(y) and all(np.array_equal(x[k], y[k]) for k in x)
+
+
+@pytest.mark.slow
+def test_averaged_weights_follow_the_online_run_and_resume_with_it(tmp_path, tiny):
+    """Polyak averaging changes what the greedy policy plans with, not what the run learns: the online weights
+    are those of the run without it, the averaged ones are the model's, and a resume restores both."""
+    recipe = tmp_path / "avg.json"
+    recipe.write_text(json.dumps({**TINY_RECIPE, "average": 0.9}))
+    averaged = [*tiny[:-1], str(recipe)]
+    plain, whole, halves = tmp_path / "plain", tmp_path / "whole", tmp_path / "halves"
+    assert main(["train", "equi", "--out", str(plain), "--grasps", "12", *tiny]) == 0
+    assert main(["train", "equi", "--out", str(whole), "--grasps", "12", *averaged]) == 0
+    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--stop-after", "5", *averaged]) == 0
+    assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--resume", *averaged]) == 0
+    assert _same(plain / "model.safetensors", whole / "online.safetensors")
+    assert not _same(whole / "model.safetensors", whole / "online.safetensors")
+    assert _same(whole / "model.safetensors", whole / "grasps-00012" / "model.safetensors")
+    for name in ("model.safetensors", "online.safetensors", "grasps-00006/model.safetensors"):
+        assert _same(whole / name, halves / name), name
 
 
 @pytest.mark.slow

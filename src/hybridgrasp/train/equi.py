@@ -86,6 +86,11 @@ class TrainEquiConfig(Validated, RunOptions):
     0.002 testing)."""
     augment: Hidden[bool] = True
     """Turn (uniform angle) and mirror (even chance) each stored grasp anew whenever it is drawn."""
+    average: Hidden[float] = 0.0
+    """Polyak averaging: after each Adam step the greedy weights (the run's model.safetensors and its snapshots)
+    become d avg + (1 - d) w for this decay d (0: off, the greedy weights are the online ones; the target networks
+    of TD3 and SAC: 0.995). Grasps are drawn from the online weights either way; a resume reads them from
+    online.safetensors."""
     net: Hidden[EquiNetConfig] = field(default_factory=EquiNetConfig)
     """The networks."""
     checkpoint_every: int = 50
@@ -116,6 +121,8 @@ class TrainEquiConfig(Validated, RunOptions):
         for name in ("checkpoint_every", "snapshot_every"):
             require_int(name, getattr(self, name), 1)
         require_int("eval_rounds", self.eval_rounds, 0)
+        if not (isinstance(self.average, (int, float)) and 0 <= self.average < 1):
+            raise ValueError(f"average must be a decay in [0, 1), got {self.average}")
         if self.sim.scene.layout == "single":
             raise ValueError("train equi learns in clutter: pass --sim.scene.layout pile or packed")
         self.net.validate()
@@ -142,8 +149,12 @@ RECIPES = {
                      (("net", EquiNetConfig(angle_bins=16)),)),
     "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
                   (("objective", "hpg"),)),
-
+    "polyak": Recipe("polyak", "equi with Polyak-averaged greedy weights (decay 0.995, as TD3's and SAC's target "
+                               "networks): the online weights wander by several points from grasp to grasp",
+                     (("average", 0.995),)),
 }
+ONLINE = "online.safetensors"
+"""The online weights of a run whose greedy weights are averaged (``average``), for its resume."""
 
 
 def equi_preset(cls: type, name: str) -> TrainEquiConfig:
@@ -252,6 +263,14 @@ class EquiTrainer:
         self.planner = EquiPlanner(PlannerContext(self.env.camera, cfg.sim.gripper), model=self.model)
         self.logs = SegmentLogs(cfg.out, cfg.sim, {"config": json.dumps(_jsonable(cfg)), "command": "train equi"})
         start = self.run.start(self.model, self.optimizer)
+        self.average: dict[str, torch.Tensor] | None = None
+        """The Polyak-averaged weights (``cfg.average``), in the training mode's state-dict keys."""
+        if cfg.average:
+            self.average = {k: v.detach().clone() for k, v in self.model.state_dict().items()}
+            if start is not None:
+                from hybridgrasp.policies.checkpoint import load_weights
+
+                load_weights(cfg.out, self.model, ONLINE)  # the run's model.safetensors held the average
         self.grasps = start or 0
         self.rounds = int(self.run.state.get("rounds", 0)) if start is not None else 0
         self.seconds = float(self.run.state.get("seconds", 0.0)) if start is not None else 0.0
@@ -301,7 +320,19 @@ class EquiTrainer:
                 if p.grad is not None:
                     p.grad.clamp_(-cfg.grad_clip, cfg.grad_clip)
         self.optimizer.step()
+        if self.average is not None:
+            with torch.no_grad():
+                for k, w in self.model.state_dict().items():
+                    a = self.average[k]
+                    a.lerp_(w, 1.0 - cfg.average) if a.is_floating_point() else a.copy_(w)
         return losses
+
+    def greedy_state(self) -> dict[str, torch.Tensor]:
+        """The weights the greedy policy plans with: the averaged ones, or the online ones."""
+        if self.average is not None:
+            return self.average
+        self.model.train()  # the training mode's keys (e2cnn's eval mode adds its expanded filters)
+        return self.model.state_dict()
 
     def round(self, end: int) -> tuple[list, dict]:
         """One training round (or its part up to grasp ``end``): its Episode record and its figures."""
@@ -335,16 +366,20 @@ class EquiTrainer:
             from hybridgrasp.policies.checkpoint import save_weights
 
             folder = self.cfg.out / f"grasps-{self.grasps:05d}"
-            save_weights(folder, self.model.state_dict(), {**model_config(self.model), "grasps": self.grasps})
+            save_weights(folder, self.greedy_state(), {**model_config(self.model), "grasps": self.grasps})
             for name in ("train_config.json", "objects.json"):
                 (folder / name).write_bytes((self.cfg.out / name).read_bytes())
             self.pending.append(folder)
 
     def checkpoint(self) -> None:
+        meta = {**model_config(self.model), "rounds": self.rounds}
         self.buffer.save(self.cfg.out)
-        self.run.checkpoint(self.model, self.optimizer, self.grasps,
-                            {**model_config(self.model), "rounds": self.rounds},
-                            extra={"rounds": self.rounds, "seconds": self.seconds})
+        if self.average is not None:
+            from hybridgrasp.policies.checkpoint import save_weights
+
+            save_weights(self.cfg.out, self.model.state_dict(), {**meta, "grasps": self.grasps}, ONLINE)
+        self.run.checkpoint(self.model, self.optimizer, self.grasps, meta,
+                            extra={"rounds": self.rounds, "seconds": self.seconds}, weights=self.greedy_state())
 
 
 def _jsonable(cfg) -> dict:

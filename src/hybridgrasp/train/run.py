@@ -245,10 +245,12 @@ class RunDir:
     def checkpointed(self) -> bool:
         return (self.out / STATE).is_file()
 
-    def checkpoint(self, model, optimizer, step: int, meta: dict, extra: dict | None = None) -> None:
+    def checkpoint(self, model, optimizer, step: int, meta: dict, extra: dict | None = None,
+                   weights: dict | None = None) -> None:
         """Weights (with ``meta`` in their config.json) and the optimizer and training state (with ``extra``),
-        after ``step``."""
-        save_weights(self.out, model.state_dict(), {**meta, self.key: step, "threads": self.threads})
+        after ``step``; ``weights``: the tensors to keep as the run's weights (default: the model's)."""
+        tensors = model.state_dict() if weights is None else weights
+        save_weights(self.out, tensors, {**meta, self.key: step, "threads": self.threads})
         save_training_state(self.out, optimizer, {**(extra or {}), self.key: step, "algo": self.kind,
                                                   "threads": self.threads, "libraries": library_versions(),
                                                   "config": to_jsonable(self.cfg)})
