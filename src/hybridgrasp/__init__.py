@@ -26,6 +26,9 @@ _EXPORTS = {
     "PGDatasetConfig": "hybridgrasp.datasets.pg", "build_pg_dataset": "hybridgrasp.datasets.pg",
     "read_pg_rows": "hybridgrasp.datasets.pg",
     "EvaluateConfig": "hybridgrasp.evaluate.stage", "evaluate_methods": "hybridgrasp.evaluate.stage",
+    "GraspPlanner": "hybridgrasp.evaluate.plan", "plan_grasp": "hybridgrasp.evaluate.plan",
+    "read_depth": "hybridgrasp.evaluate.plan", "CameraModel": "hybridgrasp.sim.views",
+    "load_camera": "hybridgrasp.sim.views",
 }
 """Name -> defining module. ``collect`` and ``evaluate`` are exported as ``collect_episodes`` and
 ``evaluate_methods``: a package attribute cannot share its name with a subpackage (importing

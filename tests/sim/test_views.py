@@ -111,6 +111,22 @@ def test_plan_reads_a_depth_png_and_a_camera_file_and_answers_in_both_frames(pil
     assert json.loads(capsys.readouterr().out)["pixel"] == out["pixel"]  # millimetres lose nothing that matters
 
 
+def test_a_grasp_planner_loads_once_and_plans_each_image_as_plan_grasp_would(pile, monkeypatch):
+    import hybridgrasp as hg
+    from hybridgrasp.policies import base
+
+    env, depth, view, tilted = pile
+    made = []
+    make = base.make_planner
+    monkeypatch.setattr(base, "make_planner", lambda *a, **k: made.append(a[0]) or make(*a, **k))
+    planner = hg.GraspPlanner("heuristic", view)
+    plans = [planner.plan(tilted), planner.plan(np.flipud(np.fliplr(tilted)).copy())]
+    assert made == ["heuristic"]
+    assert plans[0]["pixel"] != plans[1]["pixel"] and plans[0]["load_seconds"] == plans[1]["load_seconds"]
+    once = hg.plan_grasp(tilted, view, "heuristic")
+    assert (once["pixel"], once["angle"], once["bin"]) == (plans[0]["pixel"], plans[0]["angle"], plans[0]["bin"])
+
+
 def test_bad_camera_files_and_images_are_one_line(tmp_path, capsys):
     cam = tmp_path / "c.json"
     cam.write_text(json.dumps({"width": 640, "height": 480, "K": [1, 0, 0, 0, 1, 0, 0, 0, 1]}))

@@ -67,36 +67,53 @@ def read_depth(path: Path) -> np.ndarray:
     return np.where(depth > 0, depth, np.nan).astype(np.float32)
 
 
+class GraspPlanner:
+    """A planner loaded once for a camera, to plan on many of its images (``plan``); ``policy`` as ``--policy``,
+    ``camera`` a ``sim.views.CameraModel`` (None: the simulator's top-down camera)."""
+
+    def __init__(self, policy: str = "equi", camera=None, sim: SimConfig | None = None) -> None:
+        from hybridgrasp.evaluate.stage import parse_method
+        from hybridgrasp.policies.base import PlannerContext, make_planner
+        from hybridgrasp.sim.views import CameraModel
+        from hybridgrasp.sim.world import make_camera
+
+        loading = time.perf_counter()
+        self.sim = sim or SimConfig()
+        self.top = make_camera(self.sim)
+        self.camera = camera or CameraModel.from_camera(self.top)
+        self.method = parse_method(policy)
+        self.planner = make_planner(self.method.policy, PlannerContext(self.top, self.sim.gripper,
+                                                                       self.method.checkpoint))
+        self.load_seconds = time.perf_counter() - loading
+
+    def plan(self, depth: np.ndarray, seed: int = 0) -> dict:
+        """The grasp on ``depth`` (metres, NaN where nothing was seen): JSON-ready, with the top-down image and the
+        plan for drawing under ``"_view"``."""
+        from hybridgrasp.sim.views import fill_holes, grasp_poses, reproject
+
+        start = time.perf_counter()
+        view = reproject(depth, self.camera, self.top)
+        holes = float(np.isnan(view).mean())
+        if holes == 1.0:
+            raise UserError("nothing the camera saw falls in the planners' view of the bin (check its pose)")
+        plan = self.planner.plan(view, np.random.default_rng(seed))
+        filled = fill_holes(view) if holes else view
+        g, gripper = plan.grasp, self.sim.gripper
+        poses = grasp_poses(g.u, g.v, g.angle, float(filled[g.v, g.u]), self.top, self.camera, gripper.max_opening)
+        score = None if plan.position_probability is None else float(plan.position_probability[g.v, g.u])
+        checkpoint = self.method.checkpoint
+        return {"planner": self.method.policy, "checkpoint": str(checkpoint) if checkpoint else None,
+                "pixel": {"u": g.u, "v": g.v}, "angle": g.angle, "score": score, "holes": holes,
+                "bin": poses["bin"].as_dict(), "camera": poses["camera"].as_dict(),
+                "seconds": time.perf_counter() - start, "load_seconds": self.load_seconds,
+                "_view": (filled, plan, self.top, gripper)}
+
+
 def plan_grasp(depth: np.ndarray, camera=None, policy: str = "equi", sim: SimConfig | None = None,
                seed: int = 0) -> dict:
-    """The grasp ``policy`` plans on ``depth`` seen by ``camera`` (a ``sim.views.CameraModel``; None: the
-    simulator's top-down camera): JSON-ready, with the top-down image and the plan for drawing under ``"_view"``."""
-    from hybridgrasp.evaluate.stage import parse_method
-    from hybridgrasp.policies.base import PlannerContext, make_planner
-    from hybridgrasp.sim.views import CameraModel, fill_holes, grasp_poses, reproject
-    from hybridgrasp.sim.world import make_camera
-
-    sim = sim or SimConfig()
-    top = make_camera(sim)
-    camera = camera or CameraModel.from_camera(top)
-    method = parse_method(policy)
-    loading = time.perf_counter()
-    planner = make_planner(method.policy, PlannerContext(top, sim.gripper, method.checkpoint))
-    start = time.perf_counter()
-    view = reproject(depth, camera, top)
-    holes = float(np.isnan(view).mean())
-    if holes == 1.0:
-        raise UserError("nothing the camera saw falls in the planners' view of the bin (check its pose)")
-    plan = planner.plan(view, np.random.default_rng(seed))
-    filled = fill_holes(view) if holes else view
-    g = plan.grasp
-    poses = grasp_poses(g.u, g.v, g.angle, float(filled[g.v, g.u]), top, camera, sim.gripper.max_opening)
-    score = None if plan.position_probability is None else float(plan.position_probability[g.v, g.u])
-    return {"planner": method.policy, "checkpoint": str(method.checkpoint) if method.checkpoint else None,
-            "pixel": {"u": g.u, "v": g.v}, "angle": g.angle, "score": score, "holes": holes,
-            "bin": poses["bin"].as_dict(), "camera": poses["camera"].as_dict(),
-            "seconds": time.perf_counter() - start, "load_seconds": start - loading,
-            "_view": (filled, plan, top, sim.gripper)}
+    """One grasp on one image: ``GraspPlanner(policy, camera, sim).plan(depth, seed)`` (for many images, keep the
+    ``GraspPlanner``: loading is most of the time)."""
+    return GraspPlanner(policy, camera, sim).plan(depth, seed)
 
 
 def draw(view: np.ndarray, plan, camera, gripper, path: Path) -> None:
