@@ -130,3 +130,20 @@ def test_output_into_a_closed_pipe_ends_quietly():
     finally:
         os.close(write)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+
+
+def test_a_trainer_without_recipe_gets_its_default_recipes_settings():
+    import dataclasses
+
+    from hybridgrasp.cli import _config
+    from hybridgrasp.train.equi import LEARNER, RECIPES, TrainEquiConfig
+
+    command = next(c for c in COMMANDS if c.words == ("train", "equi"))
+    cfg = _config(command, [])
+    assert (cfg.recipe, cfg.average) == (LEARNER, dict(RECIPES[LEARNER].settings)["average"]) and cfg.average > 0
+    assert _config(command, ["--recipe", "equi"]).average == 0.0  # the recipe that predates averaging
+    plain = dataclasses.replace(cfg, recipe="equi", average=0.0)
+    assert plain == _config(command, ["--recipe", "equi"])
+    assert TrainEquiConfig().average == 0.0  # a run saved before the setting existed counts as without it
+    hpg = next(c for c in COMMANDS if c.words == ("train", "hpg"))
+    assert _config(hpg, []) == _config(hpg, ["--recipe", "paper"])

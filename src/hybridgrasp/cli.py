@@ -7,6 +7,7 @@ stages (torch, rerun) cost nothing to the others.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import os
@@ -117,6 +118,8 @@ def _config(command: Command, args: list[str]):
     """The command's config from its arguments; a named recipe's settings are the defaults they override."""
     cls = _load(command.config)
     name = _flag(args, "--recipe") if command.presets else None
+    if command.presets and name is None:  # the recipe --recipe defaults to: its settings are the defaults too
+        name = next(f.default for f in dataclasses.fields(cls) if f.name == "recipe")
     default = _load(command.presets)(cls, name) if name is not None else None
     return parse(cls, args, "hybridgrasp " + " ".join(command.words), default)
 

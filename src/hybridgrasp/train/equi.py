@@ -53,9 +53,10 @@ class TrainEquiConfig(Validated, RunOptions):
     """Train the equivariant learner online in clutter rounds from scratch; --stop-after N stops (checkpointed)
     at the end of the round in which grasp N falls."""
 
-    recipe: str = "equi"
-    """Named settings (``RECIPES``: equi, the learner's; zhu, with Zhu et al.'s whole objective; or an ablation:
-    plain, plain-noaug, bins8, bins16, hpg), or a FILE.json of settings; --print-config shows them all."""
+    recipe: str = "polyak"
+    """Named settings (``RECIPES``: polyak, the learner's; equi, the same without averaged weights; zhu, with Zhu
+    et al.'s whole objective; or an ablation: plain, plain-noaug, bins8, bins16, hpg), or a FILE.json of
+    settings; --print-config shows them all."""
     out: Path = Path("runs/equi")
     """Run directory: weights, buffer/, rollouts-*.mcap, metrics.jsonl, grasps-NNNNN/ snapshots, curve.png."""
     objects: str = "random-train"
@@ -132,10 +133,10 @@ PLAIN = EquiNetConfig(group=1, pixel_widths=(23, 45, 91, 91), angle_widths=(23, 
 """No equivariance: C_1 (plain convolutions), each width 2.83 (about sqrt 8) times C_8's regular fields, for about
 the same parameters (q1 230 k against 228 k, q2 32 k against 31 k)."""
 RECIPES = {
-    "equi": Recipe("equi", "the learner's: Zhu et al.'s published settings on our hybrid action (C8 networks, Adam "
-                           "1e-4, batches of 8 from the 20th grasp, epsilon 1 -> 0 over 20 grasps, Boltzmann 0.01 -> "
-                           "0.002, every stored grasp turned and mirrored), q1 and q2 regressed on the reward; chosen "
-                           "over zhu on development seeds (experiments/equivariant-learner)"),
+    "equi": Recipe("equi", "Zhu et al.'s published settings on our hybrid action (C8 networks, Adam 1e-4, batches "
+                           "of 8 from the 20th grasp, epsilon 1 -> 0 over 20 grasps, Boltzmann 0.01 -> 0.002, every "
+                           "stored grasp turned and mirrored), q1 and q2 regressed on the reward, the greedy weights "
+                           "the online ones; chosen over zhu on development seeds, the ablations' reference"),
     "zhu": Recipe("zhu", "Zhu et al.'s whole objective besides: q1's targets from q2 after a failure and at pixels "
                          "drawn from its softmax, weight decay 1e-5, gradients clamped to 1",
                   (("objective", "q"), ("weight_decay", 1e-5), ("grad_clip", 1.0))),
@@ -149,16 +150,26 @@ RECIPES = {
                      (("net", EquiNetConfig(angle_bins=16)),)),
     "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
                   (("objective", "hpg"),)),
-    "polyak": Recipe("polyak", "equi with Polyak-averaged greedy weights (decay 0.995, as TD3's and SAC's target "
-                               "networks): the online weights wander by several points from grasp to grasp",
+    "polyak": Recipe("polyak", "the learner's: equi with Polyak-averaged greedy weights (decay 0.995, as the target "
+                               "networks of TD3 and SAC), chosen over equi on development seeds "
+                               "(experiments/equivariant-learner)",
                      (("average", 0.995),)),
 }
 ONLINE = "online.safetensors"
 """The online weights of a run whose greedy weights are averaged (``average``), for its resume."""
 
 
+LEARNER = "polyak"
+"""The learner's recipe (chosen over equi and zhu on development seeds: experiments/equivariant-learner)."""
+
+
 def equi_preset(cls: type, name: str) -> TrainEquiConfig:
     return preset(cls, name, RECIPES)
+
+
+def learner_config(**settings) -> TrainEquiConfig:
+    """The learner's configuration (``LEARNER``'s settings), with ``settings`` over them."""
+    return RECIPES[LEARNER].applied(TrainEquiConfig, **settings)
 
 
 def schedule(cfg: TrainEquiConfig, grasp: int) -> tuple[float, float]:
@@ -481,4 +492,4 @@ def run(cfg: TrainEquiConfig) -> tuple[dict, str]:
     return result, "\n".join(lines)
 
 
-__all__ = ["TrainEquiConfig", "hpg_loss", "q_loss", "schedule", "train_equi"]
+__all__ = ["LEARNER", "TrainEquiConfig", "hpg_loss", "learner_config", "q_loss", "schedule", "train_equi"]
