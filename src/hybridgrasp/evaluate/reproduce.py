@@ -38,6 +38,10 @@ class Scale:
     """The recipe a reproduction at this scale uses unless --recipe names another."""
     equi_grasps: int = 0
     """Own grasps the equivariant learner learns from (clutter reproductions only)."""
+    equi_recipe: str = "polyak"
+    """Its recipe: the averaged greedy weights (``polyak``) pay once the policy levels, from about 1000 grasps;
+    before, the average lags (on development seeds 12 points of GSR at 200 grasps, 6 at 400:
+    experiments/equivariant-learner/screen.md), so shorter runs plan with the online weights (``equi``)."""
     shows: str = ""
     """What a report at this scale can and cannot show, said in the report."""
 
@@ -92,10 +96,10 @@ PIPELINES = {
 CLUTTER_SIZES = {
     # A clutter round is about five attempts, and its rollouts cost twice a single grasp's: fewer rounds.
     "smoke": {"collect_episodes": 24, "pg_iterations": 20, "pg_batch": 2, "eval_every": 10, "eval_episodes": 4,
-              "trials": (6,), "seeds": 2, "equi_grasps": 30},
+              "trials": (6,), "seeds": 2, "equi_grasps": 30, "equi_recipe": "equi"},
     # The equivariant learner's 500 own grasps take about 7 minutes on 2 cores (`hybridgrasp bench equi`).
     "quick": {"collect_episodes": 300, "pg_iterations": 100, "pg_batch": 4, "eval_every": 25, "eval_episodes": 8,
-              "trials": (50,), "seeds": 2, "equi_grasps": 500},
+              "trials": (50,), "seeds": 2, "equi_grasps": 500, "equi_recipe": "equi"},
     # A first phase of 500 offline iterations (200 scored 8 points less GSR: experiments/NOTEBOOK.md), then 150
     # online on top.
     "paper": {"collect_episodes": 1200, "pg_iterations": 650, "pretrain_iterations": 500, "pg_batch": 8,
@@ -247,10 +251,11 @@ def _stages(cfg: ReproduceConfig) -> dict:
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
     if "equi" in learners(cfg):  # from scratch, on its own grasps in the training objects' rounds
-        from hybridgrasp.train.equi import learner_config, train_equi
+        from hybridgrasp.train.equi import RECIPES as EQUI_RECIPES
+        from hybridgrasp.train.equi import TrainEquiConfig, train_equi
 
-        results["equi"] = run_stage(out, "equi", lambda: train_equi(learner_config(
-            out=out / "equi", objects=cfg.objects, grasps=s.equi_grasps, seed=cfg.seed + 1, sim=sim,
+        results["equi"] = run_stage(out, "equi", lambda: train_equi(EQUI_RECIPES[s.equi_recipe].applied(
+            TrainEquiConfig, out=out / "equi", objects=cfg.objects, grasps=s.equi_grasps, seed=cfg.seed + 1, sim=sim,
             snapshot_every=max(1, s.equi_grasps // 5), resume=(out / "equi").exists(), progress=cfg.progress,
             threads=cfg.threads)))
     compared = (f"{m}={out / m}" if m in learners(cfg) else m for m in strip_methods(cfg))
@@ -463,9 +468,9 @@ def _equi_line(results: dict, s: Scale) -> str:
         return ""
     gap = {k: 100 * (cells["equi"][k]["mean"] - cells["heuristic"][k]["mean"]) for k in ("gsr", "dr")}
     return (f"The equivariant learner learnt from {results['equi']['grasps']} of its own grasps, from scratch, in "
-            f"{results['equi']['train_seconds'] / 60:.1f} min (`hybridgrasp train equi`; the shipped checkpoint "
-            f"learnt from 1500): {gap['gsr']:+.1f} points of GSR and {gap['dr']:+.1f} of DR against the heuristic "
-            f"on these rounds. Its training grasps: `equi/curve.png`.")
+            f"{results['equi']['train_seconds'] / 60:.1f} min (`hybridgrasp train equi --recipe {s.equi_recipe}`; "
+            f"the shipped checkpoint learnt from 1500, `--recipe polyak`): {gap['gsr']:+.1f} points of GSR and "
+            f"{gap['dr']:+.1f} of DR against the heuristic on these rounds. Its training grasps: `equi/curve.png`.")
 
 
 def _teacher_line(cfg: ReproduceConfig) -> str:
