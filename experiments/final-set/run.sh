@@ -17,8 +17,8 @@ for s in 0 1 2; do
     hybridgrasp evaluate --final --policy "equi-s$s:equi=$runs/equi-s$s" "${piles[@]}" --objects random-test \
         --out "$out/clutter-random-test/equi-s$s"
 done
-# not yet run (the ceiling; hours of probing on 2 cores):
-# hybridgrasp evaluate --final --policy search "${piles[@]}" --objects random-test --out "$out/clutter-random-test/search"
+# the ceiling (2026-12-25; 32 min on one worker, niced beside three other jobs)
+hybridgrasp evaluate --final --policy search "${piles[@]}" --objects random-test --out "$out/clutter-random-test/search"
 # Table 1: single YCB-8 objects (transfer for the learner: it never saw them)
 hybridgrasp evaluate --final --policy heuristic --policy random --policy oracle "${single[@]}" \
     --out "$out/table1-ycb/baselines"
@@ -31,5 +31,9 @@ hybridgrasp evaluate --final --policy heuristic "${piles[@]}" --objects ../share
 for s in 0 1 2; do
     hybridgrasp evaluate --final --policy "equi-s$s:equi=$runs/equi-s$s" "${piles[@]}" --objects ../shared/ycb \
         --out "$out/clutter-ycb/equi-s$s"
+done
+# the learner, polyak (chosen 2026-12-25): each training run on the three benchmarks
+for s in 0 1 2; do
+    bash experiments/final-set/learner.sh "polyak-s$s" "$runs/polyak-s$s" equi
 done
 python experiments/headline-tables/tables.py docs/ledger.jsonl
