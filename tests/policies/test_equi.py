@@ -19,7 +19,16 @@ from hybridgrasp.policies.equi import (
     load_equi,
     model_config,
 )
-from hybridgrasp.policies.equi_nets import ANGLE_GRID, HARMONICS, AngleNet, PixelNet, best_angle, e2cnn, fourier_q
+from hybridgrasp.policies.equi_nets import (
+    ANGLE_GRID,
+    HARMONICS,
+    AngleNet,
+    PixelNet,
+    best_angle,
+    e2cnn,
+    fourier_grid,
+    fourier_q,
+)
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
 
 SMALL = EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16)
@@ -74,7 +83,7 @@ def test_q2_turns_its_q_as_the_crop_turns_by_an_eighth():
             assert near[7] < 0.8 * near[1]
             coef = torch.cat([torch.zeros(1, 1), net._harmonics(base.tensor[:, :, 0, 0])], 1)
             coef7 = torch.cat([torch.zeros(1, 1), net._harmonics(base.transform(7).tensor[:, :, 0, 0])], 1)
-            q, q7 = fourier_q(coef, ANGLE_GRID)[0], fourier_q(coef7, ANGLE_GRID)[0]
+            q, q7 = fourier_grid(coef, ANGLE_GRID)[0], fourier_grid(coef7, ANGLE_GRID)[0]
             assert q.abs().max() > 1e-4
             assert torch.allclose(q7, torch.roll(q, 90), atol=1e-5)  # 90 half-degree steps = 45 degrees
 
@@ -90,6 +99,12 @@ def test_fourier_q_and_best_angle_against_hand_computed_answers():
     assert phi[0].item() == pytest.approx(0.4, abs=2e-4)  # off the half-degree grid: the Newton step finds it
     assert value[0].item() == pytest.approx(1.5, abs=1e-6)
     assert min(abs(phi[1].item() + 1.0), abs(phi[1].item() - (math.pi / 2 - 1.0))) < 2e-4
+    # as many grid angles as rows is still a grid: every row on every angle, the diagonal the rows' own
+    grid = fourier_grid(coef, torch.tensor([0.4, 0.0]))
+    assert grid.shape == (2, 2) and torch.allclose(grid.diagonal(), q)
+    assert grid[0, 1].item() == pytest.approx(0.5 + math.cos(0.8), abs=1e-6)
+    with pytest.raises(ValueError, match="one angle per row"):
+        fourier_q(coef, ANGLE_GRID)
 
 
 def test_crops_are_centred_and_padded_at_the_border():
@@ -161,11 +176,12 @@ def test_checkpoints_of_another_shape_or_kind_are_one_line_errors(pile, tmp_path
         EquiPlanner(PlannerContext(env.camera, env.config.gripper, tmp_path / "ggcnn"))
 
 
-def test_with_angle_bins_every_angle_is_one_of_the_bins(pile):
+@pytest.mark.parametrize("k", [8, 16])  # 16: as many bins as the angle map's pixels
+def test_with_angle_bins_every_angle_is_one_of_the_bins(pile, k):
     env, depth = pile
-    net = EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16, angle_bins=8)
+    net = EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16, angle_bins=k)
     planner = EquiPlanner(PlannerContext(env.camera, env.config.gripper), model=EquiModel(net).eval())
-    bins = np.arange(8) * math.pi / 8 - math.pi / 2
+    bins = np.arange(k) * math.pi / k - math.pi / 2
     plan = planner.plan(depth, np.random.default_rng(0))
     drawn = planner.act(depth, np.random.default_rng(1), epsilon=0.0, tau=0.01)
     for angle in (plan.grasp.angle, drawn.grasp.angle, *np.unique(plan.angle)):

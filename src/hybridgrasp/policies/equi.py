@@ -22,7 +22,7 @@ from torch import nn
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import GraspPlan, Planner, PlannerContext, check_depth, register, shipped_checkpoint
 from hybridgrasp.policies.checkpoint import load_weights, read_config
-from hybridgrasp.policies.equi_nets import ANGLE_GRID, AngleNet, PixelNet, best_angle, export, fourier_q
+from hybridgrasp.policies.equi_nets import ANGLE_GRID, AngleNet, PixelNet, best_angle, export, fourier_grid
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim.grasp import Grasp
 
@@ -212,7 +212,7 @@ class EquiPlanner(Planner):
         if not self.model.net.angle_bins:
             return best_angle(coefficients)[0]
         grid = self.model.net.angles()
-        return grid[fourier_q(coefficients, grid).argmax(dim=1)]
+        return grid[fourier_grid(coefficients, grid).argmax(dim=1)]
 
     def maps(self, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The position map (q1 rescaled to [0, 1] over the candidates, normalised: its best pixel is q1's) and
@@ -251,7 +251,7 @@ class EquiPlanner(Planner):
         index = int(rng.choice(q.size, p=boltzmann(q.reshape(-1), tau)))
         c = self.coefficients(depth, np.array([index % w]), np.array([index // w]))
         grid = self.model.net.angles()
-        q_phi = fourier_q(c, grid)[0].numpy().astype(np.float64)
+        q_phi = fourier_grid(c, grid)[0].numpy().astype(np.float64)
         angle = float(grid[int(rng.choice(q_phi.size, p=boltzmann(q_phi, tau)))])
         probability = boltzmann(q.reshape(-1), tau).reshape(q.shape).astype(np.float32)
         return GraspPlan(Grasp.from_index(index, angle, w), probability, sampled=True)

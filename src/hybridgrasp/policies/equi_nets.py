@@ -141,10 +141,16 @@ def fourier_basis(angles: torch.Tensor) -> torch.Tensor:
 
 
 def fourier_q(coefficients: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
-    """Q(phi) of (N, 1 + 2 * HARMONICS) coefficients at (N,) angles, or on a shared (K,) grid: (N, K)."""
-    if angles.dim() == 1 and angles.shape[0] == coefficients.shape[0]:
-        return (fourier_basis(angles) * coefficients).sum(-1)
-    return coefficients @ fourier_basis(angles).T
+    """Q(phi) of (N, 1 + 2 * HARMONICS) coefficients, each at its own angle of (N,) angles: (N,)."""
+    if angles.shape != coefficients.shape[:1]:
+        raise ValueError(f"one angle per row of coefficients: got {tuple(angles.shape)} angles for "
+                         f"{coefficients.shape[0]} rows (fourier_grid reads every row on one grid)")
+    return (fourier_basis(angles) * coefficients).sum(-1)
+
+
+def fourier_grid(coefficients: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """Q(phi) of (N, 1 + 2 * HARMONICS) coefficients on a shared (K,) grid of angles: (N, K)."""
+    return coefficients @ fourier_basis(grid).T
 
 
 ANGLE_GRID = torch.linspace(-math.pi / 2, math.pi / 2, 361)[:-1]
@@ -154,7 +160,7 @@ ANGLE_GRID = torch.linspace(-math.pi / 2, math.pi / 2, 361)[:-1]
 def best_angle(coefficients: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The angle in [-pi/2, pi/2) that maximises Q(phi), and Q there: the grid's best, then one Newton step on
     the analytic derivatives (kept only where it stays within the grid cell and does not lower Q)."""
-    q = fourier_q(coefficients, ANGLE_GRID)
+    q = fourier_grid(coefficients, ANGLE_GRID)
     value, at = q.max(dim=1)
     phi = ANGLE_GRID[at]
     m = torch.arange(1, HARMONICS + 1, dtype=coefficients.dtype)

@@ -33,7 +33,7 @@ import torch
 from hybridgrasp.config import RUN_OPTIONS, Hidden, RunOptions, Validated, require_choice, require_int, require_positive
 from hybridgrasp.policies.base import check_depth
 from hybridgrasp.policies.equi import EquiModel, EquiNetConfig, EquiPlanner, candidates, crops, model_config
-from hybridgrasp.policies.equi_nets import fourier_q
+from hybridgrasp.policies.equi_nets import fourier_grid, fourier_q
 from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.seeds import DEVELOPMENT_CLUTTER
 from hybridgrasp.sim.config import SceneConfig, SimConfig
@@ -220,7 +220,7 @@ def q_loss(model: EquiModel, items: list[Transition], floor: float, samples: int
     coefficients = model.angle_coefficients(c)
     angular = torch.nn.functional.smooth_l1_loss(fourier_q(coefficients, angle), reward)
     with torch.no_grad():
-        q_grid = fourier_q(coefficients, grid)
+        q_grid = fourier_grid(coefficients, grid)
         tried = torch.remainder(grid[None] - angle[:, None] + math.pi / 2, math.pi) - math.pi / 2
         other = q_grid.masked_fill(tried.abs() < FAILED_ANGLE, -math.inf).max(dim=1).values.clamp(0, 1)
         target = torch.where(reward > 0, reward, other)
@@ -233,7 +233,7 @@ def q_loss(model: EquiModel, items: list[Transition], floor: float, samples: int
         su, sv = (drawn % width).reshape(-1), (drawn // width).reshape(-1)
         with torch.no_grad():
             at = crops(x.repeat_interleave(samples, 0), su, sv, model.net.crop)
-            best = fourier_q(model.angle_coefficients(at), grid).max(dim=1).values.clamp(0, 1)
+            best = fourier_grid(model.angle_coefficients(at), grid).max(dim=1).values.clamp(0, 1)
         values = q1_map.reshape(n, -1).gather(1, drawn).reshape(-1).clamp(0, 1)
         pixel = pixel + torch.nn.functional.smooth_l1_loss(values, best)
     return {"loss": pixel + angular, "pixel_loss": pixel.detach(), "angle_loss": angular.detach()}
@@ -249,7 +249,7 @@ def hpg_loss(model: EquiModel, items: list[Transition], floor: float) -> dict[st
     mask = torch.as_tensor(np.stack([candidates(t.depth, floor) for t in items])).reshape(n, -1)
     log_p = torch.log_softmax(logits.masked_fill(~mask, -1e9), dim=1)[torch.arange(n), v * x.shape[-1] + u]
     angles = model.net.angles()
-    grid = fourier_q(model.angle_coefficients(c), angles)
+    grid = fourier_grid(model.angle_coefficients(c), angles)
     at = torch.round((angle + math.pi / 2) / (math.pi / len(angles))).long() % len(angles)
     log_phi = torch.log_softmax(grid, dim=1)[torch.arange(n), at]
     std = reward.std() if n > 1 else torch.tensor(0.0)
