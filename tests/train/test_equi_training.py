@@ -118,6 +118,7 @@ def test_single_objects_are_refused():
         train_equi(TrainEquiConfig(out=__import__("pathlib").Path("/nonexistent/x"), objects="no-such-set"))
 
 
+@pytest.mark.slow
 def test_the_hpg_objective_raises_the_successes_log_probability_and_ignores_equal_rewards():
     import torch
 
