@@ -64,15 +64,15 @@ def _inference(cfg: BenchEquiConfig) -> list[float]:
 def bench_equi(cfg: BenchEquiConfig) -> dict:
     import torch
 
-    from hybridgrasp.train.equi import learner_config, train_equi
+    from hybridgrasp.train.equi import recipe_config, train_equi
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     per_second = []
     for repeat in range(cfg.repeats):
         with tempfile.TemporaryDirectory(prefix="hybridgrasp-bench-equi-") as tmp:
-            result = train_equi(learner_config(out=Path(tmp) / "run", grasps=cfg.grasps, seed=repeat, net=cfg.net,
-                                               progress=False, threads=cfg.threads or None))
+            result = train_equi(recipe_config(out=Path(tmp) / "run", grasps=cfg.grasps, seed=repeat, net=cfg.net,
+                                              progress=False, threads=cfg.threads or None))
         per_second.append(result["grasps"] / result["train_seconds"])
     median = statistics.median(per_second)
     images = _inference(cfg)

@@ -251,11 +251,10 @@ def _stages(cfg: ReproduceConfig) -> dict:
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
         results[algo] = run_stage(out, algo, lambda algo=algo, config=config: train_pg(config, algo))
     if "equi" in learners(cfg):  # from scratch, on its own grasps in the training objects' rounds
-        from hybridgrasp.train.equi import RECIPES as EQUI_RECIPES
-        from hybridgrasp.train.equi import TrainEquiConfig, train_equi
+        from hybridgrasp.train.equi import recipe_config, train_equi
 
-        results["equi"] = run_stage(out, "equi", lambda: train_equi(EQUI_RECIPES[s.equi_recipe].applied(
-            TrainEquiConfig, out=out / "equi", objects=cfg.objects, grasps=s.equi_grasps, seed=cfg.seed + 1, sim=sim,
+        results["equi"] = run_stage(out, "equi", lambda: train_equi(recipe_config(
+            s.equi_recipe, out=out / "equi", objects=cfg.objects, grasps=s.equi_grasps, seed=cfg.seed + 1, sim=sim,
             snapshot_every=max(1, s.equi_grasps // 5), resume=(out / "equi").exists(), progress=cfg.progress,
             threads=cfg.threads)))
     compared = (f"{m}={out / m}" if m in learners(cfg) else m for m in strip_methods(cfg))

@@ -12,15 +12,17 @@ WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
 
 
-def save_weights(run: Path, state: dict, config: dict, name: str = WEIGHTS) -> None:
-    """Write tensors and their JSON config atomically (a kill mid-write leaves the previous pair)."""
+def save_weights(run: Path, state: dict, config: dict | None, name: str = WEIGHTS) -> None:
+    """Write tensors and their JSON config atomically (a kill mid-write leaves the previous pair); ``config``
+    None: the tensors only (a second set of weights beside a run's own, whose config.json it leaves alone)."""
     from safetensors.torch import save_file
 
     run.mkdir(parents=True, exist_ok=True)
     tmp = run / f".{name}.tmp"
     save_file({k: v.detach().contiguous().cpu() for k, v in state.items()}, str(tmp))
     os.replace(tmp, run / name)
-    save_config(run, config)
+    if config is not None:
+        save_config(run, config)
 
 
 def save_config(run: Path, config: dict) -> None:

@@ -167,9 +167,9 @@ def equi_preset(cls: type, name: str) -> TrainEquiConfig:
     return preset(cls, name, RECIPES)
 
 
-def learner_config(**settings) -> TrainEquiConfig:
-    """The learner's configuration (``LEARNER``'s settings), with ``settings`` over them."""
-    return RECIPES[LEARNER].applied(TrainEquiConfig, **settings)
+def recipe_config(name: str = LEARNER, **settings) -> TrainEquiConfig:
+    """A recipe's configuration (default: the learner's), with ``settings`` over its own."""
+    return RECIPES[name].applied(TrainEquiConfig, **settings)
 
 
 def schedule(cfg: TrainEquiConfig, grasp: int) -> tuple[float, float]:
@@ -383,13 +383,13 @@ class EquiTrainer:
             self.pending.append(folder)
 
     def checkpoint(self) -> None:
-        meta = {**model_config(self.model), "rounds": self.rounds}
         self.buffer.save(self.cfg.out)
         if self.average is not None:
             from hybridgrasp.policies.checkpoint import save_weights
 
-            save_weights(self.cfg.out, self.model.state_dict(), {**meta, "grasps": self.grasps}, ONLINE)
-        self.run.checkpoint(self.model, self.optimizer, self.grasps, meta,
+            save_weights(self.cfg.out, self.model.state_dict(), None, ONLINE)  # config.json: the run's, below
+        self.run.checkpoint(self.model, self.optimizer, self.grasps,
+                            {**model_config(self.model), "rounds": self.rounds},
                             extra={"rounds": self.rounds, "seconds": self.seconds}, weights=self.greedy_state())
 
 
@@ -492,4 +492,4 @@ def run(cfg: TrainEquiConfig) -> tuple[dict, str]:
     return result, "\n".join(lines)
 
 
-__all__ = ["LEARNER", "TrainEquiConfig", "hpg_loss", "learner_config", "q_loss", "schedule", "train_equi"]
+__all__ = ["LEARNER", "TrainEquiConfig", "hpg_loss", "recipe_config", "q_loss", "schedule", "train_equi"]
