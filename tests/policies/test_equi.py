@@ -29,6 +29,7 @@ from hybridgrasp.policies.equi_nets import (
     fourier_grid,
     fourier_q,
 )
+from hybridgrasp.policies.nets import preprocess
 from hybridgrasp.sim import GraspEnv, SceneConfig, SimConfig
 
 SMALL = EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16)
@@ -50,6 +51,21 @@ def test_q1_turns_with_the_image_under_quarter_turns():
         out, turned = net(x), net(torch.rot90(x, 1, (-2, -1)))
     assert out.abs().max() > 1e-3
     assert torch.allclose(torch.rot90(out, 1, (-2, -1)), turned, atol=1e-5 * float(out.abs().max()) + 1e-7)
+
+
+@pytest.mark.slow
+def test_a_joint_map_turns_with_the_image_and_its_odd_harmonics_flip_under_a_quarter_turn():
+    """The joint map (the two-stage action's ablation) gives every pixel a Q(phi): a quarter turn of the image
+    moves each pixel's Q to the turned pixel and turns its jaw lines by 90 degrees, so harmonic m picks up
+    (-1)^m there."""
+    torch.manual_seed(0)
+    net = PixelNet(8, (2, 4, 4), harmonics=True).eval()
+    x = torch.randn(2, 1, 64, 64) * 0.02
+    with torch.no_grad():
+        out, turned = net(x), net(torch.rot90(x, 1, (-2, -1)))
+    sign = torch.tensor([1.0] + [(-1.0) ** m for m in range(1, HARMONICS + 1) for _ in (0, 1)])[None, :, None, None]
+    assert out.shape == (2, 1 + 2 * HARMONICS, 32, 32) and out[:, 1:].abs().max() > 1e-3
+    assert torch.allclose(torch.rot90(out * sign, 1, (-2, -1)), turned, atol=1e-5 * float(out.abs().max()) + 1e-7)
 
 
 def test_q2_is_invariant_to_a_half_turn_and_its_odd_harmonics_flip_under_a_quarter_turn():
@@ -186,6 +202,33 @@ def test_with_angle_bins_every_angle_is_one_of_the_bins(pile, k):
     drawn = planner.act(depth, np.random.default_rng(1), epsilon=0.0, tau=0.01)
     for angle in (plan.grasp.angle, drawn.grasp.angle, *np.unique(plan.angle)):
         assert np.min(np.abs(bins - angle)) < 1e-6
+
+
+@pytest.mark.slow
+def test_a_joint_map_plans_at_its_best_pixel_with_that_pixels_best_angle(pile, tmp_path):
+    """No q2: the pixel is the joint map's best (each pixel valued at its best angle), the angle the maximiser
+    of that pixel's own Q(phi); a checkpoint says it is a joint map, and one without the key is two-stage."""
+    env, depth = pile
+    torch.manual_seed(2)
+    model = EquiModel(EquiNetConfig(pixel_widths=(2, 4), crop=16, joint=True))
+    assert model.angle is None
+    save_weights(tmp_path, model.state_dict(), model_config(model))
+    loaded, config = load_equi(tmp_path)
+    assert config["net"]["joint"] is True and loaded.net.joint
+    planner = EquiPlanner(PlannerContext(env.camera, env.config.gripper, tmp_path))
+    plan = planner.plan(depth, np.random.default_rng(0))
+    with torch.no_grad():
+        coefficients = loaded.coefficient_map(preprocess(depth))[0]
+        values = loaded.pixel_values(preprocess(depth))[0].numpy()
+    g = plan.grasp
+    values[env.camera.position[2] - depth < 0.005] = -np.inf
+    assert values[g.v, g.u] == values.max()
+    assert g.angle == pytest.approx(float(best_angle(coefficients[:, g.v, g.u][None])[0][0]), abs=1e-5)
+    drawn = planner.act(depth, np.random.default_rng(1), epsilon=0.0, tau=0.01)
+    assert drawn.sampled and np.abs(ANGLE_GRID.numpy() - drawn.grasp.angle).min() < 1e-6  # Boltzmann on the grid
+    assert env.camera.position[2] - depth[drawn.grasp.v, drawn.grasp.u] >= 0.005
+    assert not EquiNetConfig.from_json({k: v for k, v in model_config(EquiModel(SMALL))["net"].items()
+                                        if k != "joint"}).joint
 
 
 @pytest.mark.slow

@@ -180,3 +180,41 @@ def test_a_run_under_the_sensor_model_learns_from_filled_images(tmp_path, tiny):
     assert all(np.isfinite(w).all() for w in weights.values())
     stored = [load_file(str(p))["depth"] for p in sorted((run / "buffer").glob("*.safetensors"))]
     assert sum(len(d) for d in stored) == 8 and all(np.isfinite(d).all() for d in stored)
+
+
+@pytest.mark.slow
+def test_a_joint_map_learns_its_own_q_at_each_grasp_and_refuses_another_objective(tmp_path):
+    """The ablation of the two-stage action: a tiny joint-map run trains (one loss, on the map's Q(phi) at each
+    grasp's pixel and angle) and moves its weights; with Zhu's objective, which needs q2, it is refused."""
+    from hybridgrasp.policies.equi import EquiNetConfig
+
+    recipe = tmp_path / "joint.json"
+    recipe.write_text(json.dumps({"base": "joint", "net": {"pixel_widths": [2, 2], "joint": True},
+                                  "train_after": 2}))
+    out = tmp_path / "run"
+    assert main(["train", "equi", "--out", str(out), "--grasps", "6", *OPTIONS, "--recipe", str(recipe)]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["net"]["joint"] is True
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    losses = [r["joint_loss"] for r in rows if "joint_loss" in r]
+    assert len(losses) == 5 and all(math.isfinite(x) and x >= 0 for x in losses)  # updates from the 2nd grasp
+    assert not any("angle_loss" in r for r in rows)
+    import torch
+
+    from hybridgrasp.policies.equi import EquiModel
+
+    torch.manual_seed(0)  # the run's initial weights (seed 0), as the trainer draws them
+    initial = EquiModel(EquiNetConfig(pixel_widths=(2, 2), joint=True)).state_dict()
+    trained = load_file(str(out / "model.safetensors"))
+    assert main(["train", "equi", "--out", str(tmp_path / "one"), "--grasps", "1", *OPTIONS, "--recipe",
+                 str(recipe)]) == 0  # one grasp, no update (train_after 2): the initial weights
+    assert _same_as(tmp_path / "one" / "model.safetensors", initial)
+    assert set(trained) == set(initial) and any("harmonics" in k for k in trained)
+    assert all(not np.array_equal(trained[k], initial[k].numpy()) for k in ("pixel.harmonics", "pixel.head.weight"))
+    with pytest.raises(ValueError, match="reward objective"):
+        TrainEquiConfig(objective="q", net=EquiNetConfig(joint=True))
+
+
+def _same_as(path: Path, state: dict) -> bool:
+    saved = load_file(str(path))
+    return set(saved) == set(state) and all(np.array_equal(saved[k], state[k].numpy()) for k in saved)

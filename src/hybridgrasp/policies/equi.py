@@ -34,6 +34,9 @@ ANGLE_MAP_PIXELS = 16
 ``ANGLE_MAP_SPACING`` pixels apart; every other pixel takes the angle of the nearest of them. The grasp itself is
 always at one of them (``--avoid-retries``' next choice is within the spacing of one)."""
 ANGLE_MAP_SPACING = 4
+JOINT_GRID = ANGLE_GRID[::6]
+"""The joint map values each pixel at the best of these angles (3 degrees apart; the chosen pixel's angle is then
+refined as q2's is)."""
 
 
 @dataclass(frozen=True)
@@ -51,6 +54,9 @@ class EquiNetConfig:
     angle_bins: int = 0
     """0: the jaw angle is continuous (Q(phi)'s maximiser); K > 0: it is the best of K angles pi/K apart (the
     ablation of the continuous angle)."""
+    joint: bool = False
+    """One joint map instead of the two stages (the ablation of the pixel-then-angle action): q1's U-Net gives
+    every pixel its own Q(phi), a pixel's value is its best angle's, and there is no q2 (``crop`` unused)."""
 
     def angles(self) -> torch.Tensor:
         """The angles the planner chooses among: the half-degree grid (refined by ``best_angle``), or the K bins."""
@@ -67,6 +73,8 @@ class EquiNetConfig:
             raise ValueError(f"angle_widths must be positive field counts, got {self.angle_widths}")
         if isinstance(self.angle_bins, bool) or not isinstance(self.angle_bins, int) or not 0 <= self.angle_bins <= 360:
             raise ValueError(f"angle_bins must be 0 (continuous) or a count of bins up to 360, got {self.angle_bins}")
+        if not isinstance(self.joint, bool):
+            raise ValueError(f"joint must be true or false, got {self.joint!r}")
         if self.crop < 8 or self.crop % (2 ** len(self.angle_widths)):
             raise ValueError(f"crop must be a multiple of {2 ** len(self.angle_widths)} (q2 halves it "
                              f"{len(self.angle_widths)} times), got {self.crop}")
@@ -76,7 +84,7 @@ class EquiNetConfig:
         try:
             net = cls(group=int(data["group"]), pixel_widths=tuple(int(w) for w in data["pixel_widths"]),
                       angle_widths=tuple(int(w) for w in data["angle_widths"]), crop=int(data["crop"]),
-                      angle_bins=int(data.get("angle_bins", 0)))
+                      angle_bins=int(data.get("angle_bins", 0)), joint=data.get("joint", False))
         except (KeyError, TypeError, ValueError) as exc:
             raise UserError(f"an equi checkpoint's config.json has no valid network shape ({exc})") from None
         net.validate()
@@ -92,8 +100,8 @@ class EquiModel(nn.Module):
         self.net = net
         with warnings.catch_warnings():  # e2cnn's basis expansion indexes with uint8 masks (deprecated by torch)
             warnings.simplefilter("ignore", UserWarning)
-            self.pixel = PixelNet(net.group, net.pixel_widths)
-            self.angle = AngleNet(net.group, net.angle_widths)
+            self.pixel = PixelNet(net.group, net.pixel_widths, harmonics=net.joint)
+            self.angle = None if net.joint else AngleNet(net.group, net.angle_widths)
 
     def state_dict(self, *args, **kwargs):
         """The learnt parameters only: e2cnn's buffers (sampled filter bases, expanded filters) follow from the
@@ -111,18 +119,37 @@ class EquiModel(nn.Module):
         return result
 
     def pixel_values(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, 1, H, W) zero-mean depth -> (N, H, W) predicted success of a grasp at each pixel."""
+        """(N, 1, H, W) zero-mean depth -> (N, H, W) predicted success of a grasp at each pixel (joint map: at
+        its best angle of ``JOINT_GRID``, or of the bins)."""
+        if self.net.joint:
+            grid = self.net.angles() if self.net.angle_bins else JOINT_GRID
+            return fourier_grid(self.coefficient_map(x).permute(0, 2, 3, 1), grid).max(dim=-1).values
         q = self.pixel.forward(x)
         return nn.functional.interpolate(q, size=x.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
+
+    def coefficient_map(self, x: torch.Tensor) -> torch.Tensor:
+        """Joint map: (N, 1, H, W) -> (N, 1 + 2 * HARMONICS, H, W) coefficients of each pixel's Q(phi)."""
+        q = self.pixel.forward(x)
+        return nn.functional.interpolate(q, size=x.shape[-2:], mode="bilinear", align_corners=False)
 
     def angle_coefficients(self, crops: torch.Tensor) -> torch.Tensor:
         """(N, 1, S, S) crops -> (N, 1 + 2 * HARMONICS) coefficients of Q(phi)."""
         return self.angle.forward(crops)
 
+    def coefficients_at(self, x: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """(len(u), 1 + 2 * HARMONICS) coefficients of Q(phi) at pixels (u, v) of ``x`` (one image, or one per
+        pixel): q2's on the crops there, or the joint map's."""
+        if not self.net.joint:
+            return self.angle_coefficients(crops(x.expand(len(u), -1, -1, -1), u, v, self.net.crop))
+        q = self.coefficient_map(x)
+        batch = torch.arange(len(u)) if q.shape[0] == len(u) else torch.zeros(len(u), dtype=torch.long)
+        return q[batch, :, v, u]
+
     def export(self) -> EquiModel:
         """This model with plain torch layers, for evaluation (in place)."""
         export(self.pixel)
-        export(self.angle)
+        if self.angle is not None:
+            export(self.angle)
         return self.eval()
 
 
@@ -202,10 +229,8 @@ class EquiPlanner(Planner):
 
     @torch.inference_mode()
     def coefficients(self, depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> torch.Tensor:
-        """q2's Fourier coefficients of Q(phi) at each pixel (u, v) of the image."""
-        x = preprocess(depth)
-        c = crops(x.expand(len(u), -1, -1, -1), torch.as_tensor(u), torch.as_tensor(v), self.model.net.crop)
-        return self.model.angle_coefficients(c)
+        """The Fourier coefficients of Q(phi) at each pixel (u, v) of the image (q2's, or the joint map's)."""
+        return self.model.coefficients_at(preprocess(depth), torch.as_tensor(u), torch.as_tensor(v))
 
     def best_angles(self, coefficients: torch.Tensor) -> torch.Tensor:
         """The greedy jaw angle of each crop's Q(phi): continuous, or the best of the K bins."""

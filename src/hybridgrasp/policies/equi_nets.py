@@ -2,7 +2,8 @@
 
 - ``PixelNet`` (q1): a U-Net of regular C_N fields over the depth image at half resolution, group-pooled into an
   invariant map: the predicted success of a grasp at each pixel, whatever its angle. Rotating the image by a
-  multiple of 360/N degrees rotates the map.
+  multiple of 360/N degrees rotates the map. With ``harmonics`` (the ablation of the two-stage action, one joint
+  map) it gives every pixel its own Q(phi) instead, its harmonics turning as ``AngleNet``'s.
 - ``AngleNet`` (q2): regular C_N fields over a crop centred on the chosen pixel, pooled over the crop, then a
   Fourier head: the predicted success of each jaw angle as a continuous function
   Q(phi) = c0 + sum_m (a_m cos 2m phi + b_m sin 2m phi), m = 1..3. The coefficients of harmonic m turn with
@@ -60,10 +61,11 @@ class PixelNet(nn.Module):
     Four scales of regular fields ``widths`` (halving the image each), a decoder with skip connections back to
     the first scale, then group pooling and a 1x1 convolution."""
 
-    def __init__(self, group: int = 8, widths: tuple[int, ...] = (4, 8, 16, 16)) -> None:
+    def __init__(self, group: int = 8, widths: tuple[int, ...] = (4, 8, 16, 16), harmonics: bool = False) -> None:
         super().__init__()
         gspaces, enn = e2cnn()
         self.gspace = gspace(gspaces, group)
+        self.group = group
         g = self.gspace
         self.input_type = enn.FieldType(g, [g.trivial_repr])
         types = [enn.FieldType(g, w * [g.regular_repr]) for w in widths]
@@ -75,8 +77,12 @@ class PixelNet(nn.Module):
         self.upsample = nn.ModuleList(enn.R2Upsampling(t, 2) for t in types[1:][::-1])
         self.pool = enn.GroupPooling(types[0])
         self.head = nn.Conv2d(widths[0], 1, 1)
+        self.harmonics = nn.Parameter(harmonic_weights(group, widths[0])) if harmonics else None
+        """Joint map only: each pixel's harmonics of Q(phi) from its regular fields (``harmonic_coefficients``)."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, 1, H/2, W/2) values, or with ``harmonics`` (N, 1 + 2 * HARMONICS, H/2, W/2) coefficients of each
+        pixel's Q(phi) (the constant from the invariant head)."""
         _, enn = e2cnn()
         x = nn.functional.avg_pool2d(x * INPUT_SCALE, 2)
         skips = [self.stem(enn.GeometricTensor(x, self.input_type))]
@@ -85,7 +91,11 @@ class PixelNet(nn.Module):
         y = skips.pop()
         for up, upsample in zip(self.up, self.upsample, strict=True):
             y = up(enn.tensor_directsum([upsample(y), skips.pop()]))
-        return self.head(self.pool(y).tensor)
+        constant = self.head(self.pool(y).tensor)
+        if self.harmonics is None:
+            return constant
+        turning = harmonic_coefficients(y.tensor.permute(0, 2, 3, 1), self.harmonics, self.group)
+        return torch.cat([constant, turning.permute(0, 3, 1, 2)], dim=1)
 
 
 class AngleNet(nn.Module):
@@ -107,8 +117,8 @@ class AngleNet(nn.Module):
             layers += [enn.PointwiseMaxPool(a, 2), *_block(enn, a, b)]
         layers += [enn.PointwiseMaxPool(types[-1], 2)]
         self.features = enn.SequentialModule(*layers)
-        self.group, self.fields = group, widths[-1]
-        self.harmonics = nn.Parameter(torch.randn(HARMONICS, widths[-1], 2) / math.sqrt(group * widths[-1]))
+        self.group = group
+        self.harmonics = nn.Parameter(harmonic_weights(group, widths[-1]))
         """One complex weight, as (real, imaginary), per harmonic and field (no bias: a constant would not turn)."""
         self.pool = enn.GroupPooling(types[-1])
         self.constant = nn.Linear(widths[-1], 1)
@@ -121,15 +131,27 @@ class AngleNet(nn.Module):
         return torch.cat([constant, self._harmonics(features.tensor[:, :, 0, 0])], dim=1)
 
     def _harmonics(self, pooled: torch.Tensor) -> torch.Tensor:
-        """(a_m, b_m) for m = 1..HARMONICS: a turn of the crop by one group step shifts each regular field's G
-        values cyclically, which multiplies their discrete Fourier component of frequency f by a phase; the
-        component of frequency 2m (mod G) turns as harmonic m of Q(phi) must, so complex-linear maps of those
-        components (``harmonics``: one complex weight per field and harmonic) keep the head equivariant. For
-        G = 1 (no symmetry) the components are the fields themselves and the map is any linear one."""
-        spectrum = torch.fft.fft(pooled.reshape(pooled.shape[0], self.fields, self.group), dim=-1)
-        z = spectrum[:, :, [(2 * m) % self.group for m in range(1, HARMONICS + 1)]]  # (N, F, M)
-        c = torch.einsum("nfm,mf->nm", z, torch.view_as_complex(self.harmonics.contiguous()))
-        return torch.stack([c.real, c.imag], dim=-1).reshape(pooled.shape[0], 2 * HARMONICS)
+        return harmonic_coefficients(pooled, self.harmonics, self.group)
+
+
+def harmonic_weights(group: int, fields: int) -> torch.Tensor:
+    """Initial complex weights (HARMONICS, fields, 2) of ``harmonic_coefficients``."""
+    return torch.randn(HARMONICS, fields, 2) / math.sqrt(group * fields)
+
+
+def harmonic_coefficients(regular: torch.Tensor, weights: torch.Tensor, group: int) -> torch.Tensor:
+    """(..., F * G) values of F regular C_G fields -> (..., 2 * HARMONICS): (a_m, b_m) for m = 1..HARMONICS.
+
+    A turn by one group step shifts each regular field's G values cyclically, which multiplies their discrete
+    Fourier component of frequency f by a phase; the component of frequency 2m (mod G) turns as harmonic m of
+    Q(phi) must, so complex-linear maps of those components (``weights``: one complex weight per field and
+    harmonic) keep the head equivariant. For G = 1 (no symmetry) the components are the fields themselves and
+    the map is any linear one."""
+    lead, fields = regular.shape[:-1], regular.shape[-1] // group
+    spectrum = torch.fft.fft(regular.reshape(*lead, fields, group), dim=-1)
+    z = spectrum[..., [(2 * m) % group for m in range(1, HARMONICS + 1)]]  # (..., F, M)
+    c = torch.einsum("...fm,mf->...m", z, torch.view_as_complex(weights.contiguous()))
+    return torch.stack([c.real, c.imag], dim=-1).reshape(*lead, 2 * HARMONICS)
 
 
 def fourier_basis(angles: torch.Tensor) -> torch.Tensor:

@@ -124,6 +124,8 @@ class TrainEquiConfig(Validated, RunOptions):
         require_int("eval_rounds", self.eval_rounds, 0)
         if not (isinstance(self.average, (int, float)) and 0 <= self.average < 1):
             raise ValueError(f"average must be a decay in [0, 1), got {self.average}")
+        if self.net.joint and self.objective != "reward":
+            raise ValueError(f"a joint map (net.joint) learns with the reward objective only, not {self.objective!r}")
         if self.sim.scene.layout == "single":
             raise ValueError("train equi learns in clutter: pass --sim.scene.layout pile or packed")
         self.net.validate()
@@ -148,6 +150,9 @@ RECIPES = {
                     (("net", EquiNetConfig(angle_bins=8)),)),
     "bins16": Recipe("bins16", "the jaw angle from 16 bins instead of continuous",
                      (("net", EquiNetConfig(angle_bins=16)),)),
+    "joint": Recipe("joint", "one joint map instead of the two stages: q1's U-Net gives every pixel its own Q(phi), "
+                             "no q2 (the ablation of the pixel-then-angle action)",
+                    (("net", EquiNetConfig(joint=True)),)),
     "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
                   (("objective", "hpg"),)),
     "polyak": Recipe("polyak", "the learner's: equi with Polyak-averaged greedy weights (decay 0.995, as the target "
@@ -180,18 +185,23 @@ def schedule(cfg: TrainEquiConfig, grasp: int) -> tuple[float, float]:
     return epsilon, tau
 
 
-def _batch(items: list[Transition], crop: int) -> tuple[torch.Tensor, ...]:
+def _batch(items: list[Transition], crop: int | None = None) -> tuple[torch.Tensor, ...]:
+    """Images, pixels, angles and rewards of stored grasps, and with ``crop`` the crops around the pixels."""
     x = preprocess(np.stack([t.depth for t in items]))
     u = torch.tensor([t.u for t in items])
     v = torch.tensor([t.v for t in items])
     angle = torch.tensor([t.angle for t in items], dtype=torch.float32)
     reward = torch.tensor([t.reward for t in items], dtype=torch.float32)
-    return x, u, v, angle, reward, crops(x, u, v, crop)
+    return (x, u, v, angle, reward) if crop is None else (x, u, v, angle, reward, crops(x, u, v, crop))
 
 
 def reward_loss(model: EquiModel, items: list[Transition]) -> dict[str, torch.Tensor]:
     """The learner's objective: smooth-L1 of q1 at the grasp's pixel and of q2's Q(phi) at its angle against the
-    binary reward."""
+    binary reward (a joint map: of its pixel's Q(phi) at the angle)."""
+    if model.net.joint:
+        x, u, v, angle, reward = _batch(items)
+        q = torch.nn.functional.smooth_l1_loss(fourier_q(model.coefficients_at(x, u, v), angle), reward)
+        return {"loss": q, "joint_loss": q.detach()}
     x, u, v, angle, reward, c = _batch(items, model.net.crop)
     q1 = model.pixel_values(x)[torch.arange(len(items)), v, u]
     q2 = fourier_q(model.angle_coefficients(c), angle)
