@@ -157,15 +157,19 @@ def test_the_learning_curve_is_the_runs_mean_and_band_with_the_baselines_as_line
         rows = [{"grasps": 200 * (i + 1), "eval_gsr": v, "eval_dr": v} for i, v in enumerate(values)]
         (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (tmp_path / "ev").mkdir()
-    cells = [{"method": m, "clutter": {"gsr": {"mean": g}}} for m, g in (("heuristic", 0.71), ("search", 1.0))]
+    scores = (("heuristic", 0.71), ("search", 1.0), ("hpg-s0", 0.7), ("hpg-s1", 0.8), ("hpg-s10", 0.6),
+              ("hpg-ridge", 0.1))
+    cells = [{"method": m, "clutter": {"gsr": {"mean": g}}} for m, g in scores]
     (tmp_path / "ev" / "results.json").write_text(json.dumps({"cells": cells}))
     argv = ["train", "curves", str(tmp_path / "r0"), str(tmp_path / "r1"), "--baseline", f"heuristic={tmp_path}/ev",
-            "--baseline", f"search={tmp_path}/ev", "--out", str(tmp_path / "c.png"), "--json"]
+            "--baseline", f"search={tmp_path}/ev", "--baseline", f"hpg={tmp_path}/ev", "--out",
+            str(tmp_path / "c.png"), "--json"]
     assert main(argv) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["grasps"] == [200, 400]
     assert out["mean"] == pytest.approx([55.0, 80.0]) and out["low"] == [50.0, 70.0] and out["high"] == [60.0, 90.0]
-    assert out["baselines"] == {"heuristic": 0.71, "search": 1.0}
+    # a method's training runs (METHOD-sN, not another method that shares the prefix) as one line, their mean
+    assert out["baselines"] == {"heuristic": 0.71, "search": 1.0, "hpg, mean of 3 runs": pytest.approx(0.7)}
     assert (tmp_path / "c.png").stat().st_size > 10_000
     assert main([*argv[:5], "--baseline", f"ggcnn={tmp_path}/ev", "--out", str(tmp_path / "d.png")]) == 2
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -24,7 +25,8 @@ class CurvesConfig(Validated):
     """PNG to write."""
     baseline: Annotated[tuple[str, ...], UseAppendAction] = ()
     """``train equi`` runs: METHOD=EVAL_DIR, repeatable: that method's GSR in an `evaluate` of the same rounds
-    (its results.json, the mean over its seeds), as a horizontal line."""
+    (its results.json, the mean over its seeds), as a horizontal line; where EVAL_DIR holds METHOD-s0,
+    METHOD-s1, ... (a method's training runs), their mean."""
     json: bool = False
     """Print the figures as one JSON object on stdout."""
 
@@ -142,16 +144,21 @@ def plot_runs(runs: list[Path], path: Path) -> dict:
 
 
 def _baseline(text: str) -> tuple[str, float]:
+    """METHOD=EVAL_DIR: the method's clutter GSR in that evaluation, or, where it holds METHOD-s0, METHOD-s1, ...
+    (a method's training runs, as the headline tables name them), the mean over those runs."""
     label, _, folder = text.partition("=")
     path = Path(folder) / "results.json"
     if not label or not path.is_file():
         raise UserError(f"baseline {text!r} is not METHOD=EVAL_DIR with an evaluation's results.json in EVAL_DIR")
     cells = {c["method"]: c for c in json.loads(path.read_text())["cells"]}
-    if label not in cells:
+    pattern = re.compile(rf"{re.escape(label)}-s\d+")
+    runs = [cells[label]] if label in cells else [c for m, c in cells.items() if pattern.fullmatch(m)]
+    if not runs:
         raise UserError(f"baseline {text!r}: {path} holds no {label!r} (it holds {', '.join(cells)})")
-    if "clutter" not in cells[label]:
+    if any("clutter" not in c for c in runs):
         raise UserError(f"baseline {text!r}: {path} is not a clutter evaluation")
-    return label, float(cells[label]["clutter"]["gsr"]["mean"])
+    gsr = sum(float(c["clutter"]["gsr"]["mean"]) for c in runs) / len(runs)
+    return (label if len(runs) == 1 and label in cells else f"{label}, mean of {len(runs)} runs"), gsr
 
 
 def plot_learning_curve(runs: list[Path], baselines: list[tuple[str, float]], path: Path) -> dict:
