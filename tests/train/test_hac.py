@@ -259,6 +259,8 @@ def test_train_hac_from_the_cli_then_evaluate_it_and_bad_checkpoints_are_one_lin
     out = json.loads(capsys.readouterr().out)
     assert out["final_eval_success"] is not None and (run / "curve.png").is_file()
     assert json.loads((run / "train_config.json").read_text())["recipe"] == "offline"
+    config = json.loads((run / "config.json").read_text())  # the target's weights beside leave it whole
+    assert config["iteration"] == 2 and config["threads"] == torch.get_num_threads()
     assert json.loads((run / "objects.json").read_text()) == {"builtin": sorted(
         json.loads((batches / "dataset.json").read_text())["object_sets"]["builtin"])}
     assert main(["evaluate", "--policy", f"hac={run}", "--trials", "2", "--seeds", "1", "--sim.scene.image-size",
