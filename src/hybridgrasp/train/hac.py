@@ -428,7 +428,7 @@ class HACTrainer:
 
     def checkpoint(self, it: int) -> None:
         self.run.checkpoint(self.model, self.optimizer, it, self.meta)
-        save_weights(self.cfg.out, self.target.state_dict(), None, TARGET_WEIGHTS)  # tensors only: the run's config stays
+        save_weights(self.cfg.out, self.target.state_dict(), None, TARGET_WEIGHTS)  # tensors; config.json stays
 
     def checkpoint_after(self, it: int, end: int) -> None:
         if (it + 1) % self.cfg.checkpoint_every == 0 or it + 1 == end:
