@@ -36,4 +36,11 @@ done
 for s in 0 1 2; do
     bash experiments/final-set/learner.sh "polyak-s$s" "$runs/polyak-s$s" equi
 done
+# the paper's learners (2026-12-25): three training runs each from one heuristic log (baselines.py), each once
+python experiments/final-set/baselines.py collect --workers 2
+python experiments/final-set/baselines.py ggcnn --seeds 0 1 2
+python experiments/final-set/baselines.py hpg --seeds 0 1 2
+for s in 0 1 2; do
+    bash experiments/final-set/learner.sh "ggcnn-s$s" "runs/base/ggcnn-s$s" ggcnn
+done
 python experiments/headline-tables/tables.py docs/ledger.jsonl
