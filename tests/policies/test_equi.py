@@ -242,7 +242,8 @@ def test_with_pixel_angles_q1_values_each_pixel_at_its_best_angle_and_q2_turns_t
     torch.manual_seed(4)
     model = EquiModel(EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16, pixel_angles=True)).eval()
     assert model.angle is not None
-    plan = EquiPlanner(PlannerContext(env.camera, env.config.gripper), model=model).plan(depth, np.random.default_rng(0))
+    planner = EquiPlanner(PlannerContext(env.camera, env.config.gripper), model=model)
+    plan = planner.plan(depth, np.random.default_rng(0))
     g, x = plan.grasp, preprocess(depth)
     with torch.no_grad():
         values = model.pixel_values(x)[0].numpy()
