@@ -13,6 +13,11 @@ wait
 # the same 50 rounds (evaluate's column n = 50 plays base seed seed_base + 50000)
 hybridgrasp evaluate --policy heuristic --policy search --sim.scene.layout pile --objects random-test \
     --trials 50 --seeds 1 --seed-base 110000 --out "$out/curve-baselines" --no-progress
+# GGCNN's and H-PG's trained runs (experiments/final-set/baselines.py) on the same rounds, each method's mean a line
+hybridgrasp evaluate --policy ggcnn-s0:ggcnn=runs/base/ggcnn-s0 --policy ggcnn-s1:ggcnn=runs/base/ggcnn-s1 \
+    --policy hpg-s0:hpg=runs/base/hpg-s0 --sim.scene.layout pile --objects random-test --trials 50 --seeds 1 \
+    --seed-base 110000 --out "$out/curve-learners" --no-progress
 hybridgrasp train curves "$out/$recipe-s0" "$out/$recipe-s1" "$out/$recipe-s2" \
     --baseline "heuristic=$out/curve-baselines" --baseline "search=$out/curve-baselines" \
+    --baseline "ggcnn=$out/curve-learners" --baseline "hpg=$out/curve-learners" \
     --out "experiments/equivariant-learner/curve-$recipe.png"

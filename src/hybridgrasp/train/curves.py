@@ -158,7 +158,9 @@ def _baseline(text: str) -> tuple[str, float]:
     if any("clutter" not in c for c in runs):
         raise UserError(f"baseline {text!r}: {path} is not a clutter evaluation")
     gsr = sum(float(c["clutter"]["gsr"]["mean"]) for c in runs) / len(runs)
-    return (label if len(runs) == 1 and label in cells else f"{label}, mean of {len(runs)} runs"), gsr
+    if label in cells:
+        return label, gsr
+    return (f"{label}, mean of {len(runs)} runs" if len(runs) > 1 else f"{label}, 1 run"), gsr
 
 
 def plot_learning_curve(runs: list[Path], baselines: list[tuple[str, float]], path: Path) -> dict:
