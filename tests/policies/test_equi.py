@@ -232,38 +232,6 @@ def test_a_joint_map_plans_at_its_best_pixel_with_that_pixels_best_angle(pile, t
 
 
 @pytest.mark.slow
-def test_with_pixel_angles_q1_values_each_pixel_at_its_best_angle_and_q2_turns_the_jaws(pile):
-    """pixel-angles: q1 as the joint map's (a Q(phi) per pixel, the pixel chosen at its best angle), the angle
-    q2's maximiser on the crop at that pixel, not q1's; q1 learns at the grasp's own angle."""
-    from hybridgrasp.train.equi import reward_loss
-    from hybridgrasp.train.replay import Transition
-
-    env, depth = pile
-    torch.manual_seed(4)
-    model = EquiModel(EquiNetConfig(pixel_widths=(2, 4), angle_widths=(2, 2), crop=16, pixel_angles=True)).eval()
-    assert model.angle is not None
-    planner = EquiPlanner(PlannerContext(env.camera, env.config.gripper), model=model)
-    plan = planner.plan(depth, np.random.default_rng(0))
-    g, x = plan.grasp, preprocess(depth)
-    with torch.no_grad():
-        values = model.pixel_values(x)[0].numpy()
-        own = model.coefficient_map(x)[0, :, g.v, g.u]
-        q2 = model.angle_coefficients(crops(x, torch.tensor([g.u]), torch.tensor([g.v]), 16))
-    values[env.camera.position[2] - depth < 0.005] = -np.inf
-    assert values[g.v, g.u] == values.max()
-    assert values[g.v, g.u] == pytest.approx(float(fourier_grid(own[None], ANGLE_GRID[::6]).max()), abs=1e-6)
-    assert g.angle == pytest.approx(float(best_angle(q2)[0][0]), abs=1e-5)
-    assert abs(g.angle - float(best_angle(own[None])[0][0])) > 1e-3  # q1's own best angle is not the one used
-    items = [Transition(depth, g.u, g.v, 0.4, 1.0)]
-    with torch.no_grad():
-        pixel_loss = reward_loss(model, items)["pixel_loss"]
-    expected = torch.nn.functional.smooth_l1_loss(fourier_q(own[None], torch.tensor([0.4])), torch.tensor([1.0]))
-    assert float(pixel_loss) == pytest.approx(float(expected), abs=1e-6)
-    with pytest.raises(ValueError, match="exclude"):
-        EquiNetConfig(joint=True, pixel_angles=True).validate()
-
-
-@pytest.mark.slow
 def test_the_shipped_weights_plan_without_training_and_are_small(pile):
     """`--policy equi` alone reads the weights that come with the package (a `train equi` run of 1500 grasps):
     under 10 MB, the architecture its config names, and a grasp on an object of a held-out pile."""

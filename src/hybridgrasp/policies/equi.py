@@ -57,14 +57,6 @@ class EquiNetConfig:
     joint: bool = False
     """One joint map instead of the two stages (the ablation of the pixel-then-angle action): q1's U-Net gives
     every pixel its own Q(phi), a pixel's value is its best angle's, and there is no q2 (``crop`` unused)."""
-    pixel_angles: bool = False
-    """Two stages with q1 as the joint map's: every pixel its own Q(phi), valued at its best angle; the jaw angle
-    is still q2's on the crop at the chosen pixel."""
-
-    @property
-    def angle_map(self) -> bool:
-        """q1 gives every pixel a Q(phi) (``joint`` or ``pixel_angles``), not one value."""
-        return self.joint or self.pixel_angles
 
     def angles(self) -> torch.Tensor:
         """The angles the planner chooses among: the half-degree grid (refined by ``best_angle``), or the K bins."""
@@ -81,10 +73,8 @@ class EquiNetConfig:
             raise ValueError(f"angle_widths must be positive field counts, got {self.angle_widths}")
         if isinstance(self.angle_bins, bool) or not isinstance(self.angle_bins, int) or not 0 <= self.angle_bins <= 360:
             raise ValueError(f"angle_bins must be 0 (continuous) or a count of bins up to 360, got {self.angle_bins}")
-        if not isinstance(self.joint, bool) or not isinstance(self.pixel_angles, bool):
-            raise ValueError(f"joint and pixel_angles must be true or false, got {self.joint!r}, {self.pixel_angles!r}")
-        if self.joint and self.pixel_angles:
-            raise ValueError("joint (no q2) and pixel_angles (q2 for the angle) exclude each other")
+        if not isinstance(self.joint, bool):
+            raise ValueError(f"joint must be true or false, got {self.joint!r}")
         if self.crop < 8 or self.crop % (2 ** len(self.angle_widths)):
             raise ValueError(f"crop must be a multiple of {2 ** len(self.angle_widths)} (q2 halves it "
                              f"{len(self.angle_widths)} times), got {self.crop}")
@@ -94,8 +84,7 @@ class EquiNetConfig:
         try:
             net = cls(group=int(data["group"]), pixel_widths=tuple(int(w) for w in data["pixel_widths"]),
                       angle_widths=tuple(int(w) for w in data["angle_widths"]), crop=int(data["crop"]),
-                      angle_bins=int(data.get("angle_bins", 0)), joint=data.get("joint", False),
-                      pixel_angles=data.get("pixel_angles", False))
+                      angle_bins=int(data.get("angle_bins", 0)), joint=data.get("joint", False))
         except (KeyError, TypeError, ValueError) as exc:
             raise UserError(f"an equi checkpoint's config.json has no valid network shape ({exc})") from None
         net.validate()
@@ -111,7 +100,7 @@ class EquiModel(nn.Module):
         self.net = net
         with warnings.catch_warnings():  # e2cnn's basis expansion indexes with uint8 masks (deprecated by torch)
             warnings.simplefilter("ignore", UserWarning)
-            self.pixel = PixelNet(net.group, net.pixel_widths, harmonics=net.angle_map)
+            self.pixel = PixelNet(net.group, net.pixel_widths, harmonics=net.joint)
             self.angle = None if net.joint else AngleNet(net.group, net.angle_widths)
 
     def state_dict(self, *args, **kwargs):
@@ -130,17 +119,16 @@ class EquiModel(nn.Module):
         return result
 
     def pixel_values(self, x: torch.Tensor) -> torch.Tensor:
-        """(N, 1, H, W) zero-mean depth -> (N, H, W) predicted success of a grasp at each pixel (a Q(phi) per
-        pixel: at its best angle of ``JOINT_GRID``, or of the bins)."""
-        if self.net.angle_map:
+        """(N, 1, H, W) zero-mean depth -> (N, H, W) predicted success of a grasp at each pixel (joint map: at
+        its best angle of ``JOINT_GRID``, or of the bins)."""
+        if self.net.joint:
             grid = self.net.angles() if self.net.angle_bins else JOINT_GRID
             return fourier_grid(self.coefficient_map(x).permute(0, 2, 3, 1), grid).max(dim=-1).values
         q = self.pixel.forward(x)
         return nn.functional.interpolate(q, size=x.shape[-2:], mode="bilinear", align_corners=False)[:, 0]
 
     def coefficient_map(self, x: torch.Tensor) -> torch.Tensor:
-        """A Q(phi) per pixel (``angle_map``): (N, 1, H, W) -> (N, 1 + 2 * HARMONICS, H, W) coefficients of each
-        pixel's Q(phi)."""
+        """Joint map: (N, 1, H, W) -> (N, 1 + 2 * HARMONICS, H, W) coefficients of each pixel's Q(phi)."""
         q = self.pixel.forward(x)
         return nn.functional.interpolate(q, size=x.shape[-2:], mode="bilinear", align_corners=False)
 

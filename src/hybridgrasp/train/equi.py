@@ -124,9 +124,8 @@ class TrainEquiConfig(Validated, RunOptions):
         require_int("eval_rounds", self.eval_rounds, 0)
         if not (isinstance(self.average, (int, float)) and 0 <= self.average < 1):
             raise ValueError(f"average must be a decay in [0, 1), got {self.average}")
-        if self.net.angle_map and self.objective != "reward":
-            raise ValueError(f"q1 with a Q(phi) per pixel (net.joint, net.pixel_angles) learns with the reward "
-                             f"objective only, not {self.objective!r}")
+        if self.net.joint and self.objective != "reward":
+            raise ValueError(f"a joint map (net.joint) learns with the reward objective only, not {self.objective!r}")
         if self.sim.scene.layout == "single":
             raise ValueError("train equi learns in clutter: pass --sim.scene.layout pile or packed")
         self.net.validate()
@@ -154,9 +153,6 @@ RECIPES = {
     "joint": Recipe("joint", "one joint map instead of the two stages: q1's U-Net gives every pixel its own Q(phi), "
                              "no q2 (the ablation of the pixel-then-angle action)",
                     (("net", EquiNetConfig(joint=True)),)),
-    "pixel-angles": Recipe("pixel-angles", "polyak with q1 as the joint map's: every pixel its own Q(phi), valued at "
-                                           "its best angle; the angle still q2's on the crop",
-                           (("average", 0.995), ("net", EquiNetConfig(pixel_angles=True)))),
     "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
                   (("objective", "hpg"),)),
     "polyak": Recipe("polyak", "the learner's: equi with Polyak-averaged greedy weights (decay 0.995, as the target "
@@ -201,16 +197,13 @@ def _batch(items: list[Transition], crop: int | None = None) -> tuple[torch.Tens
 
 def reward_loss(model: EquiModel, items: list[Transition]) -> dict[str, torch.Tensor]:
     """The learner's objective: smooth-L1 of q1 at the grasp's pixel and of q2's Q(phi) at its angle against the
-    binary reward (q1 with a Q(phi) per pixel: that pixel's at the grasp's angle; a joint map: that alone)."""
+    binary reward (a joint map: of its pixel's Q(phi) at the angle)."""
     if model.net.joint:
         x, u, v, angle, reward = _batch(items)
         q = torch.nn.functional.smooth_l1_loss(fourier_q(model.coefficients_at(x, u, v), angle), reward)
         return {"loss": q, "joint_loss": q.detach()}
     x, u, v, angle, reward, c = _batch(items, model.net.crop)
-    if model.net.pixel_angles:  # q1's Q(phi) at the grasp's pixel, read at its angle
-        q1 = fourier_q(model.coefficient_map(x)[torch.arange(len(items)), :, v, u], angle)
-    else:
-        q1 = model.pixel_values(x)[torch.arange(len(items)), v, u]
+    q1 = model.pixel_values(x)[torch.arange(len(items)), v, u]
     q2 = fourier_q(model.angle_coefficients(c), angle)
     pixel = torch.nn.functional.smooth_l1_loss(q1, reward)
     angular = torch.nn.functional.smooth_l1_loss(q2, reward)
