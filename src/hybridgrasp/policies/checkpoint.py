@@ -25,10 +25,15 @@ def save_weights(run: Path, state: dict, config: dict | None, name: str = WEIGHT
         save_config(run, config)
 
 
+def config_text(config: dict) -> str:
+    """A run directory's config.json as written."""
+    return json.dumps(config, indent=2, sort_keys=True) + "\n"
+
+
 def save_config(run: Path, config: dict) -> None:
     """Write a run directory's JSON config atomically."""
     cfg_tmp = run / f".{CONFIG}.tmp"
-    cfg_tmp.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+    cfg_tmp.write_text(config_text(config))
     os.replace(cfg_tmp, run / CONFIG)
 
 

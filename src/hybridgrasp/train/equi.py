@@ -394,13 +394,11 @@ class EquiTrainer:
 
     def checkpoint(self) -> None:
         self.buffer.save(self.cfg.out)
-        if self.average is not None:
-            from hybridgrasp.policies.checkpoint import save_weights
-
-            save_weights(self.cfg.out, self.model.state_dict(), None, ONLINE)  # config.json: the run's, below
+        online = {ONLINE: self.model.state_dict()} if self.average is not None else None  # the averaged: the run's
         self.run.checkpoint(self.model, self.optimizer, self.grasps,
                             {**model_config(self.model), "rounds": self.rounds},
-                            extra={"rounds": self.rounds, "seconds": self.seconds}, weights=self.greedy_state())
+                            extra={"rounds": self.rounds, "seconds": self.seconds}, weights=self.greedy_state(),
+                            also=online)
 
 
 def _jsonable(cfg) -> dict:

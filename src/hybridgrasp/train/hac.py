@@ -40,7 +40,7 @@ from hybridgrasp.config import (
 )
 from hybridgrasp.errors import UserError
 from hybridgrasp.policies.base import PlannerSettings
-from hybridgrasp.policies.checkpoint import load_weights, read_config, save_config, save_weights
+from hybridgrasp.policies.checkpoint import load_weights, read_config, save_config
 from hybridgrasp.policies.hac import ACT_WITH, ARCHITECTURE, TARGET_WEIGHTS, HybridCritic, angle_code, q_max_for
 from hybridgrasp.policies.hpg import Encoder
 from hybridgrasp.policies.nets import preprocess
@@ -427,8 +427,7 @@ class HACTrainer:
                 self.replay.add_episodes([e for e in episodes if e.iteration == it], f"online-{it}")
 
     def checkpoint(self, it: int) -> None:
-        self.run.checkpoint(self.model, self.optimizer, it, self.meta)
-        save_weights(self.cfg.out, self.target.state_dict(), None, TARGET_WEIGHTS)  # tensors; config.json stays
+        self.run.checkpoint(self.model, self.optimizer, it, self.meta, also={TARGET_WEIGHTS: self.target.state_dict()})
 
     def checkpoint_after(self, it: int, end: int) -> None:
         if (it + 1) % self.cfg.checkpoint_every == 0 or it + 1 == end:

@@ -5,6 +5,7 @@ rest JSON."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -16,7 +17,7 @@ import torch
 from hybridgrasp._version import library_versions, version_differences
 from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS, load_weights, save_weights
+from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS, config_text, load_weights
 
 OPTIMIZER = "optimizer.safetensors"
 STATE = "state.json"
@@ -47,17 +48,47 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
     optimizer.load_state_dict({"state": slots, "param_groups": meta["param_groups"]})
 
 
-def save_training_state(run: Path, optimizer: torch.optim.Optimizer, state: dict) -> None:
-    """Optimizer tensors and the JSON training state (iteration or epoch, config), each atomically."""
-    from safetensors.torch import save_file
+def tensor_bytes(tensors: dict[str, torch.Tensor]) -> bytes:
+    """Tensors as the bytes of a safetensors file (those ``save_file`` writes)."""
+    from safetensors.torch import save
 
-    tensors, meta = optimizer_tensors(optimizer)
-    tmp = run / f".{OPTIMIZER}.tmp"
-    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
-    os.replace(tmp, run / OPTIMIZER)
-    tmp = run / f".{STATE}.tmp"
-    tmp.write_text(json.dumps({**state, "optimizer": meta}, indent=1) + "\n")
+    return save({k: v.detach().contiguous().cpu() for k, v in tensors.items()})
+
+
+def _staged(run: Path, name: str) -> Path:
+    return run / f".{name}.next"
+
+
+def save_checkpoint(run: Path, files: dict[str, bytes], state: dict) -> None:
+    """The files of one checkpoint and its JSON training state, as one commit: each file is staged beside its
+    place, then the state, naming each file's SHA-256, replaces the previous one, then the staged files take
+    their places. A kill at any moment leaves the previous checkpoint or this one (``settle`` finishes it)."""
+    run.mkdir(parents=True, exist_ok=True)
+    for name, data in files.items():
+        _staged(run, name).write_bytes(data)
+    tmp = _staged(run, STATE)
+    digests = {name: hashlib.sha256(data).hexdigest() for name, data in files.items()}
+    tmp.write_text(json.dumps({**state, "files": digests}, indent=1) + "\n")
     os.replace(tmp, run / STATE)
+    for name in files:
+        os.replace(_staged(run, name), run / name)
+
+
+def settle(run: Path, digests: dict[str, str]) -> None:
+    """Finish the checkpoint whose state names ``digests`` ({file: SHA-256}; empty for checkpoints written before
+    states named their files): its staged files take their places, files staged by a later checkpoint that a kill
+    interrupted before its state are dropped, and a file that is not the state's is a one-line error."""
+    for path in run.glob(".*.next"):
+        name = path.name[1:-len(".next")]
+        if digests.get(name) == hashlib.sha256(path.read_bytes()).hexdigest():
+            os.replace(path, run / name)
+        else:
+            path.unlink()
+    for name, digest in digests.items():
+        path = run / name
+        if not path.is_file() or hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+            raise UserError(f"cannot resume {run}: {path} is not the file its {STATE} was checkpointed with "
+                            f"({'missing' if not path.is_file() else 'another SHA-256'}; was it replaced?)")
 
 
 def load_training_state(run: Path, optimizer: torch.optim.Optimizer) -> dict:
@@ -66,13 +97,17 @@ def load_training_state(run: Path, optimizer: torch.optim.Optimizer) -> dict:
     from safetensors import SafetensorError
     from safetensors.torch import load_file
 
-    if not (run / STATE).is_file() or not (run / OPTIMIZER).is_file():
+    if not (run / STATE).is_file():
         raise UserError(f"cannot resume {run}: no {STATE} and {OPTIMIZER} (was it ever checkpointed?)")
     try:
         state = json.loads((run / STATE).read_text())
         meta = state.pop("optimizer")
-    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, KeyError, TypeError):
+        digests = dict(state.pop("files", {}))
+    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, KeyError, TypeError, ValueError):
         raise UserError(f"cannot resume {run}: {run / STATE} is not a training state (corrupt JSON)") from None
+    settle(run, digests)
+    if not (run / OPTIMIZER).is_file():
+        raise UserError(f"cannot resume {run}: no {STATE} and {OPTIMIZER} (was it ever checkpointed?)")
     try:
         tensors = load_file(str(run / OPTIMIZER))
     except (SafetensorError, OSError, ValueError) as exc:
@@ -246,14 +281,19 @@ class RunDir:
         return (self.out / STATE).is_file()
 
     def checkpoint(self, model, optimizer, step: int, meta: dict, extra: dict | None = None,
-                   weights: dict | None = None) -> None:
+                   weights: dict | None = None, also: dict | None = None) -> None:
         """Weights (with ``meta`` in their config.json) and the optimizer and training state (with ``extra``),
-        after ``step``; ``weights``: the tensors to keep as the run's weights (default: the model's)."""
-        tensors = model.state_dict() if weights is None else weights
-        save_weights(self.out, tensors, {**meta, self.key: step, "threads": self.threads})
-        save_training_state(self.out, optimizer, {**(extra or {}), self.key: step, "algo": self.kind,
-                                                  "threads": self.threads, "libraries": library_versions(),
-                                                  "config": to_jsonable(self.cfg)})
+        after ``step``, as one commit (``save_checkpoint``); ``weights``: the tensors to keep as the run's weights
+        (default: the model's); ``also``: {file name: tensors} of the checkpoint besides (an online or target
+        network)."""
+        tensors, optimizer_meta = optimizer_tensors(optimizer)
+        files = {WEIGHTS: tensor_bytes(model.state_dict() if weights is None else weights),
+                 CONFIG: config_text({**meta, self.key: step, "threads": self.threads}).encode(),
+                 **{name: tensor_bytes(t) for name, t in (also or {}).items()},
+                 OPTIMIZER: tensor_bytes(tensors)}
+        save_checkpoint(self.out, files, {**(extra or {}), self.key: step, "algo": self.kind,
+                                          "threads": self.threads, "libraries": library_versions(),
+                                          "config": to_jsonable(self.cfg), "optimizer": optimizer_meta})
 
     def keep(self, name: str) -> None:
         """Copy the last checkpoint to ``out/name/`` (replaced whole, atomically), for a later ``branch``; with the
