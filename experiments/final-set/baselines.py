@@ -23,7 +23,7 @@ from pathlib import Path
 from hybridgrasp.collect.stage import CollectConfig, collect
 from hybridgrasp.datasets.ggcnn import GGCNNDatasetConfig, build_ggcnn_dataset
 from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
-from hybridgrasp.evaluate.reproduce import ReproduceConfig, _pretrain_sizes, _training_sizes, run_stage
+from hybridgrasp.evaluate.reproduce import ReproduceConfig, run_stage
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.ggcnn import TrainGGCNNConfig, train_ggcnn
 from hybridgrasp.train.hpg import train_pg
@@ -60,10 +60,10 @@ def main() -> None:
                                       resume=run.exists(), threads=args.threads)
             run_stage(out, run.name, lambda config=config: train_ggcnn(config))
             continue
-        settings = {"out": run, **_training_sizes(sizes), "objects": OBJECTS, "workers": args.workers,
+        settings = {"out": run, **sizes.training_settings(), "objects": OBJECTS, "workers": args.workers,
                     "seed": s + 1, "resume": run.exists(), "sim": sim, "threads": args.threads}
         if args.lane == "hpg":
-            settings |= {"pretrain_batches": str(out / "pg-data"), **_pretrain_sizes(sizes)}
+            settings |= {"pretrain_batches": str(out / "pg-data"), **sizes.pretrain_settings()}
             config = RECIPES["clutter"].applied(TrainHPGConfig, **settings)
         else:
             config = RECIPES["clutter"].applied(TrainVPGConfig, branch_from=out / f"hpg-s{s}", **settings)

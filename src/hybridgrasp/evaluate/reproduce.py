@@ -45,6 +45,18 @@ class Scale:
     shows: str = ""
     """What a report at this scale can and cannot show, said in the report."""
 
+    def training_settings(self) -> dict:
+        """The training settings of H-PG and Vanilla-PG that the scale sets in place of the recipe's."""
+        return {"iterations": self.pg_iterations, "batch": self.pg_batch, "eval_every": self.eval_every,
+                "eval_episodes": self.eval_episodes}
+
+    def pretrain_settings(self) -> dict:
+        """H-PG's offline rows per iteration and, where the scale sets the length of its offline first phase, its
+        switch (else the recipe's): the scale's schedule, not one sized by its rows (--first-phase-passes)."""
+        switch = ({} if self.pretrain_iterations is None
+                  else {"switch_fraction": self.pretrain_iterations / self.pg_iterations})
+        return {"pretrain_batch": self.pretrain_batch, "first_phase_passes": None, **switch}
+
 
 SCALES = {
     # Finishes in a minute on a 2-core machine: small images, small everything; checks the plumbing only.
@@ -241,11 +253,11 @@ def _stages(cfg: ReproduceConfig) -> dict:
     if recipe.pretrain:
         results["pg-data"] = run_stage(out, "pg-data", lambda: build_pg_dataset(PGDatasetConfig(
             logs=(log,), out=out / "pg-data", progress=cfg.progress)))
-        pretrain = {"pretrain_batches": str(out / "pg-data"), **_pretrain_sizes(s)}
+        pretrain = {"pretrain_batches": str(out / "pg-data"), **s.pretrain_settings()}
     for algo in ("hpg", "vpg"):  # H-PG first: the recipe may branch Vanilla-PG from its first phase
         run = out / algo
         branch = {"branch_from": out / "hpg"} if recipe.branch and algo == "vpg" else {}
-        settings = {"out": run, **_training_sizes(s), "objects": cfg.objects, "workers": cfg.workers,
+        settings = {"out": run, **s.training_settings(), "objects": cfg.objects, "workers": cfg.workers,
                     **backend_fields(cfg), "seed": cfg.seed + 1, "resume": run.exists(), "progress": cfg.progress,
                     "sim": sim, "threads": cfg.threads, **(pretrain if algo == "hpg" else {}), **branch}
         config = RECIPES[cfg.recipe].applied(TrainHPGConfig if algo == "hpg" else TrainVPGConfig, **settings)
@@ -482,25 +494,12 @@ def _teacher_line(cfg: ReproduceConfig) -> str:
             "outcomes, not learning from the heuristic.\n\n")
 
 
-def _training_sizes(s: Scale) -> dict:
-    """The training settings of H-PG and Vanilla-PG that the scale sets in place of the recipe's."""
-    return {"iterations": s.pg_iterations, "batch": s.pg_batch, "eval_every": s.eval_every,
-            "eval_episodes": s.eval_episodes}
-
-
-def _pretrain_sizes(s: Scale) -> dict:
-    """H-PG's offline rows per iteration and, where the scale sets the length of its offline first phase, its
-    switch (else the recipe's): the scale's schedule, not one sized by its rows (--first-phase-passes)."""
-    switch = {} if s.pretrain_iterations is None else {"switch_fraction": s.pretrain_iterations / s.pg_iterations}
-    return {"pretrain_batch": s.pretrain_batch, "first_phase_passes": None, **switch}
-
-
 def _recipe_line(cfg: ReproduceConfig, s: Scale) -> str:
     from hybridgrasp.train.hpg import switch_iteration
     from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig
 
     recipe, pipeline = RECIPES[cfg.recipe], PIPELINES[cfg.recipe]
-    scaled = {**_training_sizes(s), **(_pretrain_sizes(s) if pipeline.pretrain else {})}
+    scaled = {**s.training_settings(), **(s.pretrain_settings() if pipeline.pretrain else {})}
     first = switch_iteration(recipe.applied(TrainHPGConfig, pretrain_batches=cfg.out, **scaled))
     if not recipe.settings and pipeline == Pipeline():  # no deviation from sections 3-4
         return f"the paper's recipe (sections 3-4: online from scratch, switch after {first} iterations)."
