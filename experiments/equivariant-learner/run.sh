@@ -14,8 +14,9 @@ wait
 hybridgrasp evaluate --policy heuristic --policy search --sim.scene.layout pile --objects random-test \
     --trials 50 --seeds 1 --seed-base 110000 --out "$out/curve-baselines" --no-progress
 # GGCNN's and H-PG's trained runs (experiments/final-set/baselines.py) on the same rounds, each method's mean a line
-hybridgrasp evaluate --policy ggcnn-s0:ggcnn=runs/base/ggcnn-s0 --policy ggcnn-s1:ggcnn=runs/base/ggcnn-s1 \
-    --policy hpg-s0:hpg=runs/base/hpg-s0 --sim.scene.layout pile --objects random-test --trials 50 --seeds 1 \
+learners=()
+for s in 0 1 2; do learners+=(--policy "ggcnn-s$s:ggcnn=runs/base/ggcnn-s$s" --policy "hpg-s$s:hpg=runs/base/hpg-s$s"); done
+hybridgrasp evaluate "${learners[@]}" --sim.scene.layout pile --objects random-test --trials 50 --seeds 1 \
     --seed-base 110000 --out "$out/curve-learners" --no-progress
 hybridgrasp train curves "$out/$recipe-s0" "$out/$recipe-s1" "$out/$recipe-s2" \
     --baseline "heuristic=$out/curve-baselines" --baseline "search=$out/curve-baselines" \

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The paired comparisons of docs/results.md on the final seeds, from the outcomes under experiments/final-set/:
+# each learner's runs against the heuristic one by one and pooled, and the equivariant learner against GGCNN and
+# H-PG run by run (polyak-sN against ggcnn-sN and hpg-sN) and pooled. Writes the summaries to paired.txt.
+#   bash experiments/final-set/paired.sh
+set -euo pipefail
+out=experiments/final-set
+summary() { hybridgrasp evaluate paired "$@" | sed -n '1,4p'; echo; }
+{
+for bench in clutter-random-test clutter-ycb; do
+    d=$out/$bench
+    heuristic=$d/baselines:heuristic
+    [ "$bench" = clutter-ycb ] && heuristic=$d/heuristic
+    echo "## $bench"
+    for method in ggcnn hpg polyak; do
+        pooled=()
+        for s in 0 1 2; do
+            summary "$d/$method-s$s" "$heuristic"
+            pooled+=("$d/$method-s$s" "$heuristic")
+        done
+        summary "${pooled[@]}"
+    done
+    for baseline in ggcnn hpg; do
+        pooled=()
+        for s in 0 1 2; do
+            summary "$d/polyak-s$s" "$d/$baseline-s$s"
+            pooled+=("$d/polyak-s$s" "$d/$baseline-s$s")
+        done
+        summary "${pooled[@]}"
+    done
+done
+d=$out/table1-ycb
+echo "## table1-ycb"
+for run in ggcnn-s0 ggcnn-s1 ggcnn-s2 hpg-s0 hpg-s1 hpg-s2 polyak-s0 polyak-s1 polyak-s2; do
+    hybridgrasp evaluate paired "$d/$run" "$d/baselines:heuristic" | grep -E '^paired|^  all'; echo
+done
+} > "$out/paired.txt"
