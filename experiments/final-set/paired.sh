@@ -5,7 +5,11 @@
 #   bash experiments/final-set/paired.sh
 set -euo pipefail
 out=experiments/final-set
-summary() { hybridgrasp evaluate paired "$@" | sed -n '1,4p'; echo; }
+summary() {   # one pair: its first four lines; several: the pooled lines
+    if [ $# -eq 2 ]; then hybridgrasp evaluate paired "$@" | sed -n '1,4p'
+    else echo "pooled: $*"; hybridgrasp evaluate paired "$@" | grep -E '^  (cleared|emptied):'; fi
+    echo
+}
 {
 for bench in clutter-random-test clutter-ycb; do
     d=$out/$bench
@@ -33,5 +37,10 @@ d=$out/table1-ycb
 echo "## table1-ycb"
 for run in ggcnn-s0 ggcnn-s1 ggcnn-s2 hpg-s0 hpg-s1 hpg-s2 polyak-s0 polyak-s1 polyak-s2; do
     hybridgrasp evaluate paired "$d/$run" "$d/baselines:heuristic" | grep -E '^paired|^  all'; echo
+done
+for s in 0 1 2; do
+    for baseline in ggcnn hpg; do
+        hybridgrasp evaluate paired "$d/polyak-s$s" "$d/$baseline-s$s" | grep -E '^paired|^  all'; echo
+    done
 done
 } > "$out/paired.txt"

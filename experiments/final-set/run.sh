@@ -40,12 +40,16 @@ done
 python experiments/final-set/baselines.py collect --workers 2
 python experiments/final-set/baselines.py ggcnn --seeds 0 1 2
 python experiments/final-set/baselines.py hpg --seeds 0 1 2
-for s in 0 1 2; do   # on 2026-12-25: ggcnn-s0, hpg-s0, ggcnn-s1
+for s in 0 1 2; do   # on 2026-12-25
     bash experiments/final-set/learner.sh "ggcnn-s$s" "runs/base/ggcnn-s$s" ggcnn
     bash experiments/final-set/learner.sh "hpg-s$s" "runs/base/hpg-s$s" hpg
 done
+# Vanilla-PG, one run, branched from H-PG run s0's first phase (2026-12-25)
+python experiments/final-set/baselines.py vpg --seeds 0
+bash experiments/final-set/learner.sh vpg-s0 runs/base/vpg-s0 vpg
 # the references on YCB-8 piles (2026-12-25)
 hybridgrasp evaluate --final --policy random --policy oracle "${piles[@]}" --objects ../shared/ycb \
     --out "$out/clutter-ycb/baselines"
 hybridgrasp evaluate --final --policy search "${piles[@]}" --objects ../shared/ycb --out "$out/clutter-ycb/search"
 python experiments/headline-tables/tables.py docs/ledger.jsonl
+bash experiments/final-set/paired.sh   # the paired comparisons docs/results.md cites, to paired.txt
