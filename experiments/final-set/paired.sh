@@ -24,6 +24,7 @@ for bench in clutter-random-test clutter-ycb; do
         done
         summary "${pooled[@]}"
     done
+    summary "$d/vpg-s0" "$heuristic"   # Vanilla-PG: one run
     for baseline in ggcnn hpg; do
         pooled=()
         for s in 0 1 2; do
@@ -35,7 +36,7 @@ for bench in clutter-random-test clutter-ycb; do
 done
 d=$out/table1-ycb
 echo "## table1-ycb"
-for run in ggcnn-s0 ggcnn-s1 ggcnn-s2 hpg-s0 hpg-s1 hpg-s2 polyak-s0 polyak-s1 polyak-s2; do
+for run in ggcnn-s0 ggcnn-s1 ggcnn-s2 hpg-s0 hpg-s1 hpg-s2 vpg-s0 polyak-s0 polyak-s1 polyak-s2; do
     hybridgrasp evaluate paired "$d/$run" "$d/baselines:heuristic" | grep -E '^paired|^  all'; echo
 done
 for s in 0 1 2; do
