@@ -1,16 +1,18 @@
-"""GGCNN, H-PG and Vanilla-PG for the headline tables: three training runs each of what
-`hybridgrasp reproduce --scale paper --recipe clutter --sim.scene.layout pile --objects random-train` trains once.
+"""The paper's learners and the actor-critic for the headline tables: training runs of what `hybridgrasp reproduce
+--scale paper --recipe clutter --sim.scene.layout pile --objects random-train` trains once.
 
 One log of 1200 heuristic rounds in random-train piles of 5 (the paper's protocol: every method learns from the
 heuristic's grasps), collected once (seed 0); then, per training seed s, GGCNN (15 epochs, seed s), H-PG (the
-clutter recipe: 500 offline iterations on the log, 150 online, seed s + 1) and Vanilla-PG (branched from H-PG's
-first phase). Run s = 0 is reproduce's own run (the same seeds). Each stage is resumable and skipped once done, so
-the lanes may run side by side on separate cores and be rerun after an interruption:
+clutter recipe: 500 offline iterations on the log, 150 online, seed s + 1), Vanilla-PG (branched from H-PG's
+first phase) and the hybrid actor-critic (`train hac --recipe clutter` on the same log's rows, seed s). Run s = 0
+is reproduce's own run (the same seeds). Each stage is resumable and skipped once done, so the lanes may run side
+by side on separate cores and be rerun after an interruption:
 
     python experiments/final-set/baselines.py collect                 # both cores, about 18 min
     python experiments/final-set/baselines.py ggcnn --seeds 0 1 2     # one core each lane, from here on
     python experiments/final-set/baselines.py hpg --seeds 0 1 2
     python experiments/final-set/baselines.py vpg --seeds 0
+    python experiments/final-set/baselines.py hac --seeds 0
 
 then `bash experiments/final-set/learner.sh ggcnn-s0 runs/base/ggcnn-s0 ggcnn` and so on for the final seeds.
 """
@@ -26,6 +28,8 @@ from hybridgrasp.datasets.pg import PGDatasetConfig, build_pg_dataset
 from hybridgrasp.evaluate.reproduce import ReproduceConfig, run_stage
 from hybridgrasp.sim import SceneConfig, SimConfig
 from hybridgrasp.train.ggcnn import TrainGGCNNConfig, train_ggcnn
+from hybridgrasp.train.hac import RECIPES as HAC_RECIPES
+from hybridgrasp.train.hac import TrainHACConfig, train_hac
 from hybridgrasp.train.hpg import train_pg
 from hybridgrasp.train.recipes import RECIPES, TrainHPGConfig, TrainVPGConfig
 
@@ -34,7 +38,7 @@ OBJECTS = "random-train"
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("lane", choices=("collect", "ggcnn", "hpg", "vpg"))
+    parser.add_argument("lane", choices=("collect", "ggcnn", "hpg", "vpg", "hac"))
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--out", type=Path, default=Path("runs/base"))
     parser.add_argument("--workers", type=int, default=1)
@@ -59,6 +63,12 @@ def main() -> None:
             config = TrainGGCNNConfig(data=out / "ggcnn-data", out=run, epochs=sizes.ggcnn_epochs, seed=s,
                                       resume=run.exists(), threads=args.threads)
             run_stage(out, run.name, lambda config=config: train_ggcnn(config))
+            continue
+        if args.lane == "hac":
+            config = HAC_RECIPES["clutter"].applied(
+                TrainHACConfig, batches=(str(out / "pg-data"),), out=run, objects=OBJECTS, seed=s,
+                workers=args.workers, resume=run.exists(), sim=sim, threads=args.threads)
+            run_stage(out, run.name, lambda config=config: train_hac(config))
             continue
         settings = {"out": run, **sizes.training_settings(), "objects": OBJECTS, "workers": args.workers,
                     "seed": s + 1, "resume": run.exists(), "sim": sim, "threads": args.threads}
