@@ -10,7 +10,7 @@ from safetensors.numpy import load_file
 
 from hybridgrasp.cli import main
 from hybridgrasp.errors import UserError
-from hybridgrasp.train.equi import TrainEquiConfig, batch_indices, schedule, train_equi
+from hybridgrasp.train.equi import TrainEquiConfig, schedule, train_equi
 from hybridgrasp.train.replay import Transition, augment
 
 TINY_RECIPE = {"base": "zhu", "net": {"pixel_widths": [2, 2], "angle_widths": [2], "crop": 16}, "train_after": 2}
@@ -40,35 +40,6 @@ def test_augment_turns_the_image_the_pixel_and_the_jaw_angle_together():
     assert (mirrored.u, mirrored.v, mirrored.angle) == (8, 16, pytest.approx(-0.3))
     assert mirrored.depth[16, 8] == pytest.approx(1.0)
     assert augment(Transition(depth, 32, 0, 0.0, 0.0), math.pi / 4, mirror=False) is None  # the corner leaves
-
-
-def test_a_failed_grasp_fills_its_share_of_the_next_batch():
-    assert batch_indices(30, 8, True, 4, np.random.default_rng(0))[:4] == [29] * 4
-    after_success = batch_indices(30, 8, False, 4, np.random.default_rng(0))
-    assert len(after_success) == 8 and after_success[0] == 29 and after_success[1:4] != [29] * 3
-    # one copy (the default): the newest once whatever its outcome, the rest the same draws as ever
-    drawn = [int(i) for i in np.random.default_rng(5).integers(30, size=7)]
-    assert batch_indices(30, 8, True, 1, np.random.default_rng(5)) == [29, *drawn]
-    with pytest.raises(ValueError, match="failure_repeats"):
-        TrainEquiConfig(batch=8, failure_repeats=9).validate()
-
-
-@pytest.mark.slow
-def test_the_repeat_failures_recipe_puts_each_failed_grasp_in_its_next_batch(tmp_path, monkeypatch):
-    import hybridgrasp.train.equi as equi
-
-    calls = []
-
-    def spy(stored, batch, newest_failed, repeats, rng):
-        calls.append((newest_failed, repeats))
-        return batch_indices(stored, batch, newest_failed, repeats, rng)
-
-    monkeypatch.setattr(equi, "batch_indices", spy)
-    recipe = tmp_path / "repeat.json"
-    recipe.write_text(json.dumps({**TINY_RECIPE, "base": "repeat-failures"}))
-    assert main(["train", "equi", "--out", str(tmp_path / "run"), "--grasps", "10", *OPTIONS, "--recipe",
-                 str(recipe)]) == 0
-    assert len(calls) == 9 and {r for _, r in calls} == {4} and any(failed for failed, _ in calls)
 
 
 def test_exploration_decays():

@@ -76,9 +76,6 @@ class TrainEquiConfig(Validated, RunOptions):
     """Each gradient entry clamped to [-grad_clip, grad_clip] (Zhu et al.: 1; 0: none)."""
     batch: Hidden[int] = 8
     """Stored grasps per update: the newest and batch - 1 drawn uniformly (Zhu et al.: 8)."""
-    failure_repeats: Hidden[int] = 1
-    """Copies of the newest grasp in the batch after it failed, each turned and mirrored anew (the rest drawn
-    uniformly); after a success one (Zhu et al.'s code: 4 of 8, its ``onlyfailure``)."""
     lr: Hidden[float] = 1e-4
     """Adam learning rate (Zhu et al.: 1e-4)."""
     train_after: Hidden[int] = 20
@@ -117,7 +114,6 @@ class TrainEquiConfig(Validated, RunOptions):
         require_choice("objective", self.objective, OBJECTIVES)
         require_int("grasps", self.grasps, 1)
         require_int("batch", self.batch, 1, 256)
-        require_int("failure_repeats", self.failure_repeats, 1, self.batch)
         require_positive("lr", self.lr)
         require_int("train_after", self.train_after, 1)
         require_int("epsilon_grasps", self.epsilon_grasps, 0)
@@ -159,10 +155,6 @@ RECIPES = {
                     (("net", EquiNetConfig(joint=True)),)),
     "hpg": Recipe("hpg", "the paper's H-PG objective (Eq. 6) on the same networks, instead of Zhu's regression",
                   (("objective", "hpg"),)),
-    "repeat-failures": Recipe(
-        "repeat-failures", "a screened variant: polyak with Zhu et al.'s batch after a failure (their code's "
-                           "onlyfailure 4): 4 of the 8 are the failed grasp, each turned and mirrored anew",
-        (("average", 0.995), ("failure_repeats", 4))),
     "polyak": Recipe("polyak", "the learner's: equi with Polyak-averaged greedy weights (decay 0.995, as the target "
                                "networks of TD3 and SAC), chosen over equi on development seeds "
                                "(experiments/equivariant-learner)",
@@ -191,13 +183,6 @@ def schedule(cfg: TrainEquiConfig, grasp: int) -> tuple[float, float]:
     first, last = cfg.tau
     tau = first + (last - first) * min(1.0, grasp / max(1, cfg.grasps - 1))
     return epsilon, tau
-
-
-def batch_indices(stored: int, batch: int, newest_failed: bool, repeats: int, rng: np.random.Generator) -> list[int]:
-    """Which stored grasps an update learns from: the newest, ``repeats`` times where it failed (else once), then
-    the rest of the batch drawn uniformly from all of them."""
-    newest = [stored - 1] * (repeats if newest_failed else 1)
-    return newest + [int(i) for i in rng.integers(stored, size=batch - len(newest))]
 
 
 def _batch(items: list[Transition], crop: int | None = None) -> tuple[torch.Tensor, ...]:
@@ -335,12 +320,10 @@ class EquiTrainer:
         return step, plan, {"epsilon": epsilon, "tau": tau, **{k: float(v.detach()) for k, v in losses.items()}}
 
     def update(self) -> dict[str, torch.Tensor]:
-        """One Adam step on the newest grasp (``failure_repeats`` times after a failure) and the rest of the batch
-        drawn uniformly, each augmented."""
+        """One Adam step on the newest grasp and batch - 1 drawn uniformly, each augmented."""
         cfg, rng = self.cfg, np.random.default_rng([self.cfg.seed, self.grasps, 2])
         items = self.buffer.items
-        picked = [items[i] for i in batch_indices(len(items), cfg.batch, items[-1].reward <= 0, cfg.failure_repeats,
-                                                  rng)]
+        picked = [items[-1]] + [items[int(i)] for i in rng.integers(len(items), size=cfg.batch - 1)]
         if cfg.augment:
             picked = [random_augment(t, rng) for t in picked]
         self.model.train()
