@@ -47,6 +47,9 @@ done
 # Vanilla-PG, one run, branched from H-PG run s0's first phase (2026-12-25)
 python experiments/final-set/baselines.py vpg --seeds 0
 bash experiments/final-set/learner.sh vpg-s0 runs/base/vpg-s0 vpg
+# the actor-critic, one run (its training began on 2026-12-25 and resumes; not evaluated yet)
+python experiments/final-set/baselines.py hac --seeds 0
+bash experiments/final-set/learner.sh hac-s0 runs/base/hac-s0 hac
 # the references on YCB-8 piles (2026-12-25)
 hybridgrasp evaluate --final --policy random --policy oracle "${piles[@]}" --objects ../shared/ycb \
     --out "$out/clutter-ycb/baselines"
