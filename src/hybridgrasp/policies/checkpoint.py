@@ -15,14 +15,19 @@ CONFIG = "config.json"
 def save_weights(run: Path, state: dict, config: dict | None, name: str = WEIGHTS) -> None:
     """Write tensors and their JSON config atomically (a kill mid-write leaves the previous pair); ``config``
     None: the tensors only (a second set of weights beside a run's own, whose config.json it leaves alone)."""
-    from safetensors.torch import save_file
-
     run.mkdir(parents=True, exist_ok=True)
     tmp = run / f".{name}.tmp"
-    save_file({k: v.detach().contiguous().cpu() for k, v in state.items()}, str(tmp))
+    tmp.write_bytes(tensor_bytes(state))
     os.replace(tmp, run / name)
     if config is not None:
         save_config(run, config)
+
+
+def tensor_bytes(tensors: dict) -> bytes:
+    """Tensors as the bytes of a safetensors file (detached, contiguous, on the CPU)."""
+    from safetensors.torch import save
+
+    return save({k: v.detach().contiguous().cpu() for k, v in tensors.items()})
 
 
 def config_text(config: dict) -> str:

@@ -17,7 +17,7 @@ import torch
 from hybridgrasp._version import library_versions, version_differences
 from hybridgrasp.config import to_jsonable, write_config
 from hybridgrasp.errors import UserError
-from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS, config_text, load_weights
+from hybridgrasp.policies.checkpoint import CONFIG, WEIGHTS, config_text, load_weights, tensor_bytes
 
 OPTIMIZER = "optimizer.safetensors"
 STATE = "state.json"
@@ -48,15 +48,12 @@ def restore_optimizer(optimizer: torch.optim.Optimizer, tensors: dict[str, torch
     optimizer.load_state_dict({"state": slots, "param_groups": meta["param_groups"]})
 
 
-def tensor_bytes(tensors: dict[str, torch.Tensor]) -> bytes:
-    """Tensors as the bytes of a safetensors file (those ``save_file`` writes)."""
-    from safetensors.torch import save
-
-    return save({k: v.detach().contiguous().cpu() for k, v in tensors.items()})
-
-
 def _staged(run: Path, name: str) -> Path:
     return run / f".{name}.next"
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def save_checkpoint(run: Path, files: dict[str, bytes], state: dict) -> None:
@@ -67,7 +64,7 @@ def save_checkpoint(run: Path, files: dict[str, bytes], state: dict) -> None:
     for name, data in files.items():
         _staged(run, name).write_bytes(data)
     tmp = _staged(run, STATE)
-    digests = {name: hashlib.sha256(data).hexdigest() for name, data in files.items()}
+    digests = {name: _sha256(data) for name, data in files.items()}
     tmp.write_text(json.dumps({**state, "files": digests}, indent=1) + "\n")
     os.replace(tmp, run / STATE)
     for name in files:
@@ -80,13 +77,13 @@ def settle(run: Path, digests: dict[str, str]) -> None:
     interrupted before its state are dropped, and a file that is not the state's is a one-line error."""
     for path in run.glob(".*.next"):
         name = path.name[1:-len(".next")]
-        if digests.get(name) == hashlib.sha256(path.read_bytes()).hexdigest():
+        if digests.get(name) == _sha256(path.read_bytes()):
             os.replace(path, run / name)
         else:
             path.unlink()
     for name, digest in digests.items():
         path = run / name
-        if not path.is_file() or hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+        if not path.is_file() or _sha256(path.read_bytes()) != digest:
             raise UserError(f"cannot resume {run}: {path} is not the file its {STATE} was checkpointed with "
                             f"({'missing' if not path.is_file() else 'another SHA-256'}; was it replaced?)")
 
