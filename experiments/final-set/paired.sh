@@ -10,6 +10,14 @@ summary() {   # one pair: its first four lines; several: the pooled lines
     else echo "pooled: $*"; hybridgrasp evaluate paired "$@" | grep -E '^  (cleared|emptied):'; fi
     echo
 }
+by_run() {   # A B with {s} for the run: runs 0, 1, 2 one by one (A-sN against B-sN, or B alone), then pooled
+    local pooled=() s
+    for s in 0 1 2; do
+        summary "${1//\{s\}/$s}" "${2//\{s\}/$s}"
+        pooled+=("${1//\{s\}/$s}" "${2//\{s\}/$s}")
+    done
+    summary "${pooled[@]}"
+}
 {
 for bench in clutter-random-test clutter-ycb; do
     d=$out/$bench
@@ -17,21 +25,11 @@ for bench in clutter-random-test clutter-ycb; do
     [ "$bench" = clutter-ycb ] && heuristic=$d/heuristic
     echo "## $bench"
     for method in ggcnn hpg polyak; do
-        pooled=()
-        for s in 0 1 2; do
-            summary "$d/$method-s$s" "$heuristic"
-            pooled+=("$d/$method-s$s" "$heuristic")
-        done
-        summary "${pooled[@]}"
+        by_run "$d/$method-s{s}" "$heuristic"
     done
     summary "$d/vpg-s0" "$heuristic"   # Vanilla-PG: one run
     for baseline in ggcnn hpg; do
-        pooled=()
-        for s in 0 1 2; do
-            summary "$d/polyak-s$s" "$d/$baseline-s$s"
-            pooled+=("$d/polyak-s$s" "$d/$baseline-s$s")
-        done
-        summary "${pooled[@]}"
+        by_run "$d/polyak-s{s}" "$d/$baseline-s{s}"
     done
 done
 d=$out/table1-ycb
