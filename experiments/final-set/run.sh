@@ -47,7 +47,7 @@ done
 # Vanilla-PG, one run, branched from H-PG run s0's first phase (2026-12-25)
 python experiments/final-set/baselines.py vpg --seeds 0
 bash experiments/final-set/learner.sh vpg-s0 runs/base/vpg-s0 vpg
-# the actor-critic, one run (its training began on 2026-12-25 and resumes; not evaluated yet)
+# the actor-critic, one run (trained and evaluated on 2026-12-25)
 python experiments/final-set/baselines.py hac --seeds 0
 bash experiments/final-set/learner.sh hac-s0 runs/base/hac-s0 hac
 # the paper's recipe as written (sections 3-4: online from scratch on single built-in objects), one run each
