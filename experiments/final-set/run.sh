@@ -51,6 +51,7 @@ bash experiments/final-set/learner.sh vpg-s0 runs/base/vpg-s0 vpg
 python experiments/final-set/baselines.py hac --seeds 0
 bash experiments/final-set/learner.sh hac-s0 runs/base/hac-s0 hac
 # the paper's recipe as written (sections 3-4: online from scratch on single built-in objects), one run each
+# (H-PG trained and evaluated on 2026-12-25; Vanilla-PG's training began then)
 hybridgrasp train hpg --recipe paper --seed 0 --threads 1 --out runs/base/hpg-paper-s0 --resume
 hybridgrasp train vpg --recipe paper --seed 0 --threads 1 --out runs/base/vpg-paper-s0 --resume
 bash experiments/final-set/learner.sh hpg-paper-s0 runs/base/hpg-paper-s0 hpg
