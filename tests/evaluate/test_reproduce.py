@@ -34,10 +34,10 @@ def test_each_scale_says_what_it_shows_and_quick_uses_the_recommended_recipe():
     assert all(scale.shows for scale in rp.SCALES.values())
     quick = rp.SCALES["quick"]
     assert quick.image_size == 128 and quick.trials == (100,)  # n = 100 per method, the paper's image size
-    from hybridgrasp.train.equi import LEARNER, RECIPES
+    from hybridgrasp.train.equi import LEARNER, RECIPES, TrainEquiConfig
 
     learners = {name: rp.ReproduceConfig(scale=name, sim=pile).sizes() for name in rp.SCALES}
-    assert learners["paper"].equi_recipe == LEARNER and learners["paper"].equi_grasps == 1500  # the shipped run's
+    assert learners["paper"].equi_recipe == LEARNER and learners["paper"].equi_grasps == TrainEquiConfig().grasps  # the shipped run's
     assert learners["quick"].equi_recipe == "equi"  # 500 grasps: the average would still lag the online weights
     assert all(s.equi_recipe in RECIPES and s.equi_grasps > 0 for s in learners.values())
 

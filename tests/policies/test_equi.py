@@ -233,7 +233,7 @@ def test_a_joint_map_plans_at_its_best_pixel_with_that_pixels_best_angle(pile, t
 
 @pytest.mark.slow
 def test_the_shipped_weights_plan_without_training_and_are_small(pile):
-    """`--policy equi` alone reads the weights that come with the package (a `train equi` run of 1500 grasps):
+    """`--policy equi` alone reads the weights that come with the package (a `train equi` run at its default budget):
     under 10 MB, the architecture its config names, and a grasp on an object of a held-out pile."""
     from hybridgrasp.policies.base import make_planner, shipped_checkpoint
 
@@ -241,6 +241,6 @@ def test_the_shipped_weights_plan_without_training_and_are_small(pile):
     folder = shipped_checkpoint("equi")
     assert folder is not None and (folder / "model.safetensors").stat().st_size < 10 * 2 ** 20
     model, config = load_equi(folder)
-    assert config["grasps"] == 1500 and model.net.group == 8
+    assert config["grasps"] == 2000 and model.net.group == 8  # `train equi`'s default budget
     plan = make_planner("equi", PlannerContext(env.camera, env.config.gripper)).plan(depth, np.random.default_rng(0))
     assert env.camera.position[2] - depth[plan.grasp.v, plan.grasp.u] > 0.01  # on an object, not the floor

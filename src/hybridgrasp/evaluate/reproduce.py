@@ -115,7 +115,7 @@ CLUTTER_SIZES = {
     # A first phase of 500 offline iterations (200 scored 8 points less GSR: experiments/NOTEBOOK.md), then 150
     # online on top.
     "paper": {"collect_episodes": 1200, "pg_iterations": 650, "pretrain_iterations": 500, "pg_batch": 8,
-              "eval_every": 50, "eval_episodes": 16, "trials": (100,), "seeds": 5, "equi_grasps": 1500},
+              "eval_every": 50, "eval_episodes": 16, "trials": (100,), "seeds": 5, "equi_grasps": 2000},
 }
 """Per scale, the sizes that differ when the scene is a clutter round (``--sim.scene.layout pile|packed``): rounds
 collected, H-PG's iterations (and of them offline, where the recipe has an offline first phase) and rounds per
@@ -480,7 +480,7 @@ def _equi_line(results: dict, s: Scale) -> str:
     gap = {k: 100 * (cells["equi"][k]["mean"] - cells["heuristic"][k]["mean"]) for k in ("gsr", "dr")}
     return (f"The equivariant learner learnt from {results['equi']['grasps']} of its own grasps, from scratch, in "
             f"{results['equi']['train_seconds'] / 60:.1f} min (`hybridgrasp train equi --recipe {s.equi_recipe}`; "
-            f"the shipped checkpoint learnt from 1500, `--recipe polyak`): {gap['gsr']:+.1f} points of GSR and "
+            f"the shipped checkpoint learnt from 2000, `--recipe polyak`): {gap['gsr']:+.1f} points of GSR and "
             f"{gap['dr']:+.1f} of DR against the heuristic on these rounds. Its training grasps: `equi/curve.png`.")
 
 

@@ -61,8 +61,9 @@ class TrainEquiConfig(Validated, RunOptions):
     """Run directory: weights, buffer/, rollouts-*.mcap, metrics.jsonl, grasps-NNNNN/ snapshots, curve.png."""
     objects: str = "random-train"
     """Object set the rounds draw from."""
-    grasps: int = 1500
-    """Own grasps to learn from."""
+    grasps: int = 2000
+    """Own grasps to learn from (the whole budget of the target: on development seeds 2000 read 87.8 % GSR against
+    1500's 86.4, two runs each: experiments/equivariant-learner/screen.md)."""
     seed: int = 0
     """Seed of the initial weights, the training scenes and every draw."""
     objective: Hidden[str] = "reward"
