@@ -36,6 +36,11 @@ done
 for s in 0 1 2; do
     bash experiments/final-set/learner.sh "polyak-s$s" "$runs/polyak-s$s" equi
 done
+# the learner at its whole 2000-grasp budget (chosen on development seeds 2026-12-25, screen.md), three runs
+# (bash experiments/equivariant-learner/run.sh polyak runs/dev 2000 polyak2000)
+for s in 0 1 2; do
+    bash experiments/final-set/learner.sh "polyak2000-s$s" "$runs/polyak2000-s$s" equi
+done
 # the paper's learners (2026-12-25): three training runs each from one heuristic log (baselines.py), each once
 python experiments/final-set/baselines.py collect --workers 2
 python experiments/final-set/baselines.py ggcnn --seeds 0 1 2
@@ -51,7 +56,7 @@ bash experiments/final-set/learner.sh vpg-s0 runs/base/vpg-s0 vpg
 python experiments/final-set/baselines.py hac --seeds 0
 bash experiments/final-set/learner.sh hac-s0 runs/base/hac-s0 hac
 # the paper's recipe as written (sections 3-4: online from scratch on single built-in objects), one run each
-# (H-PG trained and evaluated on 2026-12-25; Vanilla-PG's training began then)
+# (trained and evaluated on 2026-12-25)
 hybridgrasp train hpg --recipe paper --seed 0 --threads 1 --out runs/base/hpg-paper-s0 --resume
 hybridgrasp train vpg --recipe paper --seed 0 --threads 1 --out runs/base/vpg-paper-s0 --resume
 bash experiments/final-set/learner.sh hpg-paper-s0 runs/base/hpg-paper-s0 hpg

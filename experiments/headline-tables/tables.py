@@ -7,6 +7,9 @@
 --write replaces what lies between the lines `<!-- tables -->` and `<!-- /tables -->` of README.md and
 docs/results.md with their tables, so the documents never hold a number the ledger does not.
 
+The README shows the learner once, as the planner a user runs (README_NAMES); docs/results.md every row, the
+learner's earlier configurations included (README_HIDES).
+
 Each row: a method's final evaluations on one benchmark (its training runs, labelled METHOD-sN), GSR and DR (or
 Table 1's success) as mean ± std over the runs (one run: its value, std over its seeds), and the ledger lines it
 comes from.
@@ -23,6 +26,12 @@ from pathlib import Path
 BENCHMARKS = {("random-test", "pile"): "Clutter: random-test piles of 5 (held-out objects)",
               ("ycb", "pile"): "Clutter: YCB-8 piles of 5 (transfer)",
               ("ycb", "single"): "Table 1: single YCB-8 objects"}
+
+
+README_NAMES = {"polyak2000": "equi (2000 grasps)"}
+"""The learner as `train equi` trains it by default (averaged weights, 2000 own grasps)."""
+README_HIDES = {"polyak", "equi"}
+"""Its earlier configurations: 1500 grasps, with averaged (``polyak``) or online (``equi``) weights."""
 
 
 def benchmark(protocol: dict) -> tuple[str, str]:
@@ -93,7 +102,8 @@ def readme(ledger: Path, link: str = "docs/ledger.jsonl") -> str:
             entry = json.loads(line)
             if entry["protocol"]["layout"] == "single" and entry["protocol"]["per_seed"] != 100:
                 continue
-            rows[(benchmark(entry["protocol"]), family(entry["method"]))].append((number, entry))
+            if family(entry["method"]) not in README_HIDES:
+                rows[(benchmark(entry["protocol"]), family(entry["method"]))].append((number, entry))
 
     def fmt(key, method, metric):
         entries = rows.get((key, method))
@@ -113,11 +123,13 @@ def readme(ledger: Path, link: str = "docs/ledger.jsonl") -> str:
            "| --- | --- | --- | --- | --- | --- | --- |"]
     for m in clutter:
         runs = max(len(rows.get((pile, m), [])), len(rows.get((ycb, m), [])))
-        out.append(f"| {m} | {runs} | {fmt(pile, m, 'gsr')} | {fmt(pile, m, 'dr')} | {fmt(ycb, m, 'gsr')} | "
+        name = README_NAMES.get(m, m)
+        out.append(f"| {name} | {runs} | {fmt(pile, m, 'gsr')} | {fmt(pile, m, 'dr')} | {fmt(ycb, m, 'gsr')} | "
                    f"{fmt(ycb, m, 'dr')} | {links(m, (pile, ycb))} |")
     out += ["", "| planner | runs | single YCB-8 objects, success % (n = 100) | ledger |", "| --- | --- | --- | --- |"]
     for m in sorted({m for (k, m) in rows if k == single}, key=lambda m: -_mean(rows[(single, m)], False)):
-        out.append(f"| {m} | {len(rows[(single, m)])} | {fmt(single, m, 'success')} | {links(m, (single,))} |")
+        name = README_NAMES.get(m, m)
+        out.append(f"| {name} | {len(rows[(single, m)])} | {fmt(single, m, 'success')} | {links(m, (single,))} |")
     return "\n".join(out)
 
 
