@@ -37,7 +37,8 @@ def test_each_scale_says_what_it_shows_and_quick_uses_the_recommended_recipe():
     from hybridgrasp.train.equi import LEARNER, RECIPES, TrainEquiConfig
 
     learners = {name: rp.ReproduceConfig(scale=name, sim=pile).sizes() for name in rp.SCALES}
-    assert learners["paper"].equi_recipe == LEARNER and learners["paper"].equi_grasps == TrainEquiConfig().grasps  # the shipped run's
+    paper = learners["paper"]
+    assert paper.equi_recipe == LEARNER and paper.equi_grasps == TrainEquiConfig().grasps  # the shipped run's
     assert learners["quick"].equi_recipe == "equi"  # 500 grasps: the average would still lag the online weights
     assert all(s.equi_recipe in RECIPES and s.equi_grasps > 0 for s in learners.values())
 
