@@ -57,7 +57,7 @@ class MotionConfig(Validated):
     descend_speed: float = 0.3
     """Guarded-descent speed in m/s."""
     lift_height: float = 0.20
-    """Lift distance in metres (the issue asks at least 15 cm)."""
+    """Lift distance in metres (at least 15 cm, so that a held object is clear of the others)."""
     lift_speed: float = 0.3
     """Lift speed in m/s."""
     hold_time: float = 0.5
