@@ -19,5 +19,6 @@ for m in heuristic equi; do
     hybridgrasp evaluate paired "$out/kinect:$m" "$clean:$m" > "$out/paired-$m.txt"
 done
 # the learner trained with the sensor on (1500 own grasps, seed 0), on the same rounds under the sensor:
-#   hybridgrasp train equi --seed 0 --threads 1 --sim.scene.depth-noise.sensor kinect --out runs/dev/equi-kinect-s0
+#   hybridgrasp train equi --seed 0 --grasps 1500 --threads 1 --sim.scene.depth-noise.sensor kinect \
+#       --out runs/dev/equi-kinect-s0
 #   bash experiments/sensor-noise/run.sh trained runs/dev/equi-kinect-s0
