@@ -59,7 +59,7 @@ def test_a_killed_run_resumes_to_the_weights_of_one_never_stopped(tmp_path, tiny
     assert main(["train", "equi", "--out", str(halves), "--grasps", "12", "--resume", *tiny]) == 0
     a, b = load_file(str(whole / "model.safetensors")), load_file(str(halves / "model.safetensors"))
     assert set(a) == set(b) and all(np.array_equal(a[k], b[k]) for k in a)
-    assert sorted(p.name for p in whole.glob("grasps-*")) == ["grasps-00006", "grasps-00012"]
+    assert sorted(p.name for p in whole.glob("grasps-*")) == ["grasps-00000", "grasps-00006", "grasps-00012"]
     snap_a, snap_b = (load_file(str(d / "grasps-00006" / "model.safetensors")) for d in (whole, halves))
     assert all(np.array_equal(snap_a[k], snap_b[k]) for k in snap_a)
     rows = [json.loads(line) for line in (halves / "metrics.jsonl").read_text().splitlines()]
@@ -91,6 +91,28 @@ def test_averaged_weights_follow_the_online_run_and_resume_with_it(tmp_path, tin
     assert _same(whole / "model.safetensors", whole / "grasps-00012" / "model.safetensors")
     for name in ("model.safetensors", "online.safetensors", "grasps-00006/model.safetensors"):
         assert _same(whole / name, halves / name), name
+
+
+@pytest.mark.slow
+def test_the_learning_curve_starts_from_the_untrained_weights(tmp_path, tiny):
+    """With --eval-rounds, the greedy policy is evaluated before its first grasp (the curve's point at 0) and after
+    each snapshot's grasps; the weights at 0 are the initial ones, before any update."""
+    import torch
+
+    from hybridgrasp.policies.equi import EquiModel, load_equi
+
+    out = tmp_path / "run"
+    assert main(["train", "equi", "--out", str(out), "--grasps", "6", "--eval-rounds", "1", *tiny]) == 0
+    rows = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    evals = [r for r in rows if "eval_gsr" in r]
+    assert [r["grasps"] for r in evals] == [0, 6] and all(0.0 <= r["eval_gsr"] <= 1.0 for r in evals)
+    untrained, config = load_equi(out / "grasps-00000")
+    assert config["grasps"] == 0
+    torch.manual_seed(0)  # the run's seed: its initialisation, before any update
+    fresh = EquiModel(untrained.net).train()
+    initial, saved = fresh.state_dict(), untrained.train().state_dict()
+    assert set(initial) == set(saved) and all(torch.equal(initial[k], saved[k]) for k in initial)
+    assert not _same(out / "grasps-00000" / "model.safetensors", out / "grasps-00006" / "model.safetensors")
 
 
 @pytest.mark.slow

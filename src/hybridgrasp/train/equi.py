@@ -98,7 +98,8 @@ class TrainEquiConfig(Validated, RunOptions):
     checkpoint_every: int = 50
     """Checkpoint at the end of the first round after each multiple of this many grasps."""
     snapshot_every: int = 200
-    """Keep the weights after each multiple of this many grasps in grasps-NNNNN/ (for the learning curve)."""
+    """Keep the weights after each multiple of this many grasps in grasps-NNNNN/ (for the learning curve), and the
+    untrained ones of a fresh run in grasps-00000/."""
     eval_rounds: int = 0
     """Greedy rounds on --eval-objects after each snapshot (0: none); not counted in the training time."""
     eval_objects: str = "random-test"
@@ -426,6 +427,8 @@ def train_equi(cfg: TrainEquiConfig) -> dict:
     bar = tqdm(total=cfg.grasps, initial=trainer.grasps, desc="train equi", unit="grasp", disable=not cfg.progress,
                mininterval=1.0)
     trainer.logs.open(trainer.grasps)
+    if trainer.grasps == 0:
+        trainer.snapshot_if_due()  # the untrained weights: the learning curve's first point
     next_checkpoint = (trainer.grasps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     try:
         while trainer.grasps < end:
