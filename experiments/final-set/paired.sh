@@ -2,7 +2,8 @@
 # The paired comparisons of docs/results.md on the final seeds, from the outcomes under experiments/final-set/:
 # each learner's runs against the heuristic one by one and pooled (Vanilla-PG, the actor-critic and H-PG by the
 # paper's recipe: one run each), and the equivariant learner against GGCNN and H-PG run by run (polyak2000-sN, at
-# the learner's 2000 grasps, and polyak-sN, at 1500, against ggcnn-sN and hpg-sN) and pooled. Writes the summaries to paired.txt.
+# the learner's 2000 grasps, and polyak-sN, at 1500, against ggcnn-sN and hpg-sN) and pooled. Writes the summaries
+# to paired.txt.
 #   bash experiments/final-set/paired.sh
 set -euo pipefail
 out=experiments/final-set

@@ -102,8 +102,9 @@ def readme(ledger: Path, link: str = "docs/ledger.jsonl") -> str:
             entry = json.loads(line)
             if entry["protocol"]["layout"] == "single" and entry["protocol"]["per_seed"] != 100:
                 continue
-            if family(entry["method"]) not in README_HIDES:
-                rows[(benchmark(entry["protocol"]), family(entry["method"]))].append((number, entry))
+            method = family(entry["method"])
+            if method not in README_HIDES:
+                rows[(benchmark(entry["protocol"]), method)].append((number, entry))
 
     def fmt(key, method, metric):
         entries = rows.get((key, method))
